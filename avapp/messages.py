@@ -1,0 +1,139 @@
+"""Typed messages exchanged between tasks.
+
+Every message is a frozen dataclass with a monotonic timestamp ``stamp_s``
+(seconds on the app's clock, see ``avapp.clock``) and a ``frame_id`` naming
+the coordinate frame its geometry is expressed in, as in ROS REP 105:
+
+- ``map``: fixed world frame (the scenario's frame in the simulator);
+- ``odom``: fixed, continuous frame of the odometry estimate;
+- ``base_link``: attached to the car at its centre of gravity, x forward,
+  y left, z up;
+- ``camera_<name>``: one per camera (front, rear, left, right).
+
+Conventions (REP 103): SI units, angles in radians, yaw counter-clockwise
+positive, steering angle positive to the left.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+FRAME_MAP = "map"
+FRAME_ODOM = "odom"
+FRAME_BASE_LINK = "base_link"
+
+
+def camera_frame(name: str) -> str:
+    """Frame id of the camera called ``name`` (front, rear, left, right)."""
+    return f"camera_{name}"
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """Estimated planar state of the car at its centre of gravity.
+
+    Pose in ``frame_id`` (odom or map); velocities in base_link.
+    """
+
+    stamp_s: float
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    vx_mps: float
+    vy_mps: float
+    yaw_rate_radps: float
+    steer_angle_rad: float = 0.0
+    frame_id: str = FRAME_ODOM
+
+    @property
+    def speed_mps(self) -> float:
+        """Signed speed along the body x axis sign, magnitude of the velocity vector."""
+        return math.copysign(math.hypot(self.vx_mps, self.vy_mps), self.vx_mps)
+
+    @property
+    def sideslip_rad(self) -> float:
+        """Vehicle sideslip angle beta: angle between heading and velocity.
+
+        Defined as atan(vy / |vx|) so that it stays bounded when reversing and
+        is zero at standstill.
+        """
+        if abs(self.vx_mps) < 1e-6 and abs(self.vy_mps) < 1e-6:
+            return 0.0
+        return math.atan2(self.vy_mps, abs(self.vx_mps))
+
+
+@dataclass(frozen=True, slots=True)
+class MotorTelemetry:
+    """What a VESC-like motor controller reports (COMM_GET_VALUES subset)."""
+
+    stamp_s: float
+    erpm: float
+    duty: float
+    motor_current_a: float
+    input_voltage_v: float
+    tachometer: int
+    fault_code: int = 0
+    timed_out: bool = False
+    frame_id: str = FRAME_BASE_LINK
+
+
+@dataclass(frozen=True, slots=True)
+class Cone:
+    """One cone seen by perception, position in the message's frame."""
+
+    x_m: float
+    y_m: float
+    confidence: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class ConeDetections:
+    """All cones seen in one perception cycle."""
+
+    stamp_s: float
+    cones: tuple[Cone, ...]
+    source: str
+    frame_id: str = FRAME_BASE_LINK
+
+
+@dataclass(frozen=True, slots=True)
+class ControlCommand:
+    """What the controller asks for; the safety gate decides what is sent."""
+
+    stamp_s: float
+    steer_angle_rad: float
+    duty: float
+    target_speed_mps: float
+    cross_track_error_m: float
+    path_progress_m: float
+    steer_saturated: bool
+    route_done: bool
+    controller: str
+    frame_id: str = FRAME_BASE_LINK
+
+
+class GateState(Enum):
+    """States of the safety gate (see ``avapp.safety.gate``)."""
+
+    ENGAGED = "engaged"
+    STOPPING = "stopping"
+    STOPPED = "stopped"
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorCommand:
+    """What the safety gate sent to the actuators.
+
+    Exactly one of ``duty`` or ``brake_current_a`` drives the motor: when
+    ``brake_current_a`` > 0 the motor brakes and ``duty`` is zero.
+    """
+
+    stamp_s: float
+    steer_angle_rad: float
+    duty: float
+    brake_current_a: float
+    gate_state: GateState
+    reasons: tuple[str, ...] = field(default_factory=tuple)
+    frame_id: str = FRAME_BASE_LINK
