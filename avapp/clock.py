@@ -1,0 +1,210 @@
+"""One clock abstraction for the whole app, and the periodic task runner.
+
+Two clocks implement it:
+
+- ``RealClock``: the event loop's monotonic clock, as on the car (and in
+  ``--sim`` without ``--fast``).
+- ``LockstepClock``: virtual time for ``--fast`` runs. Every periodic task is
+  a *participant*; time jumps to the earliest deadline only once every
+  participant is waiting on the clock. A participant that is busy (in an
+  executor, say) holds time still, so results never depend on how fast the
+  machine is. Participants due at the same instant wake in registration
+  order, which makes the data flow within one tick fixed (plant, sensors,
+  estimator, controller, gate, recorder) and the run bit-reproducible.
+
+Periodic tasks pace against an absolute schedule (``start + k * period``) so
+timing errors do not accumulate; a late tick skips the missed ones instead of
+bursting.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import heapq
+import inspect
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+
+
+class Participant:
+    """A handle through which one task waits on the clock."""
+
+    def __init__(self, clock: Clock, name: str, order: int) -> None:
+        self.clock = clock
+        self.name = name
+        self.order = order
+        self._closed = False
+
+    async def sleep_until(self, deadline_s: float) -> None:
+        await self.clock._sleep_until(self, deadline_s)
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self.clock._remove(self)
+
+
+class Clock(ABC):
+    """Monotonic time in seconds since the clock started."""
+
+    def __init__(self) -> None:
+        self._next_order = 0
+
+    @abstractmethod
+    def now(self) -> float: ...
+
+    @property
+    @abstractmethod
+    def lockstep(self) -> bool: ...
+
+    def participant(self, name: str) -> Participant:
+        """Register a task that will wait on this clock; close() it when done."""
+        handle = Participant(self, name, self._next_order)
+        self._next_order += 1
+        self._add(handle)
+        return handle
+
+    def _add(self, handle: Participant) -> None:
+        del handle
+
+    def _remove(self, handle: Participant) -> None:
+        del handle
+
+    @abstractmethod
+    async def _sleep_until(self, handle: Participant, deadline_s: float) -> None: ...
+
+
+class RealClock(Clock):
+    """The running loop's monotonic clock, zeroed when the clock is made."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._loop = asyncio.get_running_loop()
+        self._origin_s = self._loop.time()
+
+    @property
+    def lockstep(self) -> bool:
+        return False
+
+    def now(self) -> float:
+        return self._loop.time() - self._origin_s
+
+    async def _sleep_until(self, handle: Participant, deadline_s: float) -> None:
+        await asyncio.sleep(max(0.0, deadline_s - self.now()))
+
+
+class LockstepClock(Clock):
+    """Virtual time that advances only when every participant waits."""
+
+    def __init__(self, start_s: float = 0.0) -> None:
+        super().__init__()
+        self._now_s = start_s
+        self._participants: set[int] = set()
+        self._waiting: list[tuple[float, int, asyncio.Future[None]]] = []
+
+    @property
+    def lockstep(self) -> bool:
+        return True
+
+    def now(self) -> float:
+        return self._now_s
+
+    def _add(self, handle: Participant) -> None:
+        self._participants.add(handle.order)
+
+    def _remove(self, handle: Participant) -> None:
+        self._participants.discard(handle.order)
+        self._waiting = [w for w in self._waiting if w[1] != handle.order]
+        heapq.heapify(self._waiting)
+        self._advance_if_all_wait()
+
+    async def _sleep_until(self, handle: Participant, deadline_s: float) -> None:
+        future: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        heapq.heappush(self._waiting, (max(deadline_s, self._now_s), handle.order, future))
+        self._advance_if_all_wait()
+        try:
+            await future
+        except asyncio.CancelledError:
+            self._waiting = [w for w in self._waiting if w[2] is not future]
+            heapq.heapify(self._waiting)
+            raise
+
+    def _advance_if_all_wait(self) -> None:
+        if not self._waiting or len(self._waiting) < len(self._participants):
+            return
+        deadline_s = self._waiting[0][0]
+        self._now_s = deadline_s
+        while self._waiting and self._waiting[0][0] == deadline_s:
+            _, _, future = heapq.heappop(self._waiting)
+            if not future.done():
+                future.set_result(None)
+
+
+@dataclass
+class PeriodStats:
+    """Observed intervals between the ticks of one periodic task."""
+
+    name: str
+    period_s: float
+    intervals_s: list[float] = field(default_factory=list)
+    overruns: int = 0
+    _last_tick_s: float | None = None
+
+    def record(self, now_s: float) -> None:
+        if self._last_tick_s is not None:
+            self.intervals_s.append(now_s - self._last_tick_s)
+        self._last_tick_s = now_s
+
+    def percentiles_ms(self) -> dict[str, float]:
+        """p50, p99 and max of the tick interval in milliseconds (NaN before two ticks)."""
+        if not self.intervals_s:
+            return {"p50": math.nan, "p99": math.nan, "max": math.nan}
+        ordered = sorted(self.intervals_s)
+
+        def pick(q: float) -> float:
+            return 1e3 * ordered[min(len(ordered) - 1, int(q * (len(ordered) - 1) + 0.5))]
+
+        return {"p50": pick(0.50), "p99": pick(0.99), "max": 1e3 * ordered[-1]}
+
+
+StepFn = Callable[[float], "Awaitable[None] | None"]
+
+
+async def run_periodic(
+    clock: Clock,
+    name: str,
+    rate_hz: float,
+    step: StepFn,
+    *,
+    stats: PeriodStats | None = None,
+) -> None:
+    """Call ``step(now_s)`` at ``rate_hz`` on ``clock`` until cancelled.
+
+    ``step`` may be a plain function or a coroutine function; a coroutine
+    (executor work, say) holds a lockstep clock until it finishes.
+    """
+    period_s = 1.0 / rate_hz
+    handle = clock.participant(name)
+    try:
+        start_s = clock.now()
+        tick = 0
+        while True:
+            # Rounded so that tasks at different rates agree on shared instants.
+            await handle.sleep_until(round(start_s + tick * period_s, 9))
+            now_s = clock.now()
+            if stats is not None:
+                stats.record(now_s)
+            result = step(now_s)
+            if inspect.isawaitable(result):
+                await result
+            tick += 1
+            missed = math.floor((clock.now() - start_s) / period_s) - tick
+            if missed > 0:
+                # Skip ticks whose slot has fully passed instead of bursting.
+                tick += missed
+                if stats is not None:
+                    stats.overruns += missed
+    finally:
+        handle.close()

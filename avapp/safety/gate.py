@@ -1,0 +1,154 @@
+"""The safety gate: the only path from the controller to the actuators.
+
+A small state machine fed by events, each with a severity (the table
+``SEVERITY``). Every tick the gate:
+
+1. collects the events that hold now (stale inputs, non-finite commands,
+   motor faults, shutdown) plus the latched ones;
+2. moves its state: any stop event -> STOPPING (STOPPED once the car is
+   still); ENGAGED again only after ``recover_after_s`` without stop events,
+   and never while a latched event (motor fault, shutdown) stands;
+3. sanitizes what goes out: limits clipped, non-finite values zeroed, and in
+   a stop the motor brakes.
+
+Every veto carries its reason codes in ``ActuatorCommand.reasons``. The
+collision-avoidance watchdog adds its events to this same table.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum, IntEnum
+
+from avapp.configload import setting
+from avapp.messages import ActuatorCommand, ControlCommand, GateState, MotorTelemetry
+
+
+class Severity(IntEnum):
+    INFO = 0
+    SOFT_STOP = 1  # brake gently, keep the last sane steering
+    IMMEDIATE_STOP = 2  # full brake, steering neutral
+
+
+class Reason(Enum):
+    CONTROL_STALE = "control_stale"
+    STATE_STALE = "state_stale"
+    TELEMETRY_STALE = "telemetry_stale"
+    NON_FINITE_COMMAND = "non_finite_command"
+    MOTOR_FAULT = "motor_fault"
+    SHUTDOWN = "shutdown"
+    STEER_LIMITED = "steer_limited"
+    DUTY_LIMITED = "duty_limited"
+
+
+SEVERITY: dict[Reason, Severity] = {
+    Reason.CONTROL_STALE: Severity.SOFT_STOP,
+    Reason.STATE_STALE: Severity.SOFT_STOP,
+    Reason.TELEMETRY_STALE: Severity.SOFT_STOP,
+    Reason.NON_FINITE_COMMAND: Severity.IMMEDIATE_STOP,
+    Reason.MOTOR_FAULT: Severity.IMMEDIATE_STOP,
+    Reason.SHUTDOWN: Severity.IMMEDIATE_STOP,
+    Reason.STEER_LIMITED: Severity.INFO,
+    Reason.DUTY_LIMITED: Severity.INFO,
+}
+
+# Events that stay until the process restarts: a faulted motor controller or a
+# shutdown must not be driven again by a recovered input.
+LATCHED: frozenset[Reason] = frozenset({Reason.MOTOR_FAULT, Reason.SHUTDOWN})
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    max_duty: float = setting(0.8, unit="duty", above=0.0, max=1.0)
+    soft_brake_current_a: float = setting(5.0, unit="A", min=0.0)
+    hard_brake_current_a: float = setting(20.0, unit="A", min=0.0)
+    recover_after_s: float = setting(0.5, unit="s", min=0.0)
+    stopped_speed_mps: float = setting(0.05, unit="m/s", above=0.0)
+
+
+def next_state(
+    state: GateState,
+    severity: Severity,
+    *,
+    moving: bool,
+    calm_for_s: float,
+    recover_after_s: float,
+    latched: bool,
+) -> GateState:
+    """The transition function, pure so that tests can walk every state x event."""
+    if severity >= Severity.SOFT_STOP or latched:
+        return GateState.STOPPING if moving else GateState.STOPPED
+    if state is GateState.ENGAGED or calm_for_s >= recover_after_s:
+        return GateState.ENGAGED
+    return GateState.STOPPING if moving else GateState.STOPPED
+
+
+class SafetyGate:
+    """Sanitizes controller commands and stops the car on stop events."""
+
+    def __init__(self, config: SafetyConfig, *, max_steer_rad: float) -> None:
+        self.config = config
+        self.max_steer_rad = max_steer_rad
+        self.state = GateState.STOPPED
+        self.latched: set[Reason] = set()
+        self._last_stop_s = -math.inf
+        self._held_steer_rad = 0.0
+
+    def request_shutdown(self) -> None:
+        self.latched.add(Reason.SHUTDOWN)
+
+    def step(
+        self,
+        command: ControlCommand | None,
+        *,
+        state_fresh: bool,
+        telemetry: MotorTelemetry | None,
+        speed_mps: float,
+        now_s: float,
+    ) -> ActuatorCommand:
+        """One gate tick. ``command``/``telemetry`` are None when stale."""
+        events: set[Reason] = set()
+        if command is None:
+            events.add(Reason.CONTROL_STALE)
+        elif not (math.isfinite(command.steer_angle_rad) and math.isfinite(command.duty)):
+            events.add(Reason.NON_FINITE_COMMAND)
+        if not state_fresh:
+            events.add(Reason.STATE_STALE)
+        if telemetry is None:
+            events.add(Reason.TELEMETRY_STALE)
+        elif telemetry.fault_code != 0:
+            events.add(Reason.MOTOR_FAULT)
+        self.latched |= events & LATCHED
+        events |= self.latched
+
+        steer_rad = 0.0
+        duty = 0.0
+        if command is not None and Reason.NON_FINITE_COMMAND not in events:
+            steer_rad = command.steer_angle_rad
+            duty = command.duty
+            if abs(steer_rad) > self.max_steer_rad:
+                events.add(Reason.STEER_LIMITED)
+                steer_rad = math.copysign(self.max_steer_rad, steer_rad)
+            if abs(duty) > self.config.max_duty:
+                events.add(Reason.DUTY_LIMITED)
+                duty = math.copysign(self.config.max_duty, duty)
+
+        severity = max((SEVERITY[e] for e in events), default=Severity.INFO)
+        if severity >= Severity.SOFT_STOP:
+            self._last_stop_s = now_s
+        # "not <" so that an unknown (NaN) speed counts as moving: keep braking.
+        self.state = next_state(
+            self.state, severity, moving=not abs(speed_mps) < self.config.stopped_speed_mps,
+            calm_for_s=now_s - self._last_stop_s, recover_after_s=self.config.recover_after_s,
+            latched=bool(self.latched),
+        )
+        reasons = tuple(sorted(e.value for e in events))
+        if self.state is GateState.ENGAGED:
+            self._held_steer_rad = steer_rad
+            return ActuatorCommand(now_s, steer_rad, duty, 0.0, self.state, reasons)
+        if severity >= Severity.IMMEDIATE_STOP:
+            brake_a, steer_out = self.config.hard_brake_current_a, 0.0
+        else:
+            brake_a, steer_out = self.config.soft_brake_current_a, self._held_steer_rad
+        return ActuatorCommand(now_s, steer_out, 0.0, brake_a, self.state, reasons)

@@ -1,0 +1,106 @@
+"""Ground-truth sources, simulator only (``perception = "truth"``, ``estimator = "truth"``).
+
+They stand where the camera pipeline and cone localization will stand, and
+read the simulator's true state, degraded to look like the real thing:
+
+- ``TruthConeSource``: cones within the range and field of view of four
+  cameras (front, rear, left, right), with position noise that grows with
+  distance (as inverse perspective projection's does) and random misses.
+- ``TruthStateEstimator``: the car's true pose and velocities with small
+  white noise.
+
+Both take a seeded ``numpy.random.Generator``, so runs are reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from avapp.configload import setting
+from avapp.messages import FRAME_MAP, Cone, ConeDetections, VehicleState
+from avapp.sim.world import CarState
+
+# Camera yaw in base_link: front, left, rear, right.
+CAMERA_YAWS_RAD: dict[str, float] = {
+    "front": 0.0,
+    "left": math.pi / 2,
+    "rear": math.pi,
+    "right": -math.pi / 2,
+}
+
+
+@dataclass(frozen=True)
+class TruthPerceptionConfig:
+    camera_fov_deg: float = setting(120.0, unit="deg", above=0.0, max=360.0)
+    max_range_m: float = setting(2.5, unit="m", above=0.0)
+    noise_per_m: float = setting(0.02, unit="m/m", min=0.0)
+    miss_probability: float = setting(0.05, unit="1", min=0.0, max=1.0)
+
+
+@dataclass(frozen=True)
+class TruthEstimatorConfig:
+    position_noise_m: float = setting(0.001, unit="m", min=0.0)
+    yaw_noise_rad: float = setting(0.001, unit="rad", min=0.0)
+    velocity_noise_mps: float = setting(0.005, unit="m/s", min=0.0)
+    yaw_rate_noise_radps: float = setting(0.005, unit="rad/s", min=0.0)
+
+
+class TruthConeSource:
+    """Cones the four cameras would see, in base_link."""
+
+    def __init__(self, cones_xy: np.ndarray, config: TruthPerceptionConfig, rng: np.random.Generator) -> None:
+        self.cones_xy = np.asarray(cones_xy, dtype=float).reshape(-1, 2)
+        self.config = config
+        self.rng = rng
+        self._half_fov_rad = math.radians(config.camera_fov_deg) / 2
+
+    def step(self, car: CarState, now_s: float) -> ConeDetections:
+        if not len(self.cones_xy):
+            return ConeDetections(now_s, (), "truth")
+        cos_yaw, sin_yaw = math.cos(car.yaw_rad), math.sin(car.yaw_rad)
+        dx = self.cones_xy[:, 0] - car.x_m
+        dy = self.cones_xy[:, 1] - car.y_m
+        x_body = cos_yaw * dx + sin_yaw * dy
+        y_body = -sin_yaw * dx + cos_yaw * dy
+        distance = np.hypot(x_body, y_body)
+        bearing = np.arctan2(y_body, x_body)
+        seen = np.zeros(len(distance), dtype=bool)
+        for camera_yaw in CAMERA_YAWS_RAD.values():
+            off_axis = np.abs(np.angle(np.exp(1j * (bearing - camera_yaw))))
+            seen |= off_axis <= self._half_fov_rad
+        seen &= distance <= self.config.max_range_m
+        # Draw the same number of random values every cycle so that the noise
+        # sequence does not depend on how many cones happen to be in view.
+        misses = self.rng.random(len(distance)) < self.config.miss_probability
+        noise = self.rng.standard_normal((len(distance), 2)) * (self.config.noise_per_m * distance)[:, None]
+        keep = np.flatnonzero(seen & ~misses)
+        cones = tuple(
+            Cone(float(x_body[i] + noise[i, 0]), float(y_body[i] + noise[i, 1])) for i in keep
+        )
+        return ConeDetections(now_s, cones, "truth")
+
+
+class TruthStateEstimator:
+    """The simulator's true state, with small white noise, in the map frame."""
+
+    def __init__(self, config: TruthEstimatorConfig, rng: np.random.Generator) -> None:
+        self.config = config
+        self.rng = rng
+
+    def step(self, car: CarState, now_s: float) -> VehicleState:
+        c = self.config
+        n = self.rng.standard_normal(6)
+        return VehicleState(
+            stamp_s=now_s,
+            x_m=car.x_m + c.position_noise_m * float(n[0]),
+            y_m=car.y_m + c.position_noise_m * float(n[1]),
+            yaw_rad=car.yaw_rad + c.yaw_noise_rad * float(n[2]),
+            vx_mps=car.vx_mps + c.velocity_noise_mps * float(n[3]),
+            vy_mps=car.vy_mps + c.velocity_noise_mps * float(n[4]),
+            yaw_rate_radps=car.yaw_rate_radps + c.yaw_rate_noise_radps * float(n[5]),
+            steer_angle_rad=car.steer_angle_rad,
+            frame_id=FRAME_MAP,
+        )
