@@ -1,0 +1,219 @@
+"""A route as a dense polyline with cumulative arc length.
+
+Geometry is in one fixed frame (``map`` or ``odom``), metres and radians,
+REP 103: x forward along the route start, y left, yaw counter-clockwise.
+
+Segment ``i`` joins vertex ``i`` and ``i + 1``; ``s_i`` is the arc length
+of vertex ``i`` (``s_0 = 0``, ``s_{N-1} = length_m``).
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_right
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+_TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(angle_rad: float) -> float:
+    """Wrap an angle into (-pi, pi]."""
+    wrapped = math.remainder(angle_rad, _TWO_PI)  # [-pi, pi]
+    # remainder() may return exactly -pi; the half-open interval wants +pi.
+    return wrapped + _TWO_PI if wrapped <= -math.pi else wrapped
+
+
+@dataclass(frozen=True, slots=True)
+class Projection:
+    """Closest point of a path to a query point.
+
+    ``s_m``: arc length of the closest point (m); ``cross_track_error_m``:
+    signed distance, positive when the query point is LEFT of the path
+    direction (m); ``index``: segment of the closest point; ``heading_rad``:
+    tangent of that segment; ``distance_m``: unsigned distance (m);
+    ``x_m``, ``y_m``: the closest point itself.
+    """
+
+    s_m: float
+    cross_track_error_m: float
+    index: int
+    heading_rad: float
+    distance_m: float
+    x_m: float
+    y_m: float
+
+
+class Path:
+    """Polyline route ``points`` (N, 2), N >= 2, with cumulative arc length.
+
+    Consecutive duplicate vertices are dropped (a zero-length segment has no
+    tangent). ``window_m`` is the half-width, in arc length, of the segment
+    window searched by :meth:`project` when given a hint; the default
+    ``max(1.0, 20 * mean spacing)`` covers several control periods of travel
+    at any sampling density while keeping a route that passes near itself
+    (a hairpin, a figure of eight) from capturing the projection.
+    ``curvature_arc_m`` is the arc over which :meth:`curvature_at`
+    differentiates the heading (default ``2 * mean spacing``).
+    """
+
+    def __init__(
+        self,
+        points: npt.ArrayLike,
+        *,
+        window_m: float | None = None,
+        curvature_arc_m: float | None = None,
+    ) -> None:
+        pts = np.array(points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            raise ValueError(f"path points must have shape (N, 2), got {pts.shape}")
+        if pts.shape[0] < 2:
+            raise ValueError(f"a path needs at least 2 points, got {pts.shape[0]}")
+        if not np.all(np.isfinite(pts)):
+            raise ValueError("path points must be finite")
+        step = np.diff(pts, axis=0)
+        keep = np.concatenate(([True], np.hypot(step[:, 0], step[:, 1]) > 0.0))
+        pts = pts[keep]
+        if pts.shape[0] < 2:
+            raise ValueError("path has zero length")
+        pts.setflags(write=False)
+        self._points = pts
+        d = np.diff(pts, axis=0)
+        seg_len = np.hypot(d[:, 0], d[:, 1])
+        s = np.concatenate(([0.0], np.cumsum(seg_len)))
+        self._a = pts[:-1]
+        self._d = d
+        self._seg_len2 = seg_len * seg_len
+        self._n_seg = int(d.shape[0])
+        self._length_m = float(s[-1])
+        mean_spacing = self._length_m / self._n_seg
+        self._window_m = max(1.0, 20.0 * mean_spacing) if window_m is None else float(window_m)
+        if not self._window_m > 0.0:
+            raise ValueError(f"window_m must be > 0, got {window_m}")
+        self._curv_arc_m = 2.0 * mean_spacing if curvature_arc_m is None else float(curvature_arc_m)
+        if not self._curv_arc_m > 0.0:
+            raise ValueError(f"curvature_arc_m must be > 0, got {curvature_arc_m}")
+        heading = np.arctan2(d[:, 1], d[:, 0])
+        # Scalar queries run on Python lists: bisect and float arithmetic on
+        # them are several times cheaper than numpy calls on one element.
+        self._s: list[float] = s.tolist()
+        self._x: list[float] = pts[:, 0].tolist()
+        self._y: list[float] = pts[:, 1].tolist()
+        self._seg_len: list[float] = seg_len.tolist()
+        self._heading: list[float] = heading.tolist()
+        # Unwrapped heading at segment midpoints: interpolating it linearly
+        # gives a heading that is exact for a uniformly sampled arc, so the
+        # curvature estimate does not depend on where the vertices fall.
+        self._mid_s: list[float] = (0.5 * (s[:-1] + s[1:])).tolist()
+        self._mid_heading: list[float] = np.unwrap(heading).tolist()
+
+    @property
+    def length_m(self) -> float:
+        """Total arc length (m)."""
+        return self._length_m
+
+    @property
+    def points(self) -> npt.NDArray[np.float64]:
+        """The vertices (N, 2), read-only."""
+        return self._points
+
+    @property
+    def n_segments(self) -> int:
+        """Number of segments (N - 1)."""
+        return self._n_seg
+
+    @property
+    def window_m(self) -> float:
+        """Half-width of the hinted search window (m of arc length)."""
+        return self._window_m
+
+    @property
+    def end_xy(self) -> tuple[float, float]:
+        """Last vertex (m)."""
+        return self._x[-1], self._y[-1]
+
+    def project(self, x_m: float, y_m: float, *, hint_index: int | None = None) -> Projection:
+        """Closest point of the path to ``(x_m, y_m)``.
+
+        For each segment ``a + t d``, ``t = clip(((p - a) . d) / |d|^2, 0, 1)``;
+        the segment with the smallest ``|p - a - t d|`` wins (the first one on
+        ties). The sign of the cross-track error is that of ``d x (p - a)``.
+        With ``hint_index`` only segments within ``window_m`` of arc length of
+        that segment are searched; without it, all of them.
+        """
+        if hint_index is None:
+            lo, hi = 0, self._n_seg
+        else:
+            h = min(max(int(hint_index), 0), self._n_seg - 1)
+            s = self._s
+            lo = max(bisect_right(s, s[h] - self._window_m) - 1, 0)
+            hi = min(bisect_right(s, s[h + 1] + self._window_m), self._n_seg)
+        a = self._a[lo:hi]
+        d = self._d[lo:hi]
+        px = x_m - a[:, 0]
+        py = y_m - a[:, 1]
+        dx = d[:, 0]
+        dy = d[:, 1]
+        t = np.clip((px * dx + py * dy) / self._seg_len2[lo:hi], 0.0, 1.0)
+        ex = px - t * dx
+        ey = py - t * dy
+        k = int(np.argmin(ex * ex + ey * ey))
+        i = lo + k
+        tk = float(t[k])
+        dxk = self._x[i + 1] - self._x[i]
+        dyk = self._y[i + 1] - self._y[i]
+        cx = self._x[i] + tk * dxk
+        cy = self._y[i] + tk * dyk
+        dist = math.hypot(x_m - cx, y_m - cy)
+        cross = dxk * (y_m - self._y[i]) - dyk * (x_m - self._x[i])
+        return Projection(
+            s_m=self._s[i] + tk * self._seg_len[i],
+            cross_track_error_m=math.copysign(dist, cross) if cross != 0.0 else 0.0,
+            index=i,
+            heading_rad=self._heading[i],
+            distance_m=dist,
+            x_m=cx,
+            y_m=cy,
+        )
+
+    def _segment_at(self, s_m: float) -> int:
+        return min(max(bisect_right(self._s, s_m) - 1, 0), self._n_seg - 1)
+
+    def point_at(self, s_m: float) -> tuple[float, float]:
+        """Point at arc length ``s_m`` (m), clamped to ``[0, length_m]``."""
+        s_m = min(max(s_m, 0.0), self._length_m)
+        i = self._segment_at(s_m)
+        t = (s_m - self._s[i]) / self._seg_len[i]
+        x0 = self._x[i]
+        y0 = self._y[i]
+        return x0 + t * (self._x[i + 1] - x0), y0 + t * (self._y[i + 1] - y0)
+
+    def heading_at(self, s_m: float) -> float:
+        """Tangent (rad, in (-pi, pi]) of the segment holding arc length ``s_m`` (clamped)."""
+        return self._heading[self._segment_at(min(max(s_m, 0.0), self._length_m))]
+
+    def _smooth_heading(self, s_m: float) -> float:
+        ms = self._mid_s
+        mh = self._mid_heading
+        if s_m <= ms[0]:
+            return mh[0]
+        if s_m >= ms[-1]:
+            return mh[-1]
+        j = bisect_right(ms, s_m) - 1
+        return mh[j] + (s_m - ms[j]) * (mh[j + 1] - mh[j]) / (ms[j + 1] - ms[j])
+
+    def curvature_at(self, s_m: float) -> float:
+        """Signed curvature (1/m, + turning left) at arc length ``s_m``.
+
+        ``kappa = (psi(s + ds/2) - psi(s - ds/2)) / ds`` with ``ds =
+        curvature_arc_m`` (shortened at the route ends) and ``psi`` the
+        unwrapped heading interpolated between segment midpoints.
+        """
+        half = 0.5 * self._curv_arc_m
+        s0 = min(max(s_m - half, 0.0), self._length_m)
+        s1 = min(max(s_m + half, 0.0), self._length_m)
+        if s1 <= s0:
+            return 0.0
+        return (self._smooth_heading(s1) - self._smooth_heading(s0)) / (s1 - s0)
