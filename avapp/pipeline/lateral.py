@@ -246,7 +246,9 @@ class SlidingModeController:
                 self._last_psi_d = psi_d
                 self._last_now_s = now_s
             # dt = 0: keep the old sample so the next difference spans both steps.
-            return 0.0 if self.params.heading_rate_filter_s == 0.0 else self._rate_radps
+            if self.params.heading_rate_filter_s == 0.0:
+                self._rate_radps = 0.0
+            return self._rate_radps
         unwrapped = last + wrap_angle(psi_d - last)
         raw = (unwrapped - last) / dt
         tau = self.params.heading_rate_filter_s

@@ -126,7 +126,7 @@ class SpeedParams:
 @dataclass(frozen=True, slots=True)
 class SpeedOutput:
     """One speed PID step: ``duty`` (clipped), ``setpoint_mps`` after the
-    ramp, ``saturated`` (the duty clip is active)."""
+    ramp, ``saturated`` (the unclipped duty is at or beyond a clip)."""
 
     duty: float
     setpoint_mps: float
@@ -189,12 +189,15 @@ class SpeedPid:
             if not winding_up:
                 lim = p.integral_limit_duty
                 self._integral_duty = min(max(candidate, -lim), lim)
-        if setpoint <= 0.0 and target_speed_mps <= 0.0 and abs(speed_mps) < p.standstill_speed_mps:
+        holding = setpoint <= 0.0 and target_speed_mps <= 0.0 and abs(speed_mps) < p.standstill_speed_mps
+        if holding:
             self._integral_duty = 0.0
             base = 0.0
         unclipped = base + self._integral_duty
         duty = min(max(unclipped, p.min_duty), p.max_duty)
+        # On the clip counts as saturated (conditional integration parks u there).
+        saturated = not holding and (unclipped >= p.max_duty or unclipped <= p.min_duty)
         self._setpoint_mps = setpoint
         self._last_speed_mps = speed_mps
         self._last_now_s = now_s
-        return SpeedOutput(duty=duty, setpoint_mps=setpoint, saturated=unclipped != duty)
+        return SpeedOutput(duty=duty, setpoint_mps=setpoint, saturated=saturated)
