@@ -83,8 +83,11 @@ class Path:
         d = np.diff(pts, axis=0)
         seg_len = np.hypot(d[:, 0], d[:, 1])
         s = np.concatenate(([0.0], np.cumsum(seg_len)))
-        self._a = pts[:-1]
-        self._d = d
+        # Separate contiguous columns: slicing them is cheaper than strided views.
+        self._ax = np.ascontiguousarray(pts[:-1, 0])
+        self._ay = np.ascontiguousarray(pts[:-1, 1])
+        self._dx = np.ascontiguousarray(d[:, 0])
+        self._dy = np.ascontiguousarray(d[:, 1])
         self._seg_len2 = seg_len * seg_len
         self._n_seg = int(d.shape[0])
         self._length_m = float(s[-1])
@@ -150,12 +153,10 @@ class Path:
             s = self._s
             lo = max(bisect_right(s, s[h] - self._window_m) - 1, 0)
             hi = min(bisect_right(s, s[h + 1] + self._window_m), self._n_seg)
-        a = self._a[lo:hi]
-        d = self._d[lo:hi]
-        px = x_m - a[:, 0]
-        py = y_m - a[:, 1]
-        dx = d[:, 0]
-        dy = d[:, 1]
+        px = x_m - self._ax[lo:hi]
+        py = y_m - self._ay[lo:hi]
+        dx = self._dx[lo:hi]
+        dy = self._dy[lo:hi]
         t = np.clip((px * dx + py * dy) / self._seg_len2[lo:hi], 0.0, 1.0)
         ex = px - t * dx
         ey = py - t * dy
