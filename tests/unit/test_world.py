@@ -1,0 +1,229 @@
+"""SimWorld: rigid-body integration, steady cornering, determinism, collisions, clearance."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from avapp.sim.scenario import Box, Pose2D, Scenario, Wall
+from avapp.sim.vehicle_model import MotorMode
+from avapp.sim.world import CONE_BASE_M, TACHO_STEPS_PER_ELECTRICAL_REV, CarState, SimWorld
+from avapp.vehicle import R2G, VehicleParams
+
+
+def make_scenario(
+    *,
+    cones: list[tuple[float, float]] | None = None,
+    obstacles: tuple[Box, ...] = (),
+    walls: tuple[Wall, ...] = (),
+    start: Pose2D = Pose2D(0.0, 0.0, 0.0),
+) -> Scenario:
+    return Scenario(
+        name="test",
+        description="test",
+        vehicle="r2g",
+        top_speed_mps=1.0,
+        start=start,
+        route_xy=np.array([[0.0, 0.0], [10.0, 0.0]]),
+        cones_xy=np.array(cones if cones else np.zeros((0, 2)), dtype=np.float64).reshape(-1, 2),
+        obstacles=obstacles,
+        walls=walls,
+        max_duration_s=10.0,
+        goal_tolerance_m=0.1,
+        route_spacing_m=0.05,
+    )
+
+
+def drive_circle(speed_mps: float, steer_rad: float, params: VehicleParams = R2G) -> CarState:
+    world = SimWorld(make_scenario(), params)
+    world.set_steer_command(steer_rad)
+    world.set_motor_command(MotorMode.RPM, speed_mps * params.erpm_per_mps)
+    for _ in range(800):  # 8 s: several time constants of every state
+        world.step(0.01)
+    return world.state
+
+
+def test_starts_at_scenario_pose_at_rest() -> None:
+    world = SimWorld(make_scenario(start=Pose2D(1.0, 2.0, 0.5)), R2G)
+    state = world.state
+    assert (state.x_m, state.y_m, state.yaw_rad) == pytest.approx((1.0, 2.0, 0.5), abs=1e-12)
+    assert (state.vx_mps, state.vy_mps, state.yaw_rate_radps, state.time_s) == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_parked_car_with_wheels_turned_stays_put() -> None:
+    world = SimWorld(make_scenario(), R2G)
+    world.set_steer_command(0.5)
+    for _ in range(100):
+        world.step(0.01)
+    state = world.state
+    assert math.hypot(state.x_m, state.y_m) < 1e-9
+    assert state.steer_angle_rad == pytest.approx(0.5, abs=1e-6)
+
+
+def test_straight_line_speed_follows_duty() -> None:
+    world = SimWorld(make_scenario(), R2G)
+    world.set_motor_command(MotorMode.DUTY, 0.125)
+    for _ in range(300):
+        world.step(0.01)
+    state = world.state
+    assert state.vx_mps == pytest.approx(1.0, abs=1e-3)
+    assert state.y_m == 0.0 and state.yaw_rad == 0.0
+    assert state.duty_applied == 0.125
+    assert state.erpm == pytest.approx(state.wheel_speed_mps * R2G.erpm_per_mps, rel=1e-12)
+
+
+def test_tachometer_counts_six_steps_per_electrical_rev() -> None:
+    world = SimWorld(make_scenario(), R2G)
+    world.set_motor_command(MotorMode.DUTY, 0.125)
+    distance_m = 0.0
+    for _ in range(200):
+        world.step(0.01)
+        distance_m += world.state.wheel_speed_mps * 0.01
+    expected = distance_m * R2G.erpm_per_mps / 60.0 * TACHO_STEPS_PER_ELECTRICAL_REV
+    assert world.state.tachometer == pytest.approx(expected, rel=0.01)
+
+
+def test_low_speed_circle_matches_kinematic_bicycle() -> None:
+    steer_rad = 0.2
+    state = drive_circle(0.5, steer_rad)
+    radius_rear_m = R2G.wheelbase_m / math.tan(steer_rad)  # rear axle radius
+    radius_cg_m = math.hypot(radius_rear_m, R2G.cg_to_rear_m)
+    measured_m = math.hypot(state.vx_mps, state.vy_mps) / state.yaw_rate_radps
+    assert measured_m == pytest.approx(radius_cg_m, rel=0.05)
+
+
+def linear_sideslip_rad(state: CarState, params: VehicleParams) -> float:
+    """Steady-state sideslip of the linear bicycle, beta = lr/R - m lf v^2 / (C_r L R).
+
+    From the rear axle: alpha_r = (vy - lr r) / v must give Fy_r = -C_r alpha_r
+    = m v r lf / L (the rear's share of the centripetal force), so
+    vy / v = lr / R - m lf v^2 / (C_r L R) with R = v / r.
+    """
+    speed_mps = math.hypot(state.vx_mps, state.vy_mps)
+    radius_m = speed_mps / state.yaw_rate_radps
+    return (
+        params.cg_to_rear_m / radius_m
+        - params.mass_kg * params.cg_to_front_m * speed_mps**2
+        / (params.cornering_stiffness_rear_n_per_rad * params.wheelbase_m * radius_m)
+    )
+
+
+def test_sideslip_positive_in_slow_left_turn() -> None:
+    # Slow: the rear tyres barely slip, the rear axle moves along the heading
+    # and the CG (ahead of it) moves towards the inside: velocity left of
+    # the heading, beta = atan2(vy, vx) > 0, about lr / R = 0.096 rad.
+    state = drive_circle(0.5, 0.2)
+    beta_rad = math.atan2(state.vy_mps, state.vx_mps)
+    assert beta_rad > 0.0
+    assert beta_rad == pytest.approx(linear_sideslip_rad(state, R2G), rel=0.1)
+
+
+def test_sideslip_negative_in_fast_left_turn() -> None:
+    # Fast (4 m/s, R ~ 6 m, 2.7 m/s^2): the rear slip needed for the
+    # centripetal force dominates and the nose points inside: beta < 0.
+    # The sign changes at v^2 = lr C_r L / (m lf) = (2.6 m/s)^2 for the R2-G.
+    state = drive_circle(4.0, 0.05)
+    beta_rad = math.atan2(state.vy_mps, state.vx_mps)
+    assert beta_rad < 0.0
+    assert beta_rad == pytest.approx(linear_sideslip_rad(state, R2G), rel=0.15)
+
+
+def test_left_steer_turns_left() -> None:
+    state = drive_circle(1.0, 0.2)
+    assert state.yaw_rate_radps > 0.0
+
+
+def command_sequence(world: SimWorld) -> list[CarState]:
+    states = []
+    for k in range(400):
+        world.set_steer_command(0.3 * math.sin(0.05 * k))
+        world.set_motor_command(MotorMode.DUTY if k < 300 else MotorMode.BRAKE, 0.2 if k < 300 else 10.0)
+        world.step(0.01)
+        states.append(world.state)
+    return states
+
+
+def test_deterministic_bit_for_bit() -> None:
+    scenario = make_scenario(cones=[(1.0, 0.3), (2.0, -0.3)], obstacles=(Box(3.0, 1.0, 0.5, 0.5, 0.3),))
+    first = command_sequence(SimWorld(scenario, R2G))
+    second = command_sequence(SimWorld(scenario, R2G))
+    assert first == second
+
+
+def test_cone_collision_counted_once_per_contact() -> None:
+    world = SimWorld(make_scenario(cones=[(1.0, 0.0), (2.0, 0.05), (1.5, 1.0)]), R2G)
+    world.set_motor_command(MotorMode.DUTY, 0.125)  # 1 m/s, straight through two cones
+    for _ in range(300):
+        world.step(0.01)
+    assert world.collisions == 2
+    assert [(kind, index) for _, kind, index in world.collision_events] == [("cone", 0), ("cone", 1)]
+    # First contact when the front (0.215 m ahead of the CG) reaches the cone's near face.
+    contact_x_m = 1.0 - CONE_BASE_M / 2 - R2G.body_length_m / 2
+    assert 0.0 < world.collision_events[0][0] < contact_x_m + 0.3
+    # Cones do not stop the car.
+    assert world.state.x_m > 2.5
+
+
+def test_wall_is_solid_and_counted() -> None:
+    world = SimWorld(make_scenario(walls=(Wall(1.0, -1.0, 1.0, 1.0, 0.1),)), R2G)
+    world.set_motor_command(MotorMode.DUTY, 0.125)
+    for _ in range(300):
+        world.step(0.01)
+    assert world.collisions >= 1
+    assert world.collision_events[0][1:] == ("wall", 0)
+    assert world.state.x_m < 1.0 - 0.05 - R2G.body_length_m / 2 + 0.02
+
+
+def test_clearance_exact_and_decreasing_towards_a_box() -> None:
+    world = SimWorld(make_scenario(obstacles=(Box(3.0, 0.0, 0.5, 0.5, 0.0),)), R2G)
+    assert world.clearance_m() == pytest.approx(3.0 - 0.25 - R2G.body_length_m / 2, abs=1e-9)
+    world.set_motor_command(MotorMode.DUTY, 0.1)
+    previous_m = world.clearance_m()
+    for _ in range(150):
+        world.step(0.01)
+        clearance_m = world.clearance_m()
+        assert clearance_m < previous_m
+        previous_m = clearance_m
+    assert previous_m == pytest.approx(3.0 - 0.25 - R2G.body_length_m / 2 - world.state.x_m, abs=1e-9)
+
+
+def test_clearance_to_wall_cone_and_rotated_car() -> None:
+    wall_world = SimWorld(make_scenario(walls=(Wall(-5.0, 1.0, 5.0, 1.0, 0.2),)), R2G)
+    assert wall_world.clearance_m() == pytest.approx(1.0 - 0.1 - R2G.body_width_m / 2, abs=1e-9)
+    # Car turned 90 degrees: its length now points at the wall.
+    turned = SimWorld(make_scenario(walls=(Wall(-5.0, 1.0, 5.0, 1.0, 0.2),), start=Pose2D(0, 0, math.pi / 2)), R2G)
+    assert turned.clearance_m() == pytest.approx(1.0 - 0.1 - R2G.body_length_m / 2, abs=1e-9)
+    cone_world = SimWorld(make_scenario(cones=[(0.0, -0.5), (5.0, 5.0)]), R2G)
+    assert cone_world.clearance_m() == pytest.approx(0.5 - CONE_BASE_M / 2 - R2G.body_width_m / 2, abs=1e-9)
+
+
+def test_clearance_far_and_empty() -> None:
+    far = SimWorld(make_scenario(cones=[(30.0, 40.0)]), R2G)
+    assert far.clearance_m() == pytest.approx(math.hypot(30.0 - 0.025 - 0.215, 40.0 - 0.025 - 0.095), abs=1e-9)
+    assert SimWorld(make_scenario(), R2G).clearance_m() == math.inf
+
+
+def test_clearance_zero_on_contact() -> None:
+    world = SimWorld(make_scenario(cones=[(0.2, 0.0)]), R2G)
+    assert world.clearance_m() == 0.0
+
+
+def test_non_finite_commands_are_neutral() -> None:
+    world = SimWorld(make_scenario(), R2G)
+    world.set_steer_command(math.nan)
+    world.set_motor_command(MotorMode.CURRENT, math.inf)
+    world.step(0.5)
+    state = world.state
+    assert state.steer_angle_rad == 0.0
+    assert state.wheel_speed_mps == 0.0
+    assert state.duty_applied == 0.0
+
+
+def test_step_remainder_is_a_short_substep() -> None:
+    world = SimWorld(make_scenario(), R2G)
+    world.step(0.011)
+    assert world.time_s == pytest.approx(0.011, abs=1e-12)
+    world.step(0.01)
+    assert world.time_s == pytest.approx(0.021, abs=1e-12)
