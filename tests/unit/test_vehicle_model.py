@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import pytest
 
@@ -54,7 +55,7 @@ def test_r2g_erpm_per_mps_from_drive_train() -> None:
         ({"drag_coeff_per_s": math.nan}, "drag_coeff_per_s"),
     ],
 )
-def test_validate_names_the_field(change: dict[str, float], key: str) -> None:
+def test_validate_names_the_field(change: dict[str, Any], key: str) -> None:
     bad = dataclasses.replace(R2G, **change)
     with pytest.raises(ConfigError, match=key) as info:
         bad.validate()

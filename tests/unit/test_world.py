@@ -9,8 +9,15 @@ import pytest
 
 from avapp.sim.scenario import Box, Pose2D, Scenario, Wall
 from avapp.sim.vehicle_model import MotorMode
-from avapp.sim.world import CONE_BASE_M, TACHO_STEPS_PER_ELECTRICAL_REV, CarState, SimWorld
+from avapp.sim.world import (
+    CONE_BASE_M,
+    TACHO_STEPS_PER_ELECTRICAL_REV,
+    CarState,
+    SimWorld,
+)
 from avapp.vehicle import R2G, VehicleParams
+
+ORIGIN = Pose2D(0.0, 0.0, 0.0)
 
 
 def make_scenario(
@@ -18,7 +25,7 @@ def make_scenario(
     cones: list[tuple[float, float]] | None = None,
     obstacles: tuple[Box, ...] = (),
     walls: tuple[Wall, ...] = (),
-    start: Pose2D = Pose2D(0.0, 0.0, 0.0),
+    start: Pose2D = ORIGIN,
 ) -> Scenario:
     return Scenario(
         name="test",
