@@ -76,6 +76,7 @@ class SimWorld:
         self._params = params
         self._substep_s = substep_s
         self.time_s = 0.0
+        self._contact_time_s = 0.0
         self.collisions = 0
         self.collision_events: list[tuple[float, str, int]] = []
         self.cones_xy: npt.NDArray[np.float64] = np.array(scenario.cones_xy, dtype=np.float64).reshape(-1, 2)
@@ -133,6 +134,7 @@ class SimWorld:
         self._query_filter = pymunk.ShapeFilter()
         # Start small: most calls find a shape within one car width.
         self._clearance_start_m = params.body_width_m
+        self._last_clearance_m = math.inf
 
     def _add_static(
         self, shape: pymunk.Shape, collision_type: int, index: int, *, sensor: bool = False
@@ -149,7 +151,7 @@ class SimWorld:
             ident = self._shape_ids.get(shape)
             if ident is not None:
                 self.collisions += 1
-                self.collision_events.append((self.time_s, ident[0], ident[1]))
+                self.collision_events.append((self._contact_time_s, ident[0], ident[1]))
                 return
 
     def set_steer_command(self, steer_angle_rad: float) -> None:
@@ -196,6 +198,8 @@ class SimWorld:
         self._steer_angle_rad = steer_step(delta, self._steer_cmd_rad, h_s, params)
         self._wheel_speed_mps = wheel_speed_step(self._wheel_speed_mps, self._motor_mode, self._motor_value, h_s, params)
         self._tacho_steps += self._wheel_speed_mps * params.erpm_per_mps / 60.0 * TACHO_STEPS_PER_ELECTRICAL_REV * h_s
+        # Contacts found during this space step are stamped with its end time.
+        self._contact_time_s = self.time_s + h_s
         self._space.step(h_s)
         self.time_s += h_s
 
@@ -244,7 +248,17 @@ class SimWorld:
             self._params.body_width_m / 2.0,
             float(body.angle),
         )
+        # The last answer is a good first guess (the car moves little between
+        # calls); any start gives the exact result, only the cost changes.
         reach_m = self._clearance_start_m
+        if math.isfinite(self._last_clearance_m):
+            reach_m = max(reach_m, 1.1 * self._last_clearance_m)
+        self._last_clearance_m = self._clearance_search(car_bb, car, reach_m, self._static_bb)
+        return self._last_clearance_m
+
+    def _clearance_search(
+        self, car_bb: pymunk.BB, car: _BoxGeometry, reach_m: float, static_bb: pymunk.BB
+    ) -> float:
         while True:
             search_bb = pymunk.BB(
                 car_bb.left - reach_m, car_bb.bottom - reach_m, car_bb.right + reach_m, car_bb.top + reach_m
@@ -270,7 +284,7 @@ class SimWorld:
                 else:
                     best_m = min(best_m, _box_segment_distance(car, self._segments[shape]))
             # Anything outside the search box is farther than reach_m.
-            if best_m <= reach_m or search_bb.contains(self._static_bb):
+            if best_m <= reach_m or search_bb.contains(static_bb):
                 return best_m
             reach_m = max(2.0 * reach_m, best_m) if math.isfinite(best_m) else 4.0 * reach_m
 

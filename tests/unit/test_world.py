@@ -234,3 +234,40 @@ def test_step_remainder_is_a_short_substep() -> None:
     assert world.time_s == pytest.approx(0.011, abs=1e-12)
     world.step(0.01)
     assert world.time_s == pytest.approx(0.021, abs=1e-12)
+
+
+def brute_force_cone_clearance_m(state: CarState, cones_xy: np.ndarray) -> float:
+    """Distance from the car outline, sampled every 1 mm, to every cone square; 0 inside."""
+    half_l, half_w = R2G.body_length_m / 2, R2G.body_width_m / 2
+    c, s = math.cos(state.yaw_rad), math.sin(state.yaw_rad)
+    # Cones are sensors, so the car can swallow one whole: the outline misses it.
+    rel = cones_xy - np.array([state.x_m, state.y_m])
+    along, across = rel @ np.array([c, s]), rel @ np.array([-s, c])
+    if np.any((np.abs(along) < half_l) & (np.abs(across) < half_w)):
+        return 0.0
+    edge_l = np.linspace(-half_l, half_l, 431)
+    edge_w = np.linspace(-half_w, half_w, 191)
+    local = np.vstack(
+        (
+            np.column_stack((edge_l, np.full_like(edge_l, half_w))),
+            np.column_stack((edge_l, np.full_like(edge_l, -half_w))),
+            np.column_stack((np.full_like(edge_w, half_l), edge_w)),
+            np.column_stack((np.full_like(edge_w, -half_l), edge_w)),
+        )
+    )
+    outline = local @ np.array([[c, s], [-s, c]]) + np.array([state.x_m, state.y_m])
+    gap = np.maximum(np.abs(outline[:, None, :] - cones_xy[None, :, :]) - CONE_BASE_M / 2, 0.0)
+    return float(np.min(np.hypot(gap[..., 0], gap[..., 1])))
+
+
+def test_clearance_matches_brute_force_along_a_wandering_drive() -> None:
+    rng = np.random.default_rng(7)
+    cones = [(float(x), float(y)) for x, y in rng.uniform(-3.0, 3.0, size=(60, 2)) if math.hypot(x, y) > 0.6]
+    world = SimWorld(make_scenario(cones=cones), R2G)
+    world.set_motor_command(MotorMode.DUTY, 0.1)
+    cones_xy = np.array(cones)
+    for k in range(400):
+        world.set_steer_command(0.5 * math.sin(0.02 * k))
+        world.step(0.01)
+        if k % 10 == 0:
+            assert world.clearance_m() == pytest.approx(brute_force_cone_clearance_m(world.state, cones_xy), abs=1e-3)
