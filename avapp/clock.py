@@ -103,6 +103,7 @@ class LockstepClock(Clock):
         self._now_s = start_s
         self._participants: set[int] = set()
         self._waiting: list[tuple[float, int, asyncio.Future[None]]] = []
+        self._advance_scheduled = False
 
     @property
     def lockstep(self) -> bool:
@@ -132,6 +133,15 @@ class LockstepClock(Clock):
             raise
 
     def _advance_if_all_wait(self) -> None:
+        # Deferred to the loop so that tasks created but not yet started get to
+        # register first, and so that a lone participant still yields.
+        if self._advance_scheduled or len(self._waiting) < len(self._participants):
+            return
+        self._advance_scheduled = True
+        asyncio.get_running_loop().call_soon(self._advance)
+
+    def _advance(self) -> None:
+        self._advance_scheduled = False
         if not self._waiting or len(self._waiting) < len(self._participants):
             return
         deadline_s = self._waiting[0][0]

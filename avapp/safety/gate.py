@@ -61,8 +61,8 @@ LATCHED: frozenset[Reason] = frozenset({Reason.MOTOR_FAULT, Reason.SHUTDOWN})
 @dataclass(frozen=True)
 class SafetyConfig:
     max_duty: float = setting(0.8, unit="duty", above=0.0, max=1.0)
-    soft_brake_current_a: float = setting(5.0, unit="A", min=0.0)
-    hard_brake_current_a: float = setting(20.0, unit="A", min=0.0)
+    soft_brake_share: float = setting(0.3, unit="1", above=0.0, max=1.0)
+    hard_brake_share: float = setting(1.0, unit="1", above=0.0, max=1.0)
     recover_after_s: float = setting(0.5, unit="s", min=0.0)
     stopped_speed_mps: float = setting(0.05, unit="m/s", above=0.0)
 
@@ -87,9 +87,10 @@ def next_state(
 class SafetyGate:
     """Sanitizes controller commands and stops the car on stop events."""
 
-    def __init__(self, config: SafetyConfig, *, max_steer_rad: float) -> None:
+    def __init__(self, config: SafetyConfig, *, max_steer_rad: float, max_brake_current_a: float) -> None:
         self.config = config
         self.max_steer_rad = max_steer_rad
+        self.max_brake_current_a = max_brake_current_a
         self.state = GateState.STOPPED
         self.latched: set[Reason] = set()
         self._last_stop_s = -math.inf
@@ -148,7 +149,8 @@ class SafetyGate:
             self._held_steer_rad = steer_rad
             return ActuatorCommand(now_s, steer_rad, duty, 0.0, self.state, reasons)
         if severity >= Severity.IMMEDIATE_STOP:
-            brake_a, steer_out = self.config.hard_brake_current_a, 0.0
+            brake_a, steer_out = self.config.hard_brake_share * self.max_brake_current_a, 0.0
         else:
-            brake_a, steer_out = self.config.soft_brake_current_a, self._held_steer_rad
+            brake_a = self.config.soft_brake_share * self.max_brake_current_a
+            steer_out = self._held_steer_rad
         return ActuatorCommand(now_s, steer_out, 0.0, brake_a, self.state, reasons)

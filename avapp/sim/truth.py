@@ -16,12 +16,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from avapp.configload import setting
 from avapp.messages import FRAME_MAP, Cone, ConeDetections, VehicleState
-from avapp.sim.world import CarState
+
+if TYPE_CHECKING:  # the world (and pymunk) is only needed to run the simulator
+    from avapp.sim.world import CarState
 
 # Camera yaw in base_link: front, left, rear, right.
 CAMERA_YAWS_RAD: dict[str, float] = {
