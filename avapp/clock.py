@@ -174,9 +174,9 @@ class PeriodStats:
         ordered = sorted(self.intervals_s)
 
         def pick(q: float) -> float:
-            return 1e3 * ordered[min(len(ordered) - 1, int(q * (len(ordered) - 1) + 0.5))]
+            return round(1e3 * ordered[min(len(ordered) - 1, int(q * (len(ordered) - 1) + 0.5))], 6)
 
-        return {"p50": pick(0.50), "p99": pick(0.99), "max": 1e3 * ordered[-1]}
+        return {"p50": pick(0.50), "p99": pick(0.99), "max": round(1e3 * ordered[-1], 6)}
 
 
 StepFn = Callable[[float], "Awaitable[None] | None"]

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import sys
+import typing
 from typing import Any, TextIO
 
 import structlog
@@ -19,6 +20,19 @@ LEVELS = {
 }
 
 
+class _CurrentStderr:
+    """Writes to whatever ``sys.stderr`` is at the time (tests swap it)."""
+
+    def write(self, text: str) -> int:
+        return sys.stderr.write(text)
+
+    def flush(self) -> None:
+        sys.stderr.flush()
+
+    def isatty(self) -> bool:
+        return sys.stderr.isatty()
+
+
 def configure(level: str = "info", *, stream: TextIO | None = None, json: bool | None = None) -> None:
     """Set up structlog once for the process.
 
@@ -26,7 +40,7 @@ def configure(level: str = "info", *, stream: TextIO | None = None, json: bool |
     Logs go to stderr so that stdout stays free for the status line and for
     output other tools read.
     """
-    stream = stream if stream is not None else sys.stderr
+    stream = stream if stream is not None else typing.cast(TextIO, _CurrentStderr())
     use_json = not stream.isatty() if json is None else json
     renderer: Any = (
         structlog.processors.JSONRenderer(sort_keys=True)

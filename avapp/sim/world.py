@@ -165,6 +165,11 @@ class SimWorld:
         else:
             self._motor_mode, self._motor_value = MotorMode.DUTY, 0.0
 
+    @property
+    def commanded(self) -> tuple[float, MotorMode, float]:
+        """The standing commands: steering target (rad), motor mode and value."""
+        return self._steer_cmd_rad, self._motor_mode, self._motor_value
+
     def step(self, dt_s: float) -> None:
         """Advance by ``dt_s`` in substeps of ``substep_s``; a remainder becomes a shorter last substep."""
         if not (math.isfinite(dt_s) and dt_s >= 0.0):

@@ -1,0 +1,89 @@
+"""The whole app boots on sim drivers and behaves at its edges: duration, crash, signals."""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from avapp.config import load_config
+from avapp.main import RunOptions, SimApp, main
+from avapp.sim.vehicle_model import MotorMode
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_boot_for_n_ticks_drives_and_records(tmp_path: Path) -> None:
+    code = main(["--sim", "--fast", "--scenario", "cone-track", "--duration", "2", "--out", str(tmp_path)])
+    assert code == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["exit_reason"] == "duration" and not summary["route_completed"]
+    with open(tmp_path / "trajectory.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 201  # 100 Hz for 2 s, both ends included
+    assert rows[-1]["gate_state"] == "engaged"
+    assert float(rows[-1]["progress_m"]) > 1.0  # it drove along the route
+    assert summary["control_period_ms"]["p50"] == pytest.approx(10.0)
+    assert summary["collisions"] == 0
+
+
+def test_crashed_task_stops_safely_and_exits_1(tmp_path: Path) -> None:
+    app = SimApp(load_config(), RunOptions("cone-track", True, 5.0, 0, "sliding", tmp_path, False))
+    ticks = 0
+
+    def failing_perception(now_s: float) -> None:
+        nonlocal ticks
+        ticks += 1
+        if now_s > 1.0:
+            raise RuntimeError("camera pipeline exploded")
+
+    app._perception = failing_perception  # type: ignore[method-assign]
+    assert asyncio.run(app.run()) == 1
+    assert app.exit_reason == "error"
+    # Safe stop: the last motor command is zero duty, the steering is centred.
+    assert app.world.commanded == (0.0, MotorMode.DUTY, 0.0)
+    assert json.loads((tmp_path / "summary.json").read_text())["exit_reason"] == "error"
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_signal_stops_with_zero_commands_and_exit_0(tmp_path: Path, signum: int) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "avapp", "--sim", "--scenario", "cone-track", "--out", str(tmp_path)],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
+    deadline = time.monotonic() + 20
+    assert proc.stderr is not None
+    for line in proc.stderr:  # wait until it drives
+        if '"engaged"' in line or time.monotonic() > deadline:
+            break
+    time.sleep(0.5)
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    stopped = [json.loads(line) for line in err.splitlines() if '"stopped"' in line]
+    assert stopped and stopped[0]["reason"] == "signal"
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["exit_reason"] == "signal"
+    # Real time: the control period is measured, not given.
+    assert 5.0 < summary["control_period_ms"]["p50"] < 15.0
+
+
+def test_list_scenarios(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--list-scenarios"]) == 0
+    names = [line.split()[0] for line in capsys.readouterr().out.splitlines()]
+    assert {"town02", "cone-track", "slalom"} <= set(names)
+
+
+def test_without_sim_explains_itself(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--sim" in err

@@ -1,0 +1,135 @@
+"""Safety gate: every state x event, sanitizing, recovery and latching."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+
+from avapp.messages import ActuatorCommand, ControlCommand, GateState, MotorTelemetry
+from avapp.safety.gate import LATCHED, SEVERITY, Reason, SafetyConfig, SafetyGate, Severity
+
+MAX_STEER_RAD = 0.6
+MAX_BRAKE_A = 20.0
+CONFIG = SafetyConfig()
+
+
+def _command(t: float, steer: float = 0.1, duty: float = 0.2) -> ControlCommand:
+    return ControlCommand(t, steer, duty, 1.0, 0.0, 0.0, False, False, "sliding")
+
+
+def _telemetry(t: float, fault: int = 0) -> MotorTelemetry:
+    return MotorTelemetry(t, 1000.0, 0.2, 1.0, 11.1, 0, fault_code=fault)
+
+
+def _tick(gate: SafetyGate, t: float, *, speed: float = 1.0, **over: Any) -> ActuatorCommand:
+    inputs: dict[str, Any] = {
+        "command": _command(t), "state_fresh": True, "telemetry": _telemetry(t), "speed_mps": speed,
+    }
+    inputs.update(over)
+    return gate.step(inputs.pop("command"), now_s=t, **inputs)
+
+
+def _gate_in(state: GateState) -> tuple[SafetyGate, float]:
+    gate = SafetyGate(CONFIG, max_steer_rad=MAX_STEER_RAD, max_brake_current_a=MAX_BRAKE_A)
+    assert _tick(gate, 0.0).gate_state is GateState.ENGAGED
+    if state is GateState.ENGAGED:
+        return gate, 0.0
+    assert _tick(gate, 0.01, command=None).gate_state is GateState.STOPPING
+    if state is GateState.STOPPING:
+        return gate, 0.01
+    assert _tick(gate, 0.02, command=None, speed=0.0).gate_state is GateState.STOPPED
+    return gate, 0.02
+
+
+# How to make each event happen on one tick.
+TRIGGERS: dict[Reason, Callable[[SafetyGate, float], dict[str, Any]]] = {
+    Reason.CONTROL_STALE: lambda g, t: {"command": None},
+    Reason.STATE_STALE: lambda g, t: {"state_fresh": False},
+    Reason.TELEMETRY_STALE: lambda g, t: {"telemetry": None},
+    Reason.NON_FINITE_COMMAND: lambda g, t: {"command": _command(t, steer=math.nan)},
+    Reason.MOTOR_FAULT: lambda g, t: {"telemetry": _telemetry(t, fault=4)},
+    Reason.SHUTDOWN: lambda g, t: (g.request_shutdown(), {})[1],
+    Reason.STEER_LIMITED: lambda g, t: {"command": _command(t, steer=1.0)},
+    Reason.DUTY_LIMITED: lambda g, t: {"command": _command(t, duty=0.95)},
+}
+
+# Expected next state for (state, event) with the car moving, right after the
+# setup tick (so not yet recovered from an earlier stop).
+EXPECTED_MOVING: dict[tuple[GateState, Severity], GateState] = {
+    (GateState.ENGAGED, Severity.INFO): GateState.ENGAGED,
+    (GateState.STOPPING, Severity.INFO): GateState.STOPPING,
+    (GateState.STOPPED, Severity.INFO): GateState.STOPPING,  # rolling again, still vetoed
+    **{(s, sev): GateState.STOPPING for s in GateState for sev in (Severity.SOFT_STOP, Severity.IMMEDIATE_STOP)},
+}
+
+
+def test_every_reason_has_a_severity_and_a_trigger() -> None:
+    assert set(SEVERITY) == set(Reason) == set(TRIGGERS)
+
+
+@pytest.mark.parametrize("state", list(GateState))
+@pytest.mark.parametrize("reason", list(Reason))
+@pytest.mark.parametrize("moving", [True, False])
+def test_state_by_event(state: GateState, reason: Reason, moving: bool) -> None:
+    gate, t = _gate_in(state)
+    t += 0.01
+    over = TRIGGERS[reason](gate, t)
+    out = _tick(gate, t, speed=1.0 if moving else 0.0, **over)
+    severity = SEVERITY[reason]
+    assert reason.value in out.reasons
+    expected = EXPECTED_MOVING[(state, severity)]
+    if not moving and expected is GateState.STOPPING:
+        expected = GateState.STOPPED
+    assert out.gate_state is expected
+    if out.gate_state is GateState.ENGAGED:
+        assert abs(out.steer_angle_rad) <= MAX_STEER_RAD and abs(out.duty) <= CONFIG.max_duty
+        assert out.brake_current_a == 0.0
+    else:
+        assert out.duty == 0.0 and out.brake_current_a > 0.0
+        if severity is Severity.IMMEDIATE_STOP:
+            assert out.brake_current_a == CONFIG.hard_brake_share * MAX_BRAKE_A
+            assert out.steer_angle_rad == 0.0
+        else:
+            assert out.brake_current_a == CONFIG.soft_brake_share * MAX_BRAKE_A
+    assert all(math.isfinite(v) for v in (out.steer_angle_rad, out.duty, out.brake_current_a))
+
+
+def test_limits_are_clipped_while_engaged() -> None:
+    gate, _ = _gate_in(GateState.ENGAGED)
+    out = _tick(gate, 0.01, command=_command(0.01, steer=-2.0, duty=3.0))
+    assert out.gate_state is GateState.ENGAGED
+    assert out.steer_angle_rad == -MAX_STEER_RAD and out.duty == CONFIG.max_duty
+    assert set(out.reasons) == {"steer_limited", "duty_limited"}
+
+
+def test_soft_stop_holds_the_last_sane_steering() -> None:
+    gate, _ = _gate_in(GateState.ENGAGED)
+    _tick(gate, 0.01, command=_command(0.01, steer=0.3))
+    out = _tick(gate, 0.02, command=None)
+    assert out.steer_angle_rad == 0.3
+
+
+def test_recovers_only_after_calm_period() -> None:
+    gate, t = _gate_in(GateState.STOPPED)
+    steps = round(CONFIG.recover_after_s / 0.01)
+    states = [_tick(gate, t + 0.01 * (i + 1), speed=0.0).gate_state for i in range(steps + 1)]
+    assert states[:-2] == [GateState.STOPPED] * (steps - 1)
+    assert states[-1] is GateState.ENGAGED
+
+
+@pytest.mark.parametrize("reason", sorted(LATCHED, key=lambda r: r.value))
+def test_latched_events_never_recover(reason: Reason) -> None:
+    gate, t = _gate_in(GateState.ENGAGED)
+    _tick(gate, t + 0.01, **TRIGGERS[reason](gate, t + 0.01))
+    for i in range(200):
+        out = _tick(gate, t + 0.02 + 0.01 * i, speed=0.0)
+    assert out.gate_state is GateState.STOPPED and reason.value in out.reasons
+
+
+def test_unknown_speed_counts_as_moving() -> None:
+    gate, _ = _gate_in(GateState.ENGAGED)
+    out = _tick(gate, 0.01, command=None, speed=math.nan)
+    assert out.gate_state is GateState.STOPPING
