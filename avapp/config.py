@@ -67,9 +67,7 @@ class SlidingTuning:
     heading_rate_filter_s: float = setting(0.05, unit="s", min=0.0)
 
     def params(self, vehicle: VehicleParams) -> SlidingModeParams:
-        return SlidingModeParams(
-            **asdict(self), wheelbase_m=vehicle.wheelbase_m, max_steer_rad=vehicle.max_steer_rad
-        )
+        return SlidingModeParams(**asdict(self), wheelbase_m=vehicle.wheelbase_m, max_steer_rad=vehicle.max_steer_rad)
 
 
 @dataclass(frozen=True)
@@ -78,9 +76,7 @@ class PursuitTuning:
     lookahead_gain_s: float = setting(0.0, unit="s", min=0.0)
 
     def params(self, vehicle: VehicleParams) -> PurePursuitParams:
-        return PurePursuitParams(
-            **asdict(self), wheelbase_m=vehicle.wheelbase_m, max_steer_rad=vehicle.max_steer_rad
-        )
+        return PurePursuitParams(**asdict(self), wheelbase_m=vehicle.wheelbase_m, max_steer_rad=vehicle.max_steer_rad)
 
 
 @dataclass(frozen=True)
@@ -96,10 +92,19 @@ MODEL3_CONTROL = ControlProfile(
     sliding=SlidingTuning(),
     pursuit=PursuitTuning(lookahead_m=4.0, lookahead_gain_s=0.0),
     speed=SpeedParams(
-        gamma_p_per_s=2.5, lambda_mps=0.0, top_speed_mps=5.0, max_accel_mps2=2.0, max_decel_mps2=3.0,
-        kp_duty_per_mps=0.05, ki_duty_per_m=0.02, kd_duty_per_mps2=0.0,
-        feedforward_duty_per_mps=1.0 / MODEL3.no_load_speed_mps, max_duty=0.6, min_duty=-0.3,
-        integral_limit_duty=0.2, lateral_accel_limit_mps2=0.0,
+        gamma_p_per_s=2.5,
+        lambda_mps=0.0,
+        top_speed_mps=5.0,
+        max_accel_mps2=2.0,
+        max_decel_mps2=3.0,
+        kp_duty_per_mps=0.05,
+        ki_duty_per_m=0.02,
+        kd_duty_per_mps2=0.0,
+        feedforward_duty_per_mps=1.0 / MODEL3.no_load_speed_mps,
+        max_duty=0.6,
+        min_duty=-0.3,
+        integral_limit_duty=0.2,
+        lateral_accel_limit_mps2=0.0,
     ),
 )
 # r2g: lengths scaled by the wheelbase ratio (0.257 / 2.875 ~ 1/11) but kept
@@ -108,10 +113,19 @@ R2G_CONTROL = ControlProfile(
     sliding=SlidingTuning(lookahead_m=0.25, min_speed_mps=0.2),
     pursuit=PursuitTuning(lookahead_m=0.4, lookahead_gain_s=0.0),
     speed=SpeedParams(
-        gamma_p_per_s=6.0, lambda_mps=0.0, top_speed_mps=1.5, max_accel_mps2=2.0, max_decel_mps2=3.0,
-        kp_duty_per_mps=0.1, ki_duty_per_m=0.1, kd_duty_per_mps2=0.0,
-        feedforward_duty_per_mps=1.0 / R2G.no_load_speed_mps, max_duty=0.6, min_duty=-0.3,
-        integral_limit_duty=0.2, lateral_accel_limit_mps2=0.0,
+        gamma_p_per_s=6.0,
+        lambda_mps=0.0,
+        top_speed_mps=1.5,
+        max_accel_mps2=2.0,
+        max_decel_mps2=3.0,
+        kp_duty_per_mps=0.1,
+        ki_duty_per_m=0.1,
+        kd_duty_per_mps2=0.0,
+        feedforward_duty_per_mps=1.0 / R2G.no_load_speed_mps,
+        max_duty=0.6,
+        min_duty=-0.3,
+        integral_limit_duty=0.2,
+        lateral_accel_limit_mps2=0.0,
     ),
 )
 
@@ -124,17 +138,13 @@ class Config:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     vehicle: dict[str, VehicleParams] = field(default_factory=lambda: dict(PROFILES))
-    control: dict[str, ControlProfile] = field(
-        default_factory=lambda: {"r2g": R2G_CONTROL, "model3": MODEL3_CONTROL}
-    )
+    control: dict[str, ControlProfile] = field(default_factory=lambda: {"r2g": R2G_CONTROL, "model3": MODEL3_CONTROL})
 
     def vehicle_profile(self, name: str) -> tuple[VehicleParams, ControlProfile]:
         try:
             return self.vehicle[name], self.control[name]
         except KeyError:
-            raise ConfigError(
-                f"vehicle profile {name!r} needs both [vehicle.{name}] and [control.{name}]"
-            ) from None
+            raise ConfigError(f"vehicle profile {name!r} needs both [vehicle.{name}] and [control.{name}]") from None
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:

@@ -31,8 +31,8 @@ def setting(
     default: Any,
     *,
     unit: str = "",
-    min: float | None = None,  # noqa: A002 - reads naturally at the call site
-    max: float | None = None,  # noqa: A002
+    min: float | None = None,
+    max: float | None = None,
     above: float | None = None,
     choices: tuple[str, ...] | None = None,
 ) -> Any:
@@ -155,8 +155,9 @@ def _convert(tp: Any, value: Any, default: Any, *, key: str, source: str) -> Any
         merged: dict[str, Any] = dict(default) if isinstance(default, dict) else {}
         for name, sub in value.items():
             base = merged.get(name)
-            merged[name] = _convert(item_type, sub, base if base is not None else _MISSING,
-                                    key=_join(key, name), source=source)
+            merged[name] = _convert(
+                item_type, sub, base if base is not None else _MISSING, key=_join(key, name), source=source
+            )
         return merged
     if origin in (typing.Union, types.UnionType) and type(None) in typing.get_args(tp):
         (inner,) = [a for a in typing.get_args(tp) if a is not type(None)]

@@ -104,9 +104,7 @@ class SimApp:
         self.perception = TruthConeSource(
             self.scenario.cones_xy, config.sim.truth_perception, np.random.default_rng(perception_seed)
         )
-        self.estimator = TruthStateEstimator(
-            config.sim.truth_estimator, np.random.default_rng(estimator_seed)
-        )
+        self.estimator = TruthStateEstimator(config.sim.truth_estimator, np.random.default_rng(estimator_seed))
         self.path = Path(self.scenario.route_xy)
         # The scenario sets the speed of its course; the profile sets how to reach it.
         speed_params = replace(control.speed, top_speed_mps=self.scenario.top_speed_mps)
@@ -115,19 +113,21 @@ class SimApp:
             options.controller, control.sliding.params(vehicle), control.pursuit.params(vehicle)
         )
         self.follower = PathFollower(
-            self.path, lateral, SpeedPid(speed_params), speed_params,
+            self.path,
+            lateral,
+            SpeedPid(speed_params),
+            speed_params,
             goal_tolerance_m=self.scenario.goal_tolerance_m,
         )
         self.gate = SafetyGate(
-            config.safety, max_steer_rad=vehicle.max_steer_rad,
+            config.safety,
+            max_steer_rad=vehicle.max_steer_rad,
             max_brake_current_a=vehicle.max_brake_current_a,
         )
         self.bus = Bus()
         self.recorder = RunRecorder(self.path, self.scenario.goal_tolerance_m)
         self.control_stats = PeriodStats("controller", 1.0 / CONTROL_COMMAND.rate_hz)
-        self.duration_s = (
-            options.duration_s if options.duration_s is not None else self.scenario.max_duration_s
-        )
+        self.duration_s = options.duration_s if options.duration_s is not None else self.scenario.max_duration_s
         self.exit_reason = "running"
         self._stop_event: asyncio.Event | None = None
         self._last_plant_s: float | None = None
@@ -178,9 +178,7 @@ class SimApp:
         telemetry = self.bus[MOTOR_TELEMETRY].fresh(now_s)
         # The gate judges speed from the motor controller, independent of the
         # estimator, so that one failing source does not blind it.
-        speed_mps = (
-            speed_from_erpm(telemetry.erpm, self.vehicle.erpm_per_mps) if telemetry else math.nan
-        )
+        speed_mps = speed_from_erpm(telemetry.erpm, self.vehicle.erpm_per_mps) if telemetry else math.nan
         command = self.gate.step(
             self.bus[CONTROL_COMMAND].fresh(now_s),
             state_fresh=self.bus[VEHICLE_STATE].alive(now_s),
@@ -192,8 +190,7 @@ class SimApp:
         self.bus[ACTUATOR_COMMAND].publish(command, now_s)
         key = (command.gate_state, command.reasons)
         if key != self._last_gate:
-            logger.info("gate", state=command.gate_state.value, reasons=list(command.reasons),
-                        t_s=round(now_s, 3))
+            logger.info("gate", state=command.gate_state.value, reasons=list(command.reasons), t_s=round(now_s, 3))
             self._last_gate = key
 
     def _actuate(self, command: ActuatorCommand) -> None:
@@ -271,9 +268,16 @@ class SimApp:
         clock: Clock = LockstepClock() if self.options.fast else RealClock()
         for signum in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(signum, self.request_stop, "signal")
-        logger.info("start", version=__version__, scenario=self.scenario.name,
-                    vehicle=self.vehicle.name, controller=self.options.controller,
-                    feedforward=self.feedforward, fast=self.options.fast, seed=self.options.seed)
+        logger.info(
+            "start",
+            version=__version__,
+            scenario=self.scenario.name,
+            vehicle=self.vehicle.name,
+            controller=self.options.controller,
+            feedforward=self.feedforward,
+            fast=self.options.fast,
+            seed=self.options.seed,
+        )
         self._wall_start_s = time.monotonic()
         exit_code = 0
         try:
@@ -288,8 +292,7 @@ class SimApp:
                 exit_code = 1
                 self.exit_reason = "error"
                 for error in crashes:
-                    logger.error("task crashed", error=f"{type(error).__name__}: {error}",
-                                 exc_info=error)
+                    logger.error("task crashed", error=f"{type(error).__name__}: {error}", exc_info=error)
         finally:
             for signum in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(signum)
@@ -347,11 +350,18 @@ class SimApp:
             cones_xy=self.scenario.cones_xy,
             obstacles=[_box_polygon(b) for b in self.scenario.obstacles],
             rows=self.recorder.rows,
-            title=(f"{self.scenario.name} ({self.vehicle.name}), {self.options.controller}: "
-                   f"cte rms {summary['cte_rms_m']:.3f} m, collisions {summary['collisions']}"),
+            title=(
+                f"{self.scenario.name} ({self.vehicle.name}), {self.options.controller}: "
+                f"cte rms {summary['cte_rms_m']:.3f} m, collisions {summary['collisions']}"
+            ),
         )
-        logger.info("outputs written", out=str(out), route_completed=summary["route_completed"],
-                    cte_rms_m=round(summary["cte_rms_m"], 4), collisions=summary["collisions"])
+        logger.info(
+            "outputs written",
+            out=str(out),
+            route_completed=summary["route_completed"],
+            cte_rms_m=round(summary["cte_rms_m"], 4),
+            collisions=summary["collisions"],
+        )
 
 
 def _box_polygon(box: Any) -> np.ndarray:
@@ -371,17 +381,21 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m avapp", description=__doc__.splitlines()[0])
     parser.add_argument("--sim", action="store_true", help="run on the simulator instead of the car")
     parser.add_argument("--scenario", help="simulator scenario name or file (default: sim.scenario)")
-    parser.add_argument("--fast", action="store_true",
-                        help="lock-step virtual time, as fast as possible, deterministic")
+    parser.add_argument(
+        "--fast", action="store_true", help="lock-step virtual time, as fast as possible, deterministic"
+    )
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds")
     parser.add_argument("--seed", type=int, help="random seed (default: sim.seed)")
-    parser.add_argument("--out", type=FsPath, metavar="DIR",
-                        help="write summary.json, trajectory.csv and trajectory.png here")
-    parser.add_argument("--controller", choices=("sliding", "pursuit"),
-                        help="lateral controller (default: app.controller)")
+    parser.add_argument(
+        "--out", type=FsPath, metavar="DIR", help="write summary.json, trajectory.csv and trajectory.png here"
+    )
+    parser.add_argument(
+        "--controller", choices=("sliding", "pursuit"), help="lateral controller (default: app.controller)"
+    )
     parser.add_argument("--config", type=FsPath, metavar="PATH", help="config file (default: config.toml)")
-    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                        help="override one config key (repeatable)")
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override one config key (repeatable)"
+    )
     parser.add_argument("--list-scenarios", action="store_true", help="list the simulator scenarios")
     parser.add_argument("--version", action="version", version=f"avapp {__version__}")
     return parser.parse_args(argv)
@@ -409,8 +423,7 @@ def main(argv: list[str] | None = None) -> int:
         log.configure(config.logging.level)
         if not args.sim:
             raise ConfigError(
-                "no hardware drivers in this build yet "
-                f"(drivers.motor = {config.drivers.motor!r}): run with --sim"
+                f"no hardware drivers in this build yet (drivers.motor = {config.drivers.motor!r}): run with --sim"
             )
         options = RunOptions(
             scenario=args.scenario or config.sim.scenario,

@@ -43,9 +43,22 @@ from avapp.sim.world import CarState
 SCHEMA_VERSION = 1
 
 TRAJECTORY_COLUMNS = (
-    "t_s", "x_m", "y_m", "yaw_rad", "vx_mps", "vy_mps", "yaw_rate_radps", "sideslip_rad",
-    "steer_cmd_rad", "steer_rad", "duty", "target_speed_mps", "cte_m", "progress_m",
-    "clearance_m", "gate_state",
+    "t_s",
+    "x_m",
+    "y_m",
+    "yaw_rad",
+    "vx_mps",
+    "vy_mps",
+    "yaw_rate_radps",
+    "sideslip_rad",
+    "steer_cmd_rad",
+    "steer_rad",
+    "duty",
+    "target_speed_mps",
+    "cte_m",
+    "progress_m",
+    "clearance_m",
+    "gate_state",
 )
 
 
@@ -96,15 +109,26 @@ class RunRecorder:
             self.gate_stops += 1
         self._last_gate = gate
         sideslip = math.atan2(car.vy_mps, abs(car.vx_mps)) if abs(car.vx_mps) > 1e-6 else 0.0
-        self.rows.append((
-            now_s, car.x_m, car.y_m, car.yaw_rad, car.vx_mps, car.vy_mps, car.yaw_rate_radps,
-            sideslip,
-            control.steer_angle_rad if control is not None else math.nan,
-            car.steer_angle_rad,
-            actuator.duty if actuator is not None else 0.0,
-            control.target_speed_mps if control is not None else math.nan,
-            proj.cross_track_error_m, proj.s_m, clearance_m, gate.value,
-        ))
+        self.rows.append(
+            (
+                now_s,
+                car.x_m,
+                car.y_m,
+                car.yaw_rad,
+                car.vx_mps,
+                car.vy_mps,
+                car.yaw_rate_radps,
+                sideslip,
+                control.steer_angle_rad if control is not None else math.nan,
+                car.steer_angle_rad,
+                actuator.duty if actuator is not None else 0.0,
+                control.target_speed_mps if control is not None else math.nan,
+                proj.cross_track_error_m,
+                proj.s_m,
+                clearance_m,
+                gate.value,
+            )
+        )
 
     @property
     def cte_rms_m(self) -> float:
@@ -170,7 +194,8 @@ def write_plot(
         out = np.empty_like(px)
         out[:, 0] = margin + px[:, 0]
         out[:, 1] = map_h - margin - px[:, 1]  # image y grows downwards
-        return np.round(out).astype(np.int32)
+        pixels: np.ndarray = np.round(out).astype(np.int32)
+        return pixels
 
     for poly in obstacles:
         cv2.fillPoly(canvas, [to_px(poly)], _OBSTACLE)
@@ -188,8 +213,16 @@ def write_plot(
     # delta(t): commanded (thin) and actual (thick) steering angle.
     top, bottom = map_h + 30, map_h + plot_h - 40
     cv2.rectangle(canvas, (margin, top), (width - margin, bottom), _ROUTE, 1)
-    cv2.putText(canvas, "steering angle delta(t) [rad], + = left", (margin, top - 8),
-                cv2.FONT_HERSHEY_SIMPLEX, 0.55, _TEXT, 1, cv2.LINE_AA)
+    cv2.putText(
+        canvas,
+        "steering angle delta(t) [rad], + = left",
+        (margin, top - 8),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.55,
+        _TEXT,
+        1,
+        cv2.LINE_AA,
+    )
     if len(rows) > 1:
         t = np.array([r[0] for r in rows])
         cmd = np.array([r[8] for r in rows], dtype=float)
@@ -208,8 +241,16 @@ def write_plot(
         cv2.polylines(canvas, [plot_px(act)], False, _TRACK, 2, cv2.LINE_AA)
         for label, y in ((f"+{limit:.2f}", top + 14), (f"-{limit:.2f}", bottom - 4)):
             cv2.putText(canvas, label, (margin + 4, y), cv2.FONT_HERSHEY_SIMPLEX, 0.45, _TEXT, 1)
-        cv2.putText(canvas, f"t = {t[0]:.0f} .. {t[-1]:.1f} s", (width - margin - 160, bottom + 22),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.5, _TEXT, 1, cv2.LINE_AA)
+        cv2.putText(
+            canvas,
+            f"t = {t[0]:.0f} .. {t[-1]:.1f} s",
+            (width - margin - 160, bottom + 22),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.5,
+            _TEXT,
+            1,
+            cv2.LINE_AA,
+        )
     cv2.imwrite(str(path), canvas)
 
 

@@ -46,23 +46,38 @@ class TopicSpec(Generic[T]):
 
 
 MOTOR_TELEMETRY = TopicSpec(
-    "motor_telemetry", MotorTelemetry, 50.0, "motor",
+    "motor_telemetry",
+    MotorTelemetry,
+    50.0,
+    "motor",
     "VESC values: ERPM, duty, current, voltage, faults",
 )
 CONES = TopicSpec(
-    "cones", ConeDetections, 15.0, "perception",
+    "cones",
+    ConeDetections,
+    15.0,
+    "perception",
     "cones seen around the car, in base_link",
 )
 VEHICLE_STATE = TopicSpec(
-    "vehicle_state", VehicleState, 100.0, "estimator",
+    "vehicle_state",
+    VehicleState,
+    100.0,
+    "estimator",
     "pose, body velocities and yaw rate of the car",
 )
 CONTROL_COMMAND = TopicSpec(
-    "control_command", ControlCommand, 100.0, "controller",
+    "control_command",
+    ControlCommand,
+    100.0,
+    "controller",
     "steering and duty the path follower asks for",
 )
 ACTUATOR_COMMAND = TopicSpec(
-    "actuator_command", ActuatorCommand, 100.0, "safety_gate",
+    "actuator_command",
+    ActuatorCommand,
+    100.0,
+    "safety_gate",
     "what the safety gate sent to servo and motor",
 )
 
@@ -78,7 +93,7 @@ ALL_TOPICS: tuple[TopicSpec[Any], ...] = (
 class Topic(Generic[T]):
     """Latest value of one topic, with the clock time it was published."""
 
-    __slots__ = ("spec", "latest", "published_s", "count")
+    __slots__ = ("count", "latest", "published_s", "spec")
 
     def __init__(self, spec: TopicSpec[T]) -> None:
         self.spec = spec
@@ -89,8 +104,7 @@ class Topic(Generic[T]):
     def publish(self, message: T, now_s: float) -> None:
         if not isinstance(message, self.spec.msg_type):
             raise TypeError(
-                f"topic {self.spec.name} carries {self.spec.msg_type.__name__}, "
-                f"got {type(message).__name__}"
+                f"topic {self.spec.name} carries {self.spec.msg_type.__name__}, got {type(message).__name__}"
             )
         self.latest = message
         self.published_s = now_s

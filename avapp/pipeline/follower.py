@@ -119,9 +119,7 @@ class PathFollower:
                 kappa = self.path.curvature_at(lat.lookahead_s_m)
                 target = min(target, curve_speed_limit(kappa, sp.lateral_accel_limit_mps2))
             if sp.end_braking:
-                target = min(
-                    target, braking_speed_limit(self.path.length_m - proj.s_m, sp.max_decel_mps2)
-                )
+                target = min(target, braking_speed_limit(self.path.length_m - proj.s_m, sp.max_decel_mps2))
             steer = lat.steer_angle_rad
         out = self.speed.step(target, state.speed_mps, now_s)
         return FollowerOutput(

@@ -118,9 +118,7 @@ class SlidingModeParams:
         )
 
 
-def sliding_gain(
-    speed_mps: float, sideslip_rad: float, yaw_rate_radps: float, params: SlidingModeParams
-) -> float:
+def sliding_gain(speed_mps: float, sideslip_rad: float, yaw_rate_radps: float, params: SlidingModeParams) -> float:
     """Switching gain gamma (rad), eq. 5.2, as written::
 
         gamma = v * (a11/v * |beta| + a12/v^2 * |r| + |beta| * a0 * |r| / |v|) + gamma0/2
@@ -385,9 +383,7 @@ LateralController: TypeAlias = SlidingModeController | PurePursuitController
 LATERAL_CONTROLLERS = ("sliding", "pursuit")
 
 
-def make_lateral_controller(
-    name: str, sliding: SlidingModeParams, pursuit: PurePursuitParams
-) -> LateralController:
+def make_lateral_controller(name: str, sliding: SlidingModeParams, pursuit: PurePursuitParams) -> LateralController:
     """Build the lateral controller named ``name`` ("sliding" or "pursuit")."""
     if name == "sliding":
         return SlidingModeController(sliding)

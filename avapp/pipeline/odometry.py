@@ -28,9 +28,7 @@ class Pose2D:
     yaw_rad: float
 
 
-def odometry_step(
-    pose: Pose2D, speed_mps: float, steer_angle_rad: float, wheelbase_m: float, dt_s: float
-) -> Pose2D:
+def odometry_step(pose: Pose2D, speed_mps: float, steer_angle_rad: float, wheelbase_m: float, dt_s: float) -> Pose2D:
     """Exact integration of the kinematic bicycle over ``dt_s`` at constant inputs.
 
     ``omega = v tan(delta) / W``; with ``dyaw = omega dt``::

@@ -140,8 +140,11 @@ class SafetyGate:
             self._last_stop_s = now_s
         # "not <" so that an unknown (NaN) speed counts as moving: keep braking.
         self.state = next_state(
-            self.state, severity, moving=not abs(speed_mps) < self.config.stopped_speed_mps,
-            calm_for_s=now_s - self._last_stop_s, recover_after_s=self.config.recover_after_s,
+            self.state,
+            severity,
+            moving=not abs(speed_mps) < self.config.stopped_speed_mps,
+            calm_for_s=now_s - self._last_stop_s,
+            recover_after_s=self.config.recover_after_s,
             latched=bool(self.latched),
         )
         reasons = tuple(sorted(e.value for e in events))

@@ -76,7 +76,7 @@ from avapp.errors import ScenarioError
 from avapp.vehicle import PROFILES
 
 # The project supports Python 3.10, which lacks tomllib.
-if sys.version_info >= (3, 11):  # noqa: UP036
+if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib  # type: ignore[import-not-found,unused-ignore]
@@ -268,13 +268,7 @@ def _catmull_rom(xy: FloatArray) -> FloatArray:
     for i in range(1, len(padded) - 2):
         p0, p1, p2, p3 = padded[i - 1], padded[i], padded[i + 1], padded[i + 2]
         pieces.append(
-            0.5
-            * (
-                2 * p1
-                + (p2 - p0) * t
-                + (2 * p0 - 5 * p1 + 4 * p2 - p3) * t**2
-                + (3 * p1 - p0 - 3 * p2 + p3) * t**3
-            )
+            0.5 * (2 * p1 + (p2 - p0) * t + (2 * p0 - 5 * p1 + 4 * p2 - p3) * t**2 + (3 * p1 - p0 - 3 * p2 + p3) * t**3)
         )
     pieces.append(xy[-1:])
     out: FloatArray = np.vstack(pieces)
@@ -304,9 +298,7 @@ def _segments_route(route: _Reader, fine_m: float) -> FloatArray:
             cy = y_m + turn * radius_m * math.cos(yaw_rad)
             n = max(2, math.ceil(radius_m * abs(angle_rad) / fine_m))
             headings = yaw_rad + np.linspace(0.0, angle_rad, n + 1)[1:]
-            pts = np.column_stack(
-                (cx + turn * radius_m * np.sin(headings), cy - turn * radius_m * np.cos(headings))
-            )
+            pts = np.column_stack((cx + turn * radius_m * np.sin(headings), cy - turn * radius_m * np.cos(headings)))
             yaw_rad += angle_rad
             x_m = cx + turn * radius_m * math.sin(yaw_rad)
             y_m = cy - turn * radius_m * math.cos(yaw_rad)
@@ -325,7 +317,9 @@ def _route(route: _Reader, fine_m: float) -> tuple[FloatArray, str]:
         xy = route.points("waypoints")
         interpolation = route.string("interpolation", "linear")
         if interpolation not in ("linear", "catmull-rom"):
-            raise route.fail("interpolation", f"unknown interpolation {interpolation!r} (expected 'linear' or 'catmull-rom')")
+            raise route.fail(
+                "interpolation", f"unknown interpolation {interpolation!r} (expected 'linear' or 'catmull-rom')"
+            )
         xy = _drop_duplicates(xy)
         if len(xy) >= 2 and interpolation == "catmull-rom":
             xy = _catmull_rom(xy)

@@ -80,9 +80,7 @@ class TruthConeSource:
         misses = self.rng.random(len(distance)) < self.config.miss_probability
         noise = self.rng.standard_normal((len(distance), 2)) * (self.config.noise_per_m * distance)[:, None]
         keep = np.flatnonzero(seen & ~misses)
-        cones = tuple(
-            Cone(float(x_body[i] + noise[i, 0]), float(y_body[i] + noise[i, 1])) for i in keep
-        )
+        cones = tuple(Cone(float(x_body[i] + noise[i, 0]), float(y_body[i] + noise[i, 1])) for i in keep)
         return ConeDetections(now_s, cones, "truth")
 
 

@@ -138,9 +138,8 @@ def wheel_speed_step(
         return _clip(wheel_speed_mps + accel_mps2 * dt_s, no_load_mps)
     # BRAKE
     current_a = min(abs(value), params.max_brake_current_a)
-    decel_mps2 = (
-        params.max_brake_decel_mps2 * current_a / params.max_brake_current_a
-        + params.drag_coeff_per_s * abs(wheel_speed_mps)
+    decel_mps2 = params.max_brake_decel_mps2 * current_a / params.max_brake_current_a + params.drag_coeff_per_s * abs(
+        wheel_speed_mps
     )
     speed_mps = max(0.0, abs(wheel_speed_mps) - decel_mps2 * dt_s)
     return math.copysign(speed_mps, wheel_speed_mps)

@@ -201,7 +201,9 @@ class SimWorld:
         # Actuators advance over the same substep with the forces frozen
         # (explicit, like pymunk's own integration).
         self._steer_angle_rad = steer_step(delta, self._steer_cmd_rad, h_s, params)
-        self._wheel_speed_mps = wheel_speed_step(self._wheel_speed_mps, self._motor_mode, self._motor_value, h_s, params)
+        self._wheel_speed_mps = wheel_speed_step(
+            self._wheel_speed_mps, self._motor_mode, self._motor_value, h_s, params
+        )
         self._tacho_steps += self._wheel_speed_mps * params.erpm_per_mps / 60.0 * TACHO_STEPS_PER_ELECTRICAL_REV * h_s
         # Contacts found during this space step are stamped with its end time.
         self._contact_time_s = self.time_s + h_s
@@ -261,9 +263,7 @@ class SimWorld:
         self._last_clearance_m = self._clearance_search(car_bb, car, reach_m, self._static_bb)
         return self._last_clearance_m
 
-    def _clearance_search(
-        self, car_bb: pymunk.BB, car: _BoxGeometry, reach_m: float, static_bb: pymunk.BB
-    ) -> float:
+    def _clearance_search(self, car_bb: pymunk.BB, car: _BoxGeometry, reach_m: float, static_bb: pymunk.BB) -> float:
         while True:
             search_bb = pymunk.BB(
                 car_bb.left - reach_m, car_bb.bottom - reach_m, car_bb.right + reach_m, car_bb.top + reach_m

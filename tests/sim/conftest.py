@@ -30,8 +30,15 @@ def run_sim(tmp_path: Path) -> RunSim:
         out = tmp_path / name
         app = SimApp(
             load_config(None, list(overrides)),
-            RunOptions(scenario=scenario, fast=True, duration_s=duration_s, seed=seed,
-                       controller=controller, out_dir=out, status_line=False),
+            RunOptions(
+                scenario=scenario,
+                fast=True,
+                duration_s=duration_s,
+                seed=seed,
+                controller=controller,
+                out_dir=out,
+                status_line=False,
+            ),
         )
         assert asyncio.run(app.run()) == 0
         summary: dict[str, Any] = json.loads((out / "summary.json").read_text())

@@ -57,7 +57,10 @@ def test_crashed_task_stops_safely_and_exits_1(tmp_path: Path) -> None:
 def test_signal_stops_with_zero_commands_and_exit_0(tmp_path: Path, signum: int) -> None:
     proc = subprocess.Popen(
         [sys.executable, "-m", "avapp", "--sim", "--scenario", "cone-track", "--out", str(tmp_path)],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         env={**os.environ, "PYTHONPATH": str(REPO)},
     )
     deadline = time.monotonic() + 20

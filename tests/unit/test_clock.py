@@ -31,8 +31,14 @@ def test_lockstep_interleaves_rates_in_registration_order() -> None:
     # 100 Hz ticks at 0, 10, 20, 30, 40 ms; 50 Hz at 0, 20, 40 ms. At shared
     # instants the first-registered task runs first.
     expected = [
-        ("fast", 0.0), ("slow", 0.0), ("fast", 0.01), ("fast", 0.02), ("slow", 0.02),
-        ("fast", 0.03), ("fast", 0.04), ("slow", 0.04),
+        ("fast", 0.0),
+        ("slow", 0.0),
+        ("fast", 0.01),
+        ("fast", 0.02),
+        ("slow", 0.02),
+        ("fast", 0.03),
+        ("fast", 0.04),
+        ("slow", 0.04),
     ]
     assert log == expected
 

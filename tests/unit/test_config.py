@@ -107,7 +107,7 @@ def test_set_overrides_one_key(tmp_path: Path) -> None:
     assert config.safety.max_duty == 0.25
     assert config.app.controller == "pursuit"  # a bare word is read as a string
     assert config.sim.seed == 7
-    with pytest.raises(ConfigError, match="expected section.key=value"):
+    with pytest.raises(ConfigError, match=r"expected section\.key=value"):
         load_config(path, ["safety"])
 
 
@@ -116,9 +116,7 @@ def test_missing_file(tmp_path: Path) -> None:
         load_config(tmp_path / "nope.toml")
 
 
-def test_cli_config_error_is_one_line_and_exit_code_2(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_cli_config_error_is_one_line_and_exit_code_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = _write(tmp_path, "[safety]\nmax_duty = -1.0\n")
     code = main(["--sim", "--fast", "--config", str(path)])
     err = capsys.readouterr().err.strip()

@@ -46,7 +46,10 @@ def test_motor_commands_are_clipped_and_non_finite_zeroed() -> None:
     motor.set_current_brake(-3.0)
     motor.set_current_brake(math.inf)
     assert world.motor_log == [
-        (MotorMode.DUTY, 0.5), (MotorMode.DUTY, 0.0), (MotorMode.BRAKE, 3.0), (MotorMode.BRAKE, 0.0),
+        (MotorMode.DUTY, 0.5),
+        (MotorMode.DUTY, 0.0),
+        (MotorMode.BRAKE, 3.0),
+        (MotorMode.BRAKE, 0.0),
     ]
 
 

@@ -26,7 +26,10 @@ def _telemetry(t: float, fault: int = 0) -> MotorTelemetry:
 
 def _tick(gate: SafetyGate, t: float, *, speed: float = 1.0, **over: Any) -> ActuatorCommand:
     inputs: dict[str, Any] = {
-        "command": _command(t), "state_fresh": True, "telemetry": _telemetry(t), "speed_mps": speed,
+        "command": _command(t),
+        "state_fresh": True,
+        "telemetry": _telemetry(t),
+        "speed_mps": speed,
     }
     inputs.update(over)
     return gate.step(inputs.pop("command"), now_s=t, **inputs)
@@ -44,6 +47,11 @@ def _gate_in(state: GateState) -> tuple[SafetyGate, float]:
     return gate, 0.02
 
 
+def _shutdown(gate: SafetyGate) -> dict[str, Any]:
+    gate.request_shutdown()
+    return {}
+
+
 # How to make each event happen on one tick.
 TRIGGERS: dict[Reason, Callable[[SafetyGate, float], dict[str, Any]]] = {
     Reason.CONTROL_STALE: lambda g, t: {"command": None},
@@ -51,7 +59,7 @@ TRIGGERS: dict[Reason, Callable[[SafetyGate, float], dict[str, Any]]] = {
     Reason.TELEMETRY_STALE: lambda g, t: {"telemetry": None},
     Reason.NON_FINITE_COMMAND: lambda g, t: {"command": _command(t, steer=math.nan)},
     Reason.MOTOR_FAULT: lambda g, t: {"telemetry": _telemetry(t, fault=4)},
-    Reason.SHUTDOWN: lambda g, t: (g.request_shutdown(), {})[1],
+    Reason.SHUTDOWN: lambda g, t: _shutdown(g),
     Reason.STEER_LIMITED: lambda g, t: {"command": _command(t, steer=1.0)},
     Reason.DUTY_LIMITED: lambda g, t: {"command": _command(t, duty=0.95)},
 }
@@ -120,7 +128,7 @@ def test_recovers_only_after_calm_period() -> None:
     assert states[-1] is GateState.ENGAGED
 
 
-@pytest.mark.parametrize("reason", sorted(LATCHED, key=lambda r: r.value))
+@pytest.mark.parametrize("reason", sorted(LATCHED, key=str))
 def test_latched_events_never_recover(reason: Reason) -> None:
     gate, t = _gate_in(GateState.ENGAGED)
     _tick(gate, t + 0.01, **TRIGGERS[reason](gate, t + 0.01))

@@ -63,7 +63,7 @@ def test_setpoint_ramp_respects_accel_and_decel() -> None:
     setpoints = [pid.step(5.0, 0.0, (k + 1) * 0.1).setpoint_mps for k in range(20)]
     # +3 m/s^2 * 0.1 s = 0.3 m/s per step until 5 m/s.
     assert setpoints[:3] == pytest.approx([0.3, 0.6, 0.9])
-    assert all(b - a <= 0.3 + 1e-12 for a, b in zip([0.0, *setpoints], setpoints))
+    assert all(b - a <= 0.3 + 1e-12 for a, b in zip([0.0, *setpoints], setpoints, strict=False))
     assert setpoints[-1] == pytest.approx(5.0)
     down = [pid.step(0.0, 5.0, 2.0 + (k + 1) * 0.1).setpoint_mps for k in range(3)]
     assert down == pytest.approx([4.5, 4.0, 3.5])  # -5 m/s^2 * 0.1 s
@@ -147,8 +147,12 @@ def test_anti_windup_bounds_the_integral_and_recovers_quickly() -> None:
 def test_integral_clamp_holds_without_saturation() -> None:
     # Small persistent error, output far from the clip: only the clamp bounds I.
     params = SpeedParams(
-        kp_duty_per_mps=0.0, ki_duty_per_m=1.0, feedforward_duty_per_mps=0.0,
-        integral_limit_duty=0.05, max_duty=1.0, max_accel_mps2=1e6,
+        kp_duty_per_mps=0.0,
+        ki_duty_per_m=1.0,
+        feedforward_duty_per_mps=0.0,
+        integral_limit_duty=0.05,
+        max_duty=1.0,
+        max_accel_mps2=1e6,
     )
     pid = SpeedPid(params)
     pid.step(1.0, 0.9, 0.0)

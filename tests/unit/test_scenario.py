@@ -65,14 +65,14 @@ def self_intersections(line: FloatArray) -> list[tuple[int, int]]:
         t = (qp[:, 0] * r[j, 1] - qp[:, 1] * r[j, 0]) / cross_rs
         u = (qp[:, 0] * r[i, 1] - qp[:, 1] * r[i, 0]) / cross_rs
     hit = (np.abs(cross_rs) > 1e-12) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
-    return [(int(a), int(b)) for a, b in zip(i[hit], j[hit])]
+    return [(int(a), int(b)) for a, b in zip(i[hit], j[hit], strict=True)]
 
 
 # --- format -------------------------------------------------------------------
 
 
 def test_waypoint_route_resampled_and_start_defaults(tmp_path: Path) -> None:
-    scenario = load_text(tmp_path, HEADER + 'route_spacing_m = 0.5\n[route]\nwaypoints = [[0, 0], [0, 1.2]]\n')
+    scenario = load_text(tmp_path, HEADER + "route_spacing_m = 0.5\n[route]\nwaypoints = [[0, 0], [0, 1.2]]\n")
     assert scenario.name == "case"
     np.testing.assert_allclose(scenario.route_xy, [[0.0, 0.0], [0.0, 0.5], [0.0, 1.0], [0.0, 1.2]], atol=1e-12)
     assert (scenario.start.x_m, scenario.start.y_m) == (0.0, 0.0)
@@ -89,7 +89,9 @@ def test_default_spacing_depends_on_vehicle(tmp_path: Path) -> None:
 
 
 def test_segments_left_and_right_arcs(tmp_path: Path) -> None:
-    body = HEADER + """
+    body = (
+        HEADER
+        + """
 [route]
 x_m = 1.0
 y_m = 0.0
@@ -106,6 +108,7 @@ kind = "arc"
 radius_m = 2.0
 angle_deg = -90
 """
+    )
     scenario = load_text(tmp_path, body)
     # straight to (2, 0), left quarter to (3, 1) heading north, right quarter
     # of radius 2 to (5, 3) heading east.
@@ -123,7 +126,10 @@ def test_explicit_start_in_degrees(tmp_path: Path) -> None:
 
 
 def test_cone_rows_obstacles_walls(tmp_path: Path) -> None:
-    body = HEADER + STRAIGHT_ROUTE + """
+    body = (
+        HEADER
+        + STRAIGHT_ROUTE
+        + """
 [[cone_rows]]
 offset_m = 0.3
 spacing_m = 0.5
@@ -148,6 +154,7 @@ x2_m = 2
 y2_m = 1
 thickness_m = 0.1
 """
+    )
     scenario = load_text(tmp_path, body)
     expected = [[0.5, 0.3], [1.0, 0.3], [1.5, 0.3], [2.0, 0.3], [0.0, -0.3], [1.0, -0.3], [5.0, 6.0]]
     np.testing.assert_allclose(scenario.cones_xy, expected, atol=1e-12)
@@ -159,7 +166,9 @@ thickness_m = 0.1
 
 
 def test_catmull_rom_passes_through_waypoints(tmp_path: Path) -> None:
-    body = HEADER + '[route]\ninterpolation = "catmull-rom"\nwaypoints = [[0, 0], [1, 0.5], [2, 0], [3, -0.5], [4, 0]]\n'
+    body = (
+        HEADER + '[route]\ninterpolation = "catmull-rom"\nwaypoints = [[0, 0], [1, 0.5], [2, 0], [3, -0.5], [4, 0]]\n'
+    )
     scenario = load_text(tmp_path, body)
     waypoints = np.array([[0, 0], [1, 0.5], [2, 0], [3, -0.5], [4, 0]], dtype=np.float64)
     assert np.max(point_to_polyline_m(waypoints, scenario.route_xy)) < 0.005
@@ -208,7 +217,7 @@ def test_errors_name_file_and_key(tmp_path: Path, body: str, key: str) -> None:
 
 
 def test_toml_syntax_error_and_missing_file(tmp_path: Path) -> None:
-    with pytest.raises(ScenarioError, match="case.toml"):
+    with pytest.raises(ScenarioError, match=r"case\.toml"):
         load_scenario(write(tmp_path, "description = \n"))
     with pytest.raises(ScenarioError, match="no such scenario"):
         load_scenario("no-such-scenario")
@@ -253,7 +262,7 @@ def test_cone_track_layout() -> None:
     assert np.all(np.abs(distance_m - 0.30) < 0.01)  # two rows at +-0.30 m
     start = np.array([scenario.start.x_m, scenario.start.y_m])
     # First cone pair just ahead of the start, nothing touching the car there.
-    assert 0.3 < np.min(np.hypot(*(scenario.cones_xy - start).T))
+    assert np.min(np.hypot(*(scenario.cones_xy - start).T)) > 0.3
 
 
 def test_slalom_layout() -> None:

@@ -110,10 +110,8 @@ def linear_sideslip_rad(state: CarState, params: VehicleParams) -> float:
     """
     speed_mps = math.hypot(state.vx_mps, state.vy_mps)
     radius_m = speed_mps / state.yaw_rate_radps
-    return (
-        params.cg_to_rear_m / radius_m
-        - params.mass_kg * params.cg_to_front_m * speed_mps**2
-        / (params.cornering_stiffness_rear_n_per_rad * params.wheelbase_m * radius_m)
+    return params.cg_to_rear_m / radius_m - params.mass_kg * params.cg_to_front_m * speed_mps**2 / (
+        params.cornering_stiffness_rear_n_per_rad * params.wheelbase_m * radius_m
     )
 
 

@@ -1,0 +1,51 @@
+# avapp: the first two targets are all a new machine needs.
+#   make sim    run the simulator demo (creates .venv on first use)
+#   make test   lint, type-check and run the test suite (creates .venv on first use)
+
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+SCENARIO ?= cone-track
+
+.PHONY: sim sim-fast test lint bench test-jetson-pins clean
+
+$(BIN)/.installed: requirements.txt requirements-dev.txt
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -r requirements.txt -r requirements-dev.txt
+	# pyvesc 1.0.5 declares a dependency name that now resolves to an unrelated
+	# package; its real import (PyCRC) comes from pythoncrc, in requirements.txt.
+	$(BIN)/python -m pip install --quiet --no-deps pyvesc==1.0.5
+	touch $@
+
+sim: $(BIN)/.installed
+	$(BIN)/python -m avapp --sim --scenario $(SCENARIO) --out runs/$(SCENARIO)
+
+sim-fast: $(BIN)/.installed
+	$(BIN)/python -m avapp --sim --fast --scenario $(SCENARIO) --out runs/$(SCENARIO)
+
+lint: $(BIN)/.installed
+	$(BIN)/ruff check
+	$(BIN)/mypy
+
+test: lint
+	$(BIN)/python -m pytest
+
+bench: $(BIN)/.installed
+	$(BIN)/python -m benchmarks.sim_realtime
+
+# The Jetson's older pins (numpy 1.26, OpenCV 4.11, ONNX Runtime 1.18) on Python 3.10.
+PYTHON310 ?= $(shell command -v python3.10 2>/dev/null || ls /root/.pyenv/versions/3.10*/bin/python3.10 2>/dev/null | head -1)
+JETSON_VENV := .venv-jetson
+$(JETSON_VENV)/.installed: requirements-jetson.txt requirements-dev.txt
+	$(PYTHON310) -m venv $(JETSON_VENV)
+	$(JETSON_VENV)/bin/python -m pip install --quiet -r requirements-jetson.txt -r requirements-dev.txt
+	$(JETSON_VENV)/bin/python -m pip install --quiet --no-deps pyvesc==1.0.5
+	touch $@
+
+test-jetson-pins: $(JETSON_VENV)/.installed
+	$(JETSON_VENV)/bin/mypy --python-version 3.10
+	$(JETSON_VENV)/bin/python -m pytest
+
+clean:
+	rm -rf $(VENV) $(JETSON_VENV) runs .pytest_cache .mypy_cache .ruff_cache
