@@ -23,6 +23,7 @@ from pathlib import Path as FsPath
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from avapp import __version__, log
 from avapp.clock import Clock, LockstepClock, PeriodStats, RealClock, run_periodic
@@ -364,7 +365,7 @@ class SimApp:
         )
 
 
-def _box_polygon(box: Any) -> np.ndarray:
+def _box_polygon(box: Any) -> npt.NDArray[Any]:
     c, s = math.cos(box.yaw_rad), math.sin(box.yaw_rad)
     hl, hw = box.length_m / 2, box.width_m / 2
     corners = [(hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw)]

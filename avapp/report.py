@@ -35,6 +35,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 
 from avapp.messages import ActuatorCommand, ControlCommand, GateState
 from avapp.pipeline.path import Path
@@ -173,9 +174,9 @@ _TEXT = (30, 30, 30)
 def write_plot(
     path: FsPath,
     *,
-    route_xy: np.ndarray,
-    cones_xy: np.ndarray,
-    obstacles: list[np.ndarray],
+    route_xy: npt.NDArray[Any],
+    cones_xy: npt.NDArray[Any],
+    obstacles: list[npt.NDArray[Any]],
     rows: list[tuple[Any, ...]],
     title: str,
 ) -> None:
@@ -189,12 +190,12 @@ def write_plot(
     span = np.maximum(hi - lo, 1e-6)
     scale = min((width - 2 * margin) / span[0], (map_h - 2 * margin) / span[1])
 
-    def to_px(xy: np.ndarray) -> np.ndarray:
+    def to_px(xy: npt.NDArray[Any]) -> npt.NDArray[Any]:
         px = (xy - lo) * scale
         out = np.empty_like(px)
         out[:, 0] = margin + px[:, 0]
         out[:, 1] = map_h - margin - px[:, 1]  # image y grows downwards
-        pixels: np.ndarray = np.round(out).astype(np.int32)
+        pixels: npt.NDArray[Any] = np.round(out).astype(np.int32)
         return pixels
 
     for poly in obstacles:
@@ -230,10 +231,11 @@ def write_plot(
         limit = max(1e-3, float(np.nanmax(np.abs(np.concatenate([cmd, act])))))
         t_span = max(float(t[-1] - t[0]), 1e-6)
 
-        def plot_px(values: np.ndarray) -> np.ndarray:
+        def plot_px(values: npt.NDArray[Any]) -> npt.NDArray[Any]:
             xs = margin + (t - t[0]) / t_span * (width - 2 * margin)
             ys = (top + bottom) / 2 - np.nan_to_num(values) / limit * (bottom - top) / 2
-            return np.round(np.stack([xs, ys], axis=1)).astype(np.int32)
+            pixels: npt.NDArray[Any] = np.round(np.stack([xs, ys], axis=1)).astype(np.int32)
+            return pixels
 
         mid = (top + bottom) // 2
         cv2.line(canvas, (margin, mid), (width - margin, mid), _ROUTE, 1)

@@ -16,8 +16,9 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import Any
 
-import numpy as np
+import numpy.typing as npt
 
 from avapp.messages import MotorTelemetry
 
@@ -122,7 +123,7 @@ class CameraFrame:
 
     stamp_s: float
     camera: str
-    image: np.ndarray
+    image: npt.NDArray[Any]
     sequence: int
 
 

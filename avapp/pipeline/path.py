@@ -66,7 +66,7 @@ class Path:
         window_m: float | None = None,
         curvature_arc_m: float | None = None,
     ) -> None:
-        pts = np.array(points, dtype=np.float64)
+        pts: npt.NDArray[np.float64] = np.array(points, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 2:
             raise ValueError(f"path points must have shape (N, 2), got {pts.shape}")
         if pts.shape[0] < 2:

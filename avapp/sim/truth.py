@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 
 from avapp.configload import setting
 from avapp.messages import FRAME_MAP, Cone, ConeDetections, VehicleState
@@ -54,7 +55,7 @@ class TruthEstimatorConfig:
 class TruthConeSource:
     """Cones the four cameras would see, in base_link."""
 
-    def __init__(self, cones_xy: np.ndarray, config: TruthPerceptionConfig, rng: np.random.Generator) -> None:
+    def __init__(self, cones_xy: npt.NDArray[Any], config: TruthPerceptionConfig, rng: np.random.Generator) -> None:
         self.cones_xy = np.asarray(cones_xy, dtype=float).reshape(-1, 2)
         self.config = config
         self.rng = rng

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 
 from avapp.sim.scenario import Box, Pose2D, Scenario, Wall
@@ -234,7 +236,7 @@ def test_step_remainder_is_a_short_substep() -> None:
     assert world.time_s == pytest.approx(0.021, abs=1e-12)
 
 
-def brute_force_cone_clearance_m(state: CarState, cones_xy: np.ndarray) -> float:
+def brute_force_cone_clearance_m(state: CarState, cones_xy: npt.NDArray[Any]) -> float:
     """Distance from the car outline, sampled every 1 mm, to every cone square; 0 inside."""
     half_l, half_w = R2G.body_length_m / 2, R2G.body_width_m / 2
     c, s = math.cos(state.yaw_rad), math.sin(state.yaw_rad)
