@@ -23,6 +23,7 @@ import asyncio
 import heapq
 import inspect
 import math
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
@@ -77,22 +78,28 @@ class Clock(ABC):
 
 
 class RealClock(Clock):
-    """The running loop's monotonic clock, zeroed when the clock is made."""
+    """The system's monotonic clock, zeroed when the clock is made.
+
+    Not ``loop.time()``: uvloop's is libuv's cached millisecond clock, too
+    coarse for differentiating at 100 Hz.
+    """
 
     def __init__(self) -> None:
         super().__init__()
-        self._loop = asyncio.get_running_loop()
-        self._origin_s = self._loop.time()
+        self._origin_s = time.monotonic()
 
     @property
     def lockstep(self) -> bool:
         return False
 
     def now(self) -> float:
-        return self._loop.time() - self._origin_s
+        return time.monotonic() - self._origin_s
 
     async def _sleep_until(self, handle: Participant, deadline_s: float) -> None:
-        await asyncio.sleep(max(0.0, deadline_s - self.now()))
+        # The loop's timers may fire up to a millisecond early; finish the wait
+        # so that a step never runs before its slot.
+        while (remaining_s := deadline_s - self.now()) > 0.0:
+            await asyncio.sleep(remaining_s)
 
 
 class LockstepClock(Clock):

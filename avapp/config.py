@@ -108,9 +108,12 @@ MODEL3_CONTROL = ControlProfile(
     ),
 )
 # r2g: lengths scaled by the wheelbase ratio (0.257 / 2.875 ~ 1/11) but kept
-# above a few servo-resolution steps; dimensionless gains kept.
+# above a few servo-resolution steps; dimensionless gains kept except the
+# boundary layer: with Phi = 0.4 rad the 1:10 car's heading loop is too fast
+# for its 6 rad/s servo and a 70 ms control stall starts a steering limit
+# cycle (tests/sim/test_disturbance.py); Phi = 0.8 rad halves the loop gain.
 R2G_CONTROL = ControlProfile(
-    sliding=SlidingTuning(lookahead_m=0.25, min_speed_mps=0.2),
+    sliding=SlidingTuning(lookahead_m=0.25, boundary_layer=0.8, min_speed_mps=0.2),
     pursuit=PursuitTuning(lookahead_m=0.4, lookahead_gain_s=0.0),
     speed=SpeedParams(
         gamma_p_per_s=6.0,

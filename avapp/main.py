@@ -159,6 +159,11 @@ class SimApp:
         state = self.bus[VEHICLE_STATE].fresh(now_s)
         if state is None:
             return  # nothing to act on; the gate sees the command go stale
+        sent = self.bus[ACTUATOR_COMMAND].latest
+        if sent is not None and sent.gate_state is not GateState.ENGAGED:
+            # The gate is braking instead of us: restart the speed loop from the
+            # measured speed so that the integral does not wind up meanwhile.
+            self.follower.speed.reset()
         out = self.follower.step(state, now_s)
         self.bus[CONTROL_COMMAND].publish(
             ControlCommand(
