@@ -47,14 +47,18 @@ def configure(level: str = "info", *, stream: TextIO | None = None, json: bool |
         if use_json
         else structlog.dev.ConsoleRenderer(colors=stream.isatty())
     )
+    processors: list[Any] = [
+        structlog.contextvars.merge_contextvars,
+        structlog.processors.add_log_level,
+        structlog.processors.TimeStamper(fmt="iso", utc=True),
+    ]
+    # The console renderer formats tracebacks itself; JSON needs them as text.
+    processors += [structlog.processors.format_exc_info, renderer] if use_json else [renderer]
+    if not use_json and stream.isatty():
+        # Clear the live status line first, so that a log line never lands in it.
+        processors.append(lambda _logger, _name, line: "\r\x1b[K" + line)
     structlog.configure(
-        processors=[
-            structlog.contextvars.merge_contextvars,
-            structlog.processors.add_log_level,
-            structlog.processors.TimeStamper(fmt="iso", utc=True),
-            structlog.processors.format_exc_info,
-            renderer,
-        ],
+        processors=processors,
         wrapper_class=structlog.make_filtering_bound_logger(LEVELS[level]),
         logger_factory=structlog.PrintLoggerFactory(file=stream),
         cache_logger_on_first_use=False,
