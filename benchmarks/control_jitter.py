@@ -44,7 +44,7 @@ def main() -> None:
     bare = uvloop.run(bare_loop(args.seconds))
     app = SimApp(load_config(), RunOptions(args.scenario, False, args.seconds, 0, "sliding", None, False))
     uvloop.run(app.run())
-    print(f"{"100 Hz loop":34s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'overruns':>9s}")
+    print(f"{'100 Hz loop':34s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'overruns':>9s}")
     for name, stats in (("bare uvloop task", bare), (f"avapp controller ({args.scenario})", app.control_stats)):
         p = stats.percentiles_ms()
         print(f"{name:34s} {p['p50']:8.2f} {p['p99']:8.2f} {p['max']:8.2f} {stats.overruns:9d}")
