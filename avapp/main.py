@@ -23,7 +23,6 @@ from pathlib import Path as FsPath
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
 from avapp import __version__, log
 from avapp.clock import Clock, LockstepClock, PeriodStats, RealClock, run_periodic
@@ -354,7 +353,8 @@ class SimApp:
             out / "trajectory.png",
             route_xy=self.scenario.route_xy,
             cones_xy=self.scenario.cones_xy,
-            obstacles=[_box_polygon(b) for b in self.scenario.obstacles],
+            obstacles=[box.corners_xy() for box in self.scenario.obstacles],
+            walls=[np.array([[w.x1_m, w.y1_m], [w.x2_m, w.y2_m]]) for w in self.scenario.walls],
             rows=self.recorder.rows,
             title=(
                 f"{self.scenario.name} ({self.vehicle.name}), {self.options.controller}: "
@@ -368,13 +368,6 @@ class SimApp:
             cte_rms_m=round(summary["cte_rms_m"], 4),
             collisions=summary["collisions"],
         )
-
-
-def _box_polygon(box: Any) -> npt.NDArray[Any]:
-    c, s = math.cos(box.yaw_rad), math.sin(box.yaw_rad)
-    hl, hw = box.length_m / 2, box.width_m / 2
-    corners = [(hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw)]
-    return np.array([(box.center_x_m + c * x - s * y, box.center_y_m + s * x + c * y) for x, y in corners])
 
 
 def _leaves(group: BaseException) -> list[BaseException]:

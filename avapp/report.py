@@ -177,6 +177,7 @@ def write_plot(
     route_xy: npt.NDArray[Any],
     cones_xy: npt.NDArray[Any],
     obstacles: list[npt.NDArray[Any]],
+    walls: list[npt.NDArray[Any]],
     rows: list[tuple[Any, ...]],
     title: str,
 ) -> None:
@@ -184,7 +185,7 @@ def write_plot(
     width, map_h, plot_h, margin = 1200, 820, 300, 50
     canvas = np.full((map_h + plot_h, width, 3), _BG, dtype=np.uint8)
     traj = np.array([(r[1], r[2]) for r in rows], dtype=float).reshape(-1, 2)
-    pts = [route_xy, traj] + ([cones_xy] if len(cones_xy) else []) + obstacles
+    pts = [route_xy, traj] + ([cones_xy] if len(cones_xy) else []) + obstacles + walls
     allxy = np.vstack([p for p in pts if len(p)])
     lo, hi = allxy.min(axis=0), allxy.max(axis=0)
     span = np.maximum(hi - lo, 1e-6)
@@ -200,12 +201,16 @@ def write_plot(
 
     for poly in obstacles:
         cv2.fillPoly(canvas, [to_px(poly)], _OBSTACLE)
+    for segment in walls:
+        cv2.polylines(canvas, [to_px(segment)], False, _OBSTACLE, 3, cv2.LINE_AA)
     cv2.polylines(canvas, [to_px(route_xy)], False, _ROUTE, 6, cv2.LINE_AA)
     if len(traj) > 1:
         cv2.polylines(canvas, [to_px(traj)], False, _TRACK, 2, cv2.LINE_AA)
     for x, y in to_px(cones_xy) if len(cones_xy) else []:
         cv2.circle(canvas, (int(x), int(y)), 4, _CONE, -1, cv2.LINE_AA)
     cv2.putText(canvas, title, (margin, 32), cv2.FONT_HERSHEY_SIMPLEX, 0.7, _TEXT, 2, cv2.LINE_AA)
+    legend = "grey: route, blue: car, orange: cones, dark: obstacles"
+    cv2.putText(canvas, legend, (margin, 56), cv2.FONT_HERSHEY_SIMPLEX, 0.5, _TEXT, 1, cv2.LINE_AA)
     bar_m = _nice_length(span.max() / 5)
     x0, y0 = width - margin - int(bar_m * scale), map_h - 20
     cv2.line(canvas, (x0, y0), (x0 + int(bar_m * scale), y0), _TEXT, 2)
@@ -216,7 +221,7 @@ def write_plot(
     cv2.rectangle(canvas, (margin, top), (width - margin, bottom), _ROUTE, 1)
     cv2.putText(
         canvas,
-        "steering angle delta(t) [rad], + = left",
+        "steering angle delta(t) [rad], + = left; green: commanded, blue: actual",
         (margin, top - 8),
         cv2.FONT_HERSHEY_SIMPLEX,
         0.55,
