@@ -33,6 +33,7 @@ test: lint
 
 bench: $(BIN)/.installed
 	$(BIN)/python -m benchmarks.sim_realtime
+	$(BIN)/python -m benchmarks.control_jitter
 
 # The Jetson's older pins (numpy 1.26, OpenCV 4.11, ONNX Runtime 1.18) on Python 3.10.
 PYTHON310 ?= $(shell command -v python3.10 2>/dev/null || ls /root/.pyenv/versions/3.10*/bin/python3.10 2>/dev/null | head -1)

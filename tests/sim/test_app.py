@@ -76,8 +76,10 @@ def test_signal_stops_with_zero_commands_and_exit_0(tmp_path: Path, signum: int)
     assert stopped and stopped[0]["reason"] == "signal"
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["exit_reason"] == "signal"
-    # Real time: the control period is measured, not given.
-    assert 5.0 < summary["control_period_ms"]["p50"] < 15.0
+    # Real time: the control period is measured from the clock (no timing bound
+    # is asserted: that is the jitter benchmark's job).
+    period = summary["control_period_ms"]
+    assert 0.0 < period["p50"] <= period["p99"] <= period["max"]
 
 
 def test_list_scenarios(capsys: pytest.CaptureFixture[str]) -> None:
