@@ -1,0 +1,94 @@
+"""Property tests at the edges where bad values enter: the safety gate and the config."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from avapp.config import load_config
+from avapp.errors import ConfigError
+from avapp.messages import ControlCommand, GateState, MotorTelemetry
+from avapp.safety.gate import SafetyConfig, SafetyGate
+
+MAX_STEER_RAD = 0.6
+any_float = st.floats(allow_nan=True, allow_infinity=True)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    ticks=st.lists(
+        st.tuples(
+            st.one_of(st.none(), st.tuples(any_float, any_float)),
+            st.booleans(),
+            st.one_of(st.none(), st.integers(0, 29)),
+            any_float,
+        ),
+        min_size=1,
+        max_size=40,
+    )
+)
+def test_gate_output_is_always_finite_and_within_limits(
+    ticks: list[tuple[tuple[float, float] | None, bool, int | None, float]],
+) -> None:
+    config = SafetyConfig()
+    gate = SafetyGate(config, max_steer_rad=MAX_STEER_RAD, max_brake_current_a=20.0)
+    for i, (command, state_fresh, fault, speed) in enumerate(ticks):
+        t = 0.01 * i
+        out = gate.step(
+            None if command is None else ControlCommand(t, command[0], command[1], 1.0, 0.0, 0.0, False, False, "x"),
+            state_fresh=state_fresh,
+            telemetry=None if fault is None else MotorTelemetry(t, 0.0, 0.0, 0.0, 11.0, 0, fault_code=fault),
+            speed_mps=speed,
+            now_s=t,
+        )
+        values = (out.steer_angle_rad, out.duty, out.brake_current_a)
+        assert all(math.isfinite(v) for v in values)
+        assert abs(out.steer_angle_rad) <= MAX_STEER_RAD
+        assert abs(out.duty) <= config.max_duty
+        assert 0.0 <= out.brake_current_a <= 20.0
+        if out.gate_state is not GateState.ENGAGED:
+            assert out.duty == 0.0 and out.brake_current_a > 0.0
+        if fault:  # a motor fault stops the car for good
+            assert (
+                gate.step(None, state_fresh=True, telemetry=None, speed_mps=0.0, now_s=t).gate_state
+                is not GateState.ENGAGED
+            )
+
+
+toml_value = st.one_of(
+    st.integers(-10, 10).map(str),
+    st.floats(-5, 5, allow_nan=False).map(repr),
+    st.booleans().map(lambda b: "true" if b else "false"),
+    st.text("abcxyz_", max_size=6).map(lambda s: f'"{s}"'),
+)
+config_key = st.sampled_from(
+    [
+        "app.vehicle",
+        "app.controller",
+        "sim.seed",
+        "sim.physics_substep_s",
+        "safety.max_duty",
+        "safety.recover_after_s",
+        "logging.level",
+        "control.r2g.sliding.lookahead_m",
+        "control.r2g.speed.max_duty",
+        "vehicle.r2g.mass_kg",
+        "vehicle.r2g.cg_to_front_m",
+        "bogus.key",
+        "sim.truth_perception.camera_fov_deg",
+        "control.model3.sliding.feedforward",
+    ]
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(overrides=st.lists(st.tuples(config_key, toml_value), max_size=4))
+def test_config_either_loads_or_raises_one_line_config_error(overrides: list[tuple[str, str]]) -> None:
+    path = Path(__file__).resolve().parents[2] / "config.toml"
+    try:
+        load_config(path, [f"{k}={v}" for k, v in overrides])
+    except ConfigError as error:
+        assert "\n" not in str(error) and str(error)
