@@ -34,7 +34,7 @@ class SimConfig:
     scenario: str = "cone-track"
     seed: int = setting(0, min=0)
     perception: str = setting("truth", choices=("truth",))
-    estimator: str = setting("truth", choices=("truth",))
+    estimator: str = setting("truth", choices=("truth", "odometry"))
     physics_substep_s: float = setting(0.0025, unit="s", above=0.0, max=0.01)
     truth_perception: TruthPerceptionConfig = field(default_factory=TruthPerceptionConfig)
     truth_estimator: TruthEstimatorConfig = field(default_factory=TruthEstimatorConfig)

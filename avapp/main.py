@@ -31,10 +31,11 @@ from avapp.drivers.base import MotorController, SteeringServo
 from avapp.drivers.registry import backend_class
 from avapp.errors import AvappError, ConfigError
 from avapp.messages import ActuatorCommand, ControlCommand, GateState
+from avapp.pipeline.estimation import OdometryEstimator
 from avapp.pipeline.follower import PathFollower
 from avapp.pipeline.lateral import make_lateral_controller
 from avapp.pipeline.longitudinal import SpeedPid
-from avapp.pipeline.odometry import speed_from_erpm
+from avapp.pipeline.odometry import Pose2D, speed_from_erpm
 from avapp.pipeline.path import Path
 from avapp.report import RunRecorder, write_plot, write_summary, write_trajectory_csv
 from avapp.safety.gate import SafetyGate
@@ -104,7 +105,15 @@ class SimApp:
         self.perception = TruthConeSource(
             self.scenario.cones_xy, config.sim.truth_perception, np.random.default_rng(perception_seed)
         )
-        self.estimator = TruthStateEstimator(config.sim.truth_estimator, np.random.default_rng(estimator_seed))
+        self.truth_estimator: TruthStateEstimator | None = None
+        self.odometry: OdometryEstimator | None = None
+        if config.sim.estimator == "truth":
+            self.truth_estimator = TruthStateEstimator(
+                config.sim.truth_estimator, np.random.default_rng(estimator_seed)
+            )
+        else:
+            start = self.scenario.start
+            self.odometry = OdometryEstimator(vehicle, Pose2D(start.x_m, start.y_m, start.yaw_rad))
         self.path = Path(self.scenario.route_xy)
         # The scenario sets the speed of its course; the profile sets how to reach it.
         speed_params = replace(control.speed, top_speed_mps=self.scenario.top_speed_mps)
@@ -152,7 +161,15 @@ class SimApp:
         self.bus[CONES].publish(self.perception.step(self.world.state, now_s), now_s)
 
     def _estimator(self, now_s: float) -> None:
-        self.bus[VEHICLE_STATE].publish(self.estimator.step(self.world.state, now_s), now_s)
+        if self.truth_estimator is not None:
+            state = self.truth_estimator.step(self.world.state, now_s)
+        else:
+            assert self.odometry is not None
+            sent = self.bus[ACTUATOR_COMMAND].latest
+            state = self.odometry.step(
+                self.bus[MOTOR_TELEMETRY].fresh(now_s), sent.steer_angle_rad if sent else 0.0, now_s
+            )
+        self.bus[VEHICLE_STATE].publish(state, now_s)
 
     def _controller(self, now_s: float) -> None:
         state = self.bus[VEHICLE_STATE].fresh(now_s)

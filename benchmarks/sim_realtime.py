@@ -40,7 +40,8 @@ def step_costs_us(scenario: str) -> tuple[float, float]:
     app = SimApp(load_config(), RunOptions(scenario, True, None, 0, "sliding", None, False))
     n = 2000
     world_us = min(timeit.repeat(lambda: app.world.step(0.01), number=n, repeat=3)) / n * 1e6
-    state = app.estimator.step(app.world.state, 0.0)
+    assert app.truth_estimator is not None
+    state = app.truth_estimator.step(app.world.state, 0.0)
     t = [0.0]
 
     def follower_step() -> None:
