@@ -452,6 +452,13 @@ def main(argv: list[str] | None = None) -> int:
         )
         if options.duration_s is not None and not options.duration_s > 0:
             raise ConfigError(f"--duration: must be > 0 s, got {options.duration_s}")
+        if options.seed < 0:
+            raise ConfigError(f"--seed: must be >= 0, got {options.seed}")
+        if options.out_dir is not None:
+            try:  # fail now, not after the run
+                options.out_dir.mkdir(parents=True, exist_ok=True)
+            except OSError as error:
+                raise ConfigError(f"--out {options.out_dir}: cannot create it: {error.strerror}") from error
         app = SimApp(config, options)
     except ConfigError as error:
         print(f"avapp: {error}", file=sys.stderr)

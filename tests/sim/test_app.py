@@ -92,3 +92,18 @@ def test_without_sim_explains_itself(capsys: pytest.CaptureFixture[str]) -> None
     assert main([]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--sim" in err
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["--seed", "-1"], "--seed"),
+        (["--duration", "0"], "--duration"),
+        (["--out", "/proc/avapp-cannot-write-here"], "--out"),
+        (["--controller", "sliding", "--set", "app.controller=mpc"], "app.controller"),
+    ],
+)
+def test_bad_options_exit_2_with_one_line(argv: list[str], needle: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--sim", "--fast", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err
