@@ -36,7 +36,9 @@ bench: $(BIN)/.installed
 	$(BIN)/python -m benchmarks.control_jitter
 
 # The Jetson's older pins (numpy 1.26, OpenCV 4.11, ONNX Runtime 1.18) on Python 3.10.
-PYTHON310 ?= $(shell command -v python3.10 2>/dev/null || ls /root/.pyenv/versions/3.10*/bin/python3.10 2>/dev/null | head -1)
+# The first Python 3.10 that runs (a pyenv shim may exist without one behind it).
+PYTHON310 ?= $(shell for p in python3.10 $(HOME)/.pyenv/versions/3.10*/bin/python3.10; do \
+	$$p -c 'import sys' 2>/dev/null && { echo $$p; break; }; done)
 JETSON_VENV := .venv-jetson
 $(JETSON_VENV)/.installed: requirements-jetson.txt requirements-dev.txt
 	$(PYTHON310) -m venv $(JETSON_VENV)
