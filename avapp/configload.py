@@ -41,14 +41,15 @@ def setting(
     return dataclasses.field(default=default, metadata=meta)
 
 
-def read_toml(path: str) -> dict[str, Any]:
+def read_toml(path: str, *, error: type[ConfigError] = ConfigError) -> dict[str, Any]:
+    """The TOML table in ``path``; a missing or malformed file raises ``error`` (one line)."""
     try:
         with open(path, "rb") as handle:
             return tomllib.load(handle)
     except FileNotFoundError as exc:
-        raise ConfigError(f"{path}: file not found") from exc
+        raise error(f"{path}: file not found") from exc
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+        raise error(f"{path}: not valid TOML: {exc}".replace("\n", " ")) from exc
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:

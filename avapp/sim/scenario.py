@@ -64,7 +64,6 @@ one line naming the file and the key.
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -72,14 +71,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from avapp.configload import read_toml
 from avapp.errors import ScenarioError
 from avapp.vehicle import PROFILES
-
-# The project supports Python 3.10, which lacks tomllib.
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib  # type: ignore[import-not-found,unused-ignore]
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 _DEFAULT_ROUTE_SPACING_M = {"r2g": 0.05, "model3": 0.5}
@@ -342,13 +336,10 @@ def _place_along(route_xy: FloatArray, s_m: FloatArray, offset_m: float) -> Floa
 
 def _load(path: Path) -> Scenario:
     file = str(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ScenarioError(f"{file}: no such scenario file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{file}: TOML syntax error: {exc}".replace("\n", " ")) from exc
+    if not path.is_file():
+        known = ", ".join(sorted(p.stem for p in SCENARIO_DIR.glob("*.toml")))
+        raise ScenarioError(f"{file}: no such scenario file (shipped scenarios: {known})")
+    data = read_toml(file, error=ScenarioError)
     top = _Reader(file, data, "")
     description = top.string("description")
     vehicle = top.string("vehicle")
