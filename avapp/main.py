@@ -337,7 +337,7 @@ class SimApp:
             "scenario": self.scenario.name,
             "vehicle": self.vehicle.name,
             "controller": self.options.controller,
-            "feedforward": self.feedforward,
+            "feedforward": self.feedforward if self.options.controller == "sliding" else None,
             "seed": self.options.seed,
             "route_completed": r.completed_at_s is not None,
             "lap_time_s": r.completed_at_s,
