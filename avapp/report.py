@@ -6,7 +6,7 @@ keys never change meaning within a schema version:
 | key | unit | meaning |
 |---|---|---|
 | schema | - | 1 |
-| scenario, vehicle, controller, feedforward, seed | - | what was run (feedforward: the sliding law's variant, null for pure pursuit) |
+| scenario, vehicle, controller, feedforward, seed | - | what was run (feedforward: null for pure pursuit) |
 | route_completed | bool | the car reached the route end within the goal tolerance |
 | lap_time_s | s | sim time from start to route completion (null if not completed) |
 | duration_s | s | sim time the run lasted |
