@@ -13,10 +13,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import statistics
-import tempfile
 import time
 import timeit
-from pathlib import Path
 
 from avapp import log
 from avapp.config import load_config
@@ -26,8 +24,9 @@ from avapp.sim.scenario import list_scenarios
 GOAL_REALTIME_FACTOR = 30.0
 
 
-def run_once(scenario: str, out: Path) -> tuple[float, float]:
-    app = SimApp(load_config(), RunOptions(scenario, True, None, 0, "sliding", out, False))
+def run_once(scenario: str) -> tuple[float, float]:
+    """Simulated and wall seconds of one run, without writing the output files."""
+    app = SimApp(load_config(), RunOptions(scenario, True, None, 0, "sliding", None, False))
     start = time.perf_counter()
     code = asyncio.run(app.run())
     wall_s = time.perf_counter() - start
@@ -58,12 +57,11 @@ def main() -> None:
     args = parser.parse_args()
     log.configure("warning")
     print(f"{'scenario':12s} {'sim s':>8s} {'wall s':>8s} {'realtime x':>11s}   (goal >= {GOAL_REALTIME_FACTOR:.0f}x)")
-    with tempfile.TemporaryDirectory() as tmp:
-        for name, _ in list_scenarios():
-            runs = [run_once(name, Path(tmp) / f"{name}-{i}") for i in range(args.repeat)]
-            sim_s = runs[0][0]
-            wall_s = statistics.median(w for _, w in runs)
-            print(f"{name:12s} {sim_s:8.2f} {wall_s:8.3f} {sim_s / wall_s:10.1f}x")
+    for name, _ in list_scenarios():
+        runs = [run_once(name) for _ in range(args.repeat)]
+        sim_s = runs[0][0]
+        wall_s = statistics.median(w for _, w in runs)
+        print(f"{name:12s} {sim_s:8.2f} {wall_s:8.3f} {sim_s / wall_s:10.1f}x")
     world_us, follower_us = step_costs_us("cone-track")
     print(f"SimWorld.step(0.01 s, 4 substeps): {world_us:.1f} us; PathFollower.step: {follower_us:.1f} us")
 

@@ -135,6 +135,7 @@ class SimWorld:
         # Start small: most calls find a shape within one car width.
         self._clearance_start_m = params.body_width_m
         self._last_clearance_m = math.inf
+        self._state_cache: CarState | None = None
 
     def _add_static(
         self, shape: pymunk.Shape, collision_type: int, index: int, *, sensor: bool = False
@@ -157,6 +158,7 @@ class SimWorld:
     def set_steer_command(self, steer_angle_rad: float) -> None:
         """Target front wheel angle, rad (+ left); non-finite means straight."""
         self._steer_cmd_rad = steer_angle_rad if math.isfinite(steer_angle_rad) else 0.0
+        self._state_cache = None  # duty_applied reports the command
 
     def set_motor_command(self, mode: MotorMode, value: float) -> None:
         """Motor command (see ``wheel_speed_step``); non-finite means DUTY 0."""
@@ -164,6 +166,7 @@ class SimWorld:
             self._motor_mode, self._motor_value = mode, float(value)
         else:
             self._motor_mode, self._motor_value = MotorMode.DUTY, 0.0
+        self._state_cache = None
 
     @property
     def commanded(self) -> tuple[float, MotorMode, float]:
@@ -181,6 +184,7 @@ class SimWorld:
             self._substep(self._substep_s)
         if remainder_s > _SUBSTEP_EPS * self._substep_s:
             self._substep(remainder_s)
+        self._state_cache = None
 
     def _substep(self, h_s: float) -> None:
         params = self._params
@@ -212,7 +216,12 @@ class SimWorld:
 
     @property
     def state(self) -> CarState:
-        """Current ground-truth state (see ``CarState``)."""
+        """Current ground-truth state (see ``CarState``); computed once per step."""
+        if self._state_cache is None or self._state_cache.time_s != self.time_s:
+            self._state_cache = self._compute_state()
+        return self._state_cache
+
+    def _compute_state(self) -> CarState:
         params = self._params
         body = self._body
         angle = body.angle
