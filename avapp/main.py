@@ -18,6 +18,7 @@ import math
 import signal
 import sys
 import time
+from collections.abc import Coroutine
 from dataclasses import dataclass, replace
 from pathlib import Path as FsPath
 from typing import Any
@@ -25,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from avapp import __version__, log
-from avapp.clock import Clock, LockstepClock, PeriodStats, RealClock, run_periodic
+from avapp.clock import Clock, LockstepClock, PeriodStats, RealClock, StepFn, run_periodic
 from avapp.config import Config, load_config
 from avapp.drivers.base import MotorController, SteeringServo
 from avapp.drivers.registry import backend_class
@@ -272,7 +273,7 @@ class SimApp:
         await self._stop_event.wait()
         raise _Stop
 
-    def _stages(self) -> list[tuple[str, float, Any]]:
+    def _stages(self) -> list[tuple[str, float, StepFn]]:
         """(name, rate, step) in data-flow order; rates from the topic table."""
         return [
             ("plant", PLANT_RATE_HZ, self._plant),
@@ -417,7 +418,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def _run_loop(coro: Any) -> int:
+def _run_loop(coro: Coroutine[Any, Any, int]) -> int:
     try:
         import uvloop
     except ImportError:  # pragma: no cover - uvloop is a dependency; keep running without it
