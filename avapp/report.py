@@ -31,7 +31,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -39,7 +39,9 @@ import numpy.typing as npt
 
 from avapp.messages import ActuatorCommand, ControlCommand, GateState
 from avapp.pipeline.path import Path
-from avapp.sim.world import CarState
+
+if TYPE_CHECKING:  # the simulator (and pymunk) loads only when a run uses it
+    from avapp.sim.world import CarState
 
 SCHEMA_VERSION = 1
 
