@@ -30,7 +30,7 @@ from avapp.clock import Clock, LockstepClock, PeriodStats, RealClock, StepFn, ru
 from avapp.config import Config, load_config
 from avapp.drivers.base import MotorController, SteeringServo
 from avapp.drivers.registry import backend_class
-from avapp.errors import AvappError, ConfigError
+from avapp.errors import AvappError, ConfigError, DriverOperationError, DriverTimeoutError
 from avapp.messages import ActuatorCommand, ControlCommand, GateState
 from avapp.pipeline.estimation import OdometryEstimator
 from avapp.pipeline.follower import PathFollower
@@ -142,6 +142,7 @@ class SimApp:
         self._stop_event: asyncio.Event | None = None
         self._last_plant_s: float | None = None
         self._last_gate: tuple[GateState, tuple[str, ...]] | None = None
+        self._device_faults: dict[str, str | None] = {}
         self._wall_start_s = 0.0
         self._last_status_wall_s = 0.0
         self._sim_time_s = 0.0
@@ -155,7 +156,13 @@ class SimApp:
             self.world.step(min(dt_s, MAX_PLANT_STEP_S))
 
     async def _telemetry(self, now_s: float) -> None:
-        telemetry = await self.motor.read_telemetry()
+        try:
+            telemetry = await self.motor.read_telemetry()
+        except (DriverOperationError, DriverTimeoutError) as error:
+            # Not a crash: the topic goes stale and the safety gate stops the car.
+            self._device_status("motor", error, now_s)
+            return
+        self._device_status("motor", None, now_s)
         self.bus[MOTOR_TELEMETRY].publish(replace(telemetry, stamp_s=now_s), now_s)
 
     def _perception(self, now_s: float) -> None:
@@ -209,20 +216,41 @@ class SimApp:
             speed_mps=speed_mps,
             now_s=now_s,
         )
-        self._actuate(command)
+        self._actuate(command, now_s)
         self.bus[ACTUATOR_COMMAND].publish(command, now_s)
         key = (command.gate_state, command.reasons)
         if key != self._last_gate:
             logger.info("gate", state=command.gate_state.value, reasons=list(command.reasons), t_s=round(now_s, 3))
             self._last_gate = key
 
-    def _actuate(self, command: ActuatorCommand) -> None:
+    def _actuate(self, command: ActuatorCommand, now_s: float) -> None:
         v = self.vehicle
-        self.servo.set_position(v.servo_offset + v.servo_gain_per_rad * command.steer_angle_rad)
-        if command.brake_current_a > 0.0:
-            self.motor.set_current_brake(command.brake_current_a)
+        try:
+            self.servo.set_position(v.servo_offset + v.servo_gain_per_rad * command.steer_angle_rad)
+            self._device_status("servo", None, now_s)
+        except (DriverOperationError, DriverTimeoutError) as error:
+            self._device_status("servo", error, now_s)
+        # A motor that cannot be written to is stopped by its own firmware
+        # timeout; keep trying every tick meanwhile.
+        try:
+            if command.brake_current_a > 0.0:
+                self.motor.set_current_brake(command.brake_current_a)
+            else:
+                self.motor.set_duty(command.duty)
+            self._device_status("motor_command", None, now_s)
+        except (DriverOperationError, DriverTimeoutError) as error:
+            self._device_status("motor_command", error, now_s)
+
+    def _device_status(self, device: str, error: Exception | None, now_s: float) -> None:
+        """Log a device fault and its recovery once each, not every tick."""
+        text = None if error is None else f"{type(error).__name__}: {error}"
+        if text == self._device_faults.get(device):
+            return
+        if text is None:
+            logger.info("device recovered", device=device, t_s=round(now_s, 3))
         else:
-            self.motor.set_duty(command.duty)
+            logger.error("device fault", device=device, error=text, t_s=round(now_s, 3))
+        self._device_faults[device] = text
 
     def _record(self, now_s: float) -> None:
         self._sim_time_s = now_s

@@ -14,8 +14,11 @@ from pathlib import Path
 
 import pytest
 
+from avapp import log
 from avapp.config import load_config
+from avapp.errors import DriverTimeoutError
 from avapp.main import RunOptions, SimApp, main
+from avapp.messages import MotorTelemetry
 from avapp.sim.vehicle_model import MotorMode
 
 REPO = Path(__file__).resolve().parents[2]
@@ -107,3 +110,28 @@ def test_bad_options_exit_2_with_one_line(argv: list[str], needle: str, capsys: 
     assert main(["--sim", "--fast", *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err
+
+
+def test_motor_timeouts_stop_the_car_then_it_resumes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A device that stops answering is a safety event, not a crash."""
+    log.configure("info", json=True)
+    app = SimApp(load_config(), RunOptions("cone-track", True, None, 0, "sliding", tmp_path, False))
+    read = app.motor.read_telemetry
+
+    async def flaky_read() -> MotorTelemetry:
+        if 3.0 <= app.world.time_s < 3.5:
+            raise DriverTimeoutError("no COMM_GET_VALUES reply within 20 ms")
+        return await read()
+
+    app.motor.read_telemetry = flaky_read  # type: ignore[method-assign]
+    assert asyncio.run(app.run()) == 0
+    summary = app.summary(1.0)
+    assert summary["route_completed"] and summary["collisions"] == 0
+    assert summary["gate_stops"] == 1
+    logs = [json.loads(line) for line in capsys.readouterr().err.splitlines() if line.startswith("{")]
+    faults = [entry for entry in logs if entry["event"] == "device fault"]
+    recoveries = [entry for entry in logs if entry["event"] == "device recovered"]
+    assert len(faults) == 1 and "DriverTimeoutError" in faults[0]["error"]
+    assert len(recoveries) == 1 and recoveries[0]["t_s"] >= 3.5
+    stops = [e for e in logs if e["event"] == "gate" and "telemetry_stale" in e["reasons"]]
+    assert stops, "the gate stopped the car on stale telemetry"
