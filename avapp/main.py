@@ -70,15 +70,17 @@ class _Stop(Exception):
     """Raised inside the task group to end the run in an orderly way."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class RunOptions:
+    """How to run the simulator: the command line's choices."""
+
     scenario: str
-    fast: bool
-    duration_s: float | None
-    seed: int
-    controller: str
-    out_dir: FsPath | None
-    status_line: bool
+    fast: bool = False  # lock-step virtual time
+    duration_s: float | None = None  # None: the scenario's max_duration_s
+    seed: int = 0
+    controller: str = "sliding"
+    out_dir: FsPath | None = None
+    status_line: bool = False
 
 
 class SimApp:

@@ -42,7 +42,7 @@ def main() -> None:
     args = parser.parse_args()
     log.configure("error")
     bare = uvloop.run(bare_loop(args.seconds))
-    app = SimApp(load_config(), RunOptions(args.scenario, False, args.seconds, 0, "sliding", None, False))
+    app = SimApp(load_config(), RunOptions(scenario=args.scenario, duration_s=args.seconds))
     uvloop.run(app.run())
     print(f"{'100 Hz loop':34s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'overruns':>9s}")
     for name, stats in (("bare uvloop task", bare), (f"avapp controller ({args.scenario})", app.control_stats)):

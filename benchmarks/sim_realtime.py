@@ -26,7 +26,7 @@ GOAL_REALTIME_FACTOR = 30.0
 
 def run_once(scenario: str) -> tuple[float, float]:
     """Simulated and wall seconds of one run, without writing the output files."""
-    app = SimApp(load_config(), RunOptions(scenario, True, None, 0, "sliding", None, False))
+    app = SimApp(load_config(), RunOptions(scenario=scenario, fast=True))
     start = time.perf_counter()
     code = asyncio.run(app.run())
     wall_s = time.perf_counter() - start
@@ -36,7 +36,7 @@ def run_once(scenario: str) -> tuple[float, float]:
 
 
 def step_costs_us(scenario: str) -> tuple[float, float]:
-    app = SimApp(load_config(), RunOptions(scenario, True, None, 0, "sliding", None, False))
+    app = SimApp(load_config(), RunOptions(scenario=scenario, fast=True))
     n = 2000
     world_us = min(timeit.repeat(lambda: app.world.step(0.01), number=n, repeat=3)) / n * 1e6
     assert app.truth_estimator is not None

@@ -39,7 +39,7 @@ def test_boot_for_n_ticks_drives_and_records(tmp_path: Path) -> None:
 
 
 def test_crashed_task_stops_safely_and_exits_1(tmp_path: Path) -> None:
-    app = SimApp(load_config(), RunOptions("cone-track", True, 5.0, 0, "sliding", tmp_path, False))
+    app = SimApp(load_config(), RunOptions(scenario="cone-track", fast=True, duration_s=5.0, out_dir=tmp_path))
     ticks = 0
 
     def failing_perception(now_s: float) -> None:
@@ -115,7 +115,7 @@ def test_bad_options_exit_2_with_one_line(argv: list[str], needle: str, capsys: 
 def test_motor_timeouts_stop_the_car_then_it_resumes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A device that stops answering is a safety event, not a crash."""
     log.configure("info", json=True)
-    app = SimApp(load_config(), RunOptions("cone-track", True, None, 0, "sliding", tmp_path, False))
+    app = SimApp(load_config(), RunOptions(scenario="cone-track", fast=True, out_dir=tmp_path))
     read = app.motor.read_telemetry
 
     async def flaky_read() -> MotorTelemetry:

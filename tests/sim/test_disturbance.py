@@ -19,7 +19,7 @@ STALL_LENGTH_S = 0.07
 
 
 def _run_with_stalls(scenario: str, controller: str) -> dict[str, float]:
-    app = SimApp(load_config(), RunOptions(scenario, True, None, 0, controller, None, False))
+    app = SimApp(load_config(), RunOptions(scenario=scenario, fast=True, controller=controller))
     controller_step = app._controller
 
     def stalling_controller(now_s: float) -> None:
