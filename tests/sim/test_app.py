@@ -75,8 +75,9 @@ def test_signal_stops_with_zero_commands_and_exit_0(tmp_path: Path, signum: int)
     proc.send_signal(signum)
     _, err = proc.communicate(timeout=20)
     assert proc.returncode == 0, err
-    stopped = [json.loads(line) for line in err.splitlines() if '"stopped"' in line]
-    assert stopped and stopped[0]["reason"] == "signal"
+    logs = [json.loads(line) for line in err.splitlines() if line.startswith("{")]
+    stopped = [entry for entry in logs if entry["event"] == "stopped"]
+    assert len(stopped) == 1 and stopped[0]["reason"] == "signal"
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["exit_reason"] == "signal"
     # Real time: the control period is measured from the clock (no timing bound
