@@ -17,7 +17,7 @@ MAX_STEER_RAD = 0.6
 any_float = st.floats(allow_nan=True, allow_infinity=True)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, derandomize=True, database=None)
 @given(
     ticks=st.lists(
         st.tuples(
@@ -84,7 +84,7 @@ config_key = st.sampled_from(
 )
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, derandomize=True, database=None)
 @given(overrides=st.lists(st.tuples(config_key, toml_value), max_size=4))
 def test_config_either_loads_or_raises_one_line_config_error(overrides: list[tuple[str, str]]) -> None:
     path = Path(__file__).resolve().parents[2] / "config.toml"
