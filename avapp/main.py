@@ -379,6 +379,7 @@ class SimApp:
             "collisions": self.world.collisions,
             "min_clearance_m": r.min_clearance_m,
             "steer_saturation_share": r.saturated_ticks / r.control_ticks if r.control_ticks else 0.0,
+            "steer_cmd_rate_rms_radps": r.steer_cmd_rate_rms_radps,
             "control_period_ms": self.control_stats.percentiles_ms(),
             "control_overruns": self.control_stats.overruns,
             "realtime_factor": self._sim_time_s / wall_s if wall_s > 0 else math.inf,

@@ -15,6 +15,7 @@ keys never change meaning within a schema version:
 | collisions | count | contacts between the car and any cone, obstacle or wall |
 | min_clearance_m | m | smallest distance between the car's body and anything |
 | steer_saturation_share | 1 | share of control ticks whose steering demand hit the limit |
+| steer_cmd_rate_rms_radps | rad/s | RMS rate of the commanded steering up to completion (chattering) |
 | control_period_ms | ms | p50 / p99 / max interval between control ticks |
 | control_overruns | count | control ticks skipped because the loop was late |
 | realtime_factor | 1 | sim time / wall time |
@@ -80,6 +81,9 @@ class RunRecorder:
     saturated_ticks: int = 0
     control_ticks: int = 0
     gate_stops: int = 0
+    steer_rate_sq_sum: float = 0.0
+    steer_rate_count: int = 0
+    _last_steer_cmd: tuple[float, float] | None = None
     _hint: int | None = None
     _last_gate: GateState | None = None
 
@@ -107,6 +111,12 @@ class RunRecorder:
         if control is not None:
             self.control_ticks += 1
             self.saturated_ticks += int(control.steer_saturated)
+            last = self._last_steer_cmd
+            if last is not None and now_s > last[0] and self.completed_at_s is None:
+                rate = (control.steer_angle_rad - last[1]) / (now_s - last[0])
+                self.steer_rate_sq_sum += rate * rate
+                self.steer_rate_count += 1
+            self._last_steer_cmd = (now_s, control.steer_angle_rad)
         gate = actuator.gate_state if actuator is not None else GateState.STOPPED
         if gate is not GateState.ENGAGED and self._last_gate is GateState.ENGAGED:
             self.gate_stops += 1
@@ -132,6 +142,11 @@ class RunRecorder:
                 gate.value,
             )
         )
+
+    @property
+    def steer_cmd_rate_rms_radps(self) -> float:
+        """RMS rate of the commanded steering: how smooth (or chattering) the law is."""
+        return math.sqrt(self.steer_rate_sq_sum / self.steer_rate_count) if self.steer_rate_count else math.nan
 
     @property
     def cte_rms_m(self) -> float:
