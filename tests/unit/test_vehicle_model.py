@@ -36,7 +36,10 @@ def run_wheel(mode: MotorMode, value: float, duration_s: float, start_mps: float
 
 @pytest.mark.parametrize("name", sorted(PROFILES))
 def test_profiles_validate(name: str) -> None:
-    PROFILES[name].validate()
+    profile = PROFILES[name]
+    profile.validate()  # raises ConfigError on an inconsistent profile
+    assert profile.name == name
+    assert profile.cg_to_front_m + profile.cg_to_rear_m == pytest.approx(profile.wheelbase_m)
 
 
 def test_r2g_erpm_per_mps_from_drive_train() -> None:
