@@ -41,6 +41,16 @@ def setting(
     return dataclasses.field(default=default, metadata=meta)
 
 
+def require(ok: bool, name: str, value: object, rule: str) -> None:
+    """Raise ``ConfigError`` naming ``name`` unless ``ok`` holds and a numeric value is finite.
+
+    For the ``validate()`` of parameter dataclasses built outside the loader too.
+    """
+    finite = not isinstance(value, float) or math.isfinite(value)
+    if not (ok and finite):
+        raise ConfigError(f"{name} = {value!r} is out of range: must be {rule}")
+
+
 def read_toml(path: str, *, error: type[ConfigError] = ConfigError) -> dict[str, Any]:
     """The TOML table in ``path``; a missing or malformed file raises ``error`` (one line)."""
     try:

@@ -25,6 +25,7 @@ import math
 from dataclasses import dataclass
 from typing import TypeAlias
 
+from avapp.configload import require
 from avapp.errors import ConfigError
 from avapp.messages import VehicleState
 from avapp.pipeline.path import Path, Projection, wrap_angle
@@ -41,11 +42,6 @@ _MIN_BEARING_DISTANCE_M = 1e-3
 def sat(x: float) -> float:
     """Clip ``x`` to [-1, 1]."""
     return max(-1.0, min(1.0, x))
-
-
-def _check(ok: bool, name: str, value: object, rule: str) -> None:
-    if not ok:
-        raise ConfigError(f"{name} = {value!r} is out of range: must be {rule}")
 
 
 def _finite(x: float) -> bool:
@@ -86,31 +82,31 @@ class SlidingModeParams:
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` naming the first out-of-range field."""
-        _check(_finite(self.lookahead_m) and self.lookahead_m > 0, "lookahead_m", self.lookahead_m, "> 0")
+        require(_finite(self.lookahead_m) and self.lookahead_m > 0, "lookahead_m", self.lookahead_m, "> 0")
         for name in ("a11", "a12", "a0", "gamma0"):
             value = getattr(self, name)
-            _check(_finite(value) and value >= 0, name, value, ">= 0")
-        _check(
+            require(_finite(value) and value >= 0, name, value, ">= 0")
+        require(
             _finite(self.boundary_layer) and self.boundary_layer > 0,
             "boundary_layer",
             self.boundary_layer,
             "> 0",
         )
-        _check(self.feedforward in FEEDFORWARDS, "feedforward", self.feedforward, f"one of {FEEDFORWARDS}")
-        _check(_finite(self.wheelbase_m) and self.wheelbase_m > 0, "wheelbase_m", self.wheelbase_m, "> 0")
-        _check(
+        require(self.feedforward in FEEDFORWARDS, "feedforward", self.feedforward, f"one of {FEEDFORWARDS}")
+        require(_finite(self.wheelbase_m) and self.wheelbase_m > 0, "wheelbase_m", self.wheelbase_m, "> 0")
+        require(
             _finite(self.max_steer_rad) and 0 < self.max_steer_rad < math.pi / 2,
             "max_steer_rad",
             self.max_steer_rad,
             "in (0, pi/2)",
         )
-        _check(
+        require(
             _finite(self.min_speed_mps) and self.min_speed_mps > 0,
             "min_speed_mps",
             self.min_speed_mps,
             "> 0",
         )
-        _check(
+        require(
             _finite(self.heading_rate_filter_s) and self.heading_rate_filter_s >= 0,
             "heading_rate_filter_s",
             self.heading_rate_filter_s,
@@ -194,9 +190,25 @@ def _bearing(state: VehicleState, path: Path, point: tuple[float, float], s_m: f
     return math.atan2(dy, dx)
 
 
-def _clip_steer(unclipped: float, max_steer_rad: float) -> tuple[float, bool]:
-    saturated = abs(unclipped) >= max_steer_rad
-    return max(-max_steer_rad, min(max_steer_rad, unclipped)), saturated
+def _output(
+    unclipped: float,
+    max_steer_rad: float,
+    *,
+    desired_heading_rad: float,
+    lookahead_xy: tuple[float, float],
+    lookahead_s_m: float,
+    projection: Projection,
+) -> LateralOutput:
+    """Clip the steering demand and package one step's result."""
+    return LateralOutput(
+        steer_angle_rad=max(-max_steer_rad, min(max_steer_rad, unclipped)),
+        steer_unclipped_rad=unclipped,
+        saturated=abs(unclipped) >= max_steer_rad,
+        desired_heading_rad=desired_heading_rad,
+        lookahead_xy=lookahead_xy,
+        lookahead_s_m=lookahead_s_m,
+        projection=projection,
+    )
 
 
 class SlidingModeController:
@@ -276,11 +288,9 @@ class SlidingModeController:
             state.yaw_rate_radps,
             p,
         )
-        steer, saturated = _clip_steer(unclipped, p.max_steer_rad)
-        return LateralOutput(
-            steer_angle_rad=steer,
-            steer_unclipped_rad=unclipped,
-            saturated=saturated,
+        return _output(
+            unclipped,
+            p.max_steer_rad,
             desired_heading_rad=psi_d,
             lookahead_xy=la,
             lookahead_s_m=s_la,
@@ -304,15 +314,15 @@ class PurePursuitParams:
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` naming the first out-of-range field."""
-        _check(_finite(self.lookahead_m) and self.lookahead_m > 0, "lookahead_m", self.lookahead_m, "> 0")
-        _check(
+        require(_finite(self.lookahead_m) and self.lookahead_m > 0, "lookahead_m", self.lookahead_m, "> 0")
+        require(
             _finite(self.lookahead_gain_s) and self.lookahead_gain_s >= 0,
             "lookahead_gain_s",
             self.lookahead_gain_s,
             ">= 0",
         )
-        _check(_finite(self.wheelbase_m) and self.wheelbase_m > 0, "wheelbase_m", self.wheelbase_m, "> 0")
-        _check(
+        require(_finite(self.wheelbase_m) and self.wheelbase_m > 0, "wheelbase_m", self.wheelbase_m, "> 0")
+        require(
             _finite(self.max_steer_rad) and 0 < self.max_steer_rad < math.pi / 2,
             "max_steer_rad",
             self.max_steer_rad,
@@ -366,11 +376,9 @@ class PurePursuitController:
         la = path.point_at(s_la)
         bearing = _bearing(state, path, la, s_la)
         unclipped = pure_pursuit_steer(wrap_angle(bearing - state.yaw_rad), ld, p.wheelbase_m)
-        steer, saturated = _clip_steer(unclipped, p.max_steer_rad)
-        return LateralOutput(
-            steer_angle_rad=steer,
-            steer_unclipped_rad=unclipped,
-            saturated=saturated,
+        return _output(
+            unclipped,
+            p.max_steer_rad,
             desired_heading_rad=bearing,
             lookahead_xy=la,
             lookahead_s_m=s_la,

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from avapp.errors import ConfigError
+from avapp.configload import require
 
 
 def desired_speed(
@@ -45,11 +45,6 @@ def braking_speed_limit(distance_to_end_m: float, max_decel_mps2: float) -> floa
     """Speed (m/s) from which ``max_decel_mps2`` stops within ``distance_to_end_m``:
     ``sqrt(2 a d)`` (0 at or past the end)."""
     return math.sqrt(2.0 * max_decel_mps2 * max(distance_to_end_m, 0.0))
-
-
-def _check(ok: bool, name: str, value: float, rule: str) -> None:
-    if not (ok and math.isfinite(value)):
-        raise ConfigError(f"{name} = {value!r} is out of range: must be {rule}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,30 +92,30 @@ class SpeedParams:
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` naming the first out-of-range field."""
-        _check(self.gamma_p_per_s >= 0, "gamma_p_per_s", self.gamma_p_per_s, ">= 0")
-        _check(True, "lambda_mps", self.lambda_mps, "finite")
-        _check(self.top_speed_mps > 0, "top_speed_mps", self.top_speed_mps, "> 0")
-        _check(self.max_accel_mps2 > 0, "max_accel_mps2", self.max_accel_mps2, "> 0")
-        _check(self.max_decel_mps2 > 0, "max_decel_mps2", self.max_decel_mps2, "> 0")
-        _check(self.kp_duty_per_mps >= 0, "kp_duty_per_mps", self.kp_duty_per_mps, ">= 0")
-        _check(self.ki_duty_per_m >= 0, "ki_duty_per_m", self.ki_duty_per_m, ">= 0")
-        _check(self.kd_duty_per_mps2 >= 0, "kd_duty_per_mps2", self.kd_duty_per_mps2, ">= 0")
-        _check(
+        require(self.gamma_p_per_s >= 0, "gamma_p_per_s", self.gamma_p_per_s, ">= 0")
+        require(True, "lambda_mps", self.lambda_mps, "finite")
+        require(self.top_speed_mps > 0, "top_speed_mps", self.top_speed_mps, "> 0")
+        require(self.max_accel_mps2 > 0, "max_accel_mps2", self.max_accel_mps2, "> 0")
+        require(self.max_decel_mps2 > 0, "max_decel_mps2", self.max_decel_mps2, "> 0")
+        require(self.kp_duty_per_mps >= 0, "kp_duty_per_mps", self.kp_duty_per_mps, ">= 0")
+        require(self.ki_duty_per_m >= 0, "ki_duty_per_m", self.ki_duty_per_m, ">= 0")
+        require(self.kd_duty_per_mps2 >= 0, "kd_duty_per_mps2", self.kd_duty_per_mps2, ">= 0")
+        require(
             self.feedforward_duty_per_mps >= 0,
             "feedforward_duty_per_mps",
             self.feedforward_duty_per_mps,
             ">= 0",
         )
-        _check(0 < self.max_duty <= 1, "max_duty", self.max_duty, "in (0, 1]")
-        _check(-1 <= self.min_duty <= 0, "min_duty", self.min_duty, "in [-1, 0]")
-        _check(self.integral_limit_duty >= 0, "integral_limit_duty", self.integral_limit_duty, ">= 0")
-        _check(
+        require(0 < self.max_duty <= 1, "max_duty", self.max_duty, "in (0, 1]")
+        require(-1 <= self.min_duty <= 0, "min_duty", self.min_duty, "in [-1, 0]")
+        require(self.integral_limit_duty >= 0, "integral_limit_duty", self.integral_limit_duty, ">= 0")
+        require(
             self.lateral_accel_limit_mps2 >= 0,
             "lateral_accel_limit_mps2",
             self.lateral_accel_limit_mps2,
             ">= 0 (0 disables)",
         )
-        _check(self.standstill_speed_mps >= 0, "standstill_speed_mps", self.standstill_speed_mps, ">= 0")
+        require(self.standstill_speed_mps >= 0, "standstill_speed_mps", self.standstill_speed_mps, ">= 0")
 
 
 @dataclass(frozen=True, slots=True)

@@ -217,7 +217,7 @@ class SimWorld:
     @property
     def state(self) -> CarState:
         """Current ground-truth state (see ``CarState``); computed once per step."""
-        if self._state_cache is None or self._state_cache.time_s != self.time_s:
+        if self._state_cache is None:
             self._state_cache = self._compute_state()
         return self._state_cache
 
