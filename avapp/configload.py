@@ -9,6 +9,7 @@ field metadata (see ``setting``); a dataclass may add cross-field checks in a
 
 from __future__ import annotations
 
+import codecs
 import dataclasses
 import math
 import sys
@@ -51,15 +52,105 @@ def require(ok: bool, name: str, value: object, rule: str) -> None:
         raise ConfigError(f"{name} = {value!r} is out of range: must be {rule}")
 
 
+# Largest TOML file read_toml accepts. config.toml is a few KB and the
+# biggest shipped scenario ~5 KB; 4 MiB still holds a recorded route of
+# ~100,000 waypoints, and a wrong path (a log, an image, /dev/zero) is refused
+# after reading at most this much instead of being read whole.
+MAX_TOML_BYTES = 4 * 1024 * 1024
+# TOML integers are 64-bit signed (TOML 1.0, "Integer"); tomllib accepts any size.
+_TOML_INT_MIN, _TOML_INT_MAX = -(2**63), 2**63 - 1
+
+
 def read_toml(path: str, *, error: type[ConfigError] = ConfigError) -> dict[str, Any]:
-    """The TOML table in ``path``; a missing or malformed file raises ``error`` (one line)."""
+    """The TOML table in ``path``; a file that cannot be read or parsed raises ``error`` (one line).
+
+    Refused with a message naming ``path``: a missing file, a directory, a file
+    without read permission or otherwise unreadable, more than
+    ``MAX_TOML_BYTES``, bytes that are not UTF-8 (a UTF-8 byte order mark is
+    skipped), NUL bytes, invalid TOML, nesting too deep for the parser, an
+    integer outside 64 bits and a key with a control character. An empty file
+    is the empty table.
+    """
+    text = _decode_toml_bytes(path, _read_toml_bytes(path, error), error)
     try:
-        with open(path, "rb") as handle:
-            return tomllib.load(handle)
-    except FileNotFoundError as exc:
-        raise error(f"{path}: file not found") from exc
+        table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path}: not valid TOML: {exc}".replace("\n", " ")) from exc
+    except RecursionError as exc:
+        raise error(f"{path}: not valid TOML: arrays or tables nested too deeply") from exc
+    except ValueError as exc:  # an integer literal of more than sys.get_int_max_str_digits() digits
+        reason = str(exc).split(";")[0].replace("\n", " ")
+        raise error(f"{path}: not valid TOML: a value that cannot be read: {reason}") from exc
+    _check_toml_values(path, table, error)
+    return table
+
+
+def _read_toml_bytes(path: str, error: type[ConfigError]) -> bytes:
+    """At most ``MAX_TOML_BYTES`` of ``path``, else ``error`` naming why it cannot be read."""
+    try:
+        with open(path, "rb") as handle:
+            data = handle.read(MAX_TOML_BYTES + 1)
+    except FileNotFoundError as exc:
+        raise error(f"{path}: file not found") from exc
+    except IsADirectoryError as exc:
+        raise error(f"{path}: is a directory, not a TOML file") from exc
+    except PermissionError as exc:
+        raise error(f"{path}: permission denied: cannot read the file") from exc
+    except OSError as exc:
+        raise error(f"{path}: cannot read the file: {exc.strerror or exc}") from exc
+    except ValueError as exc:  # a NUL character in the path
+        raise error(f"{path!r}: not a valid file path: {exc}") from exc
+    if len(data) > MAX_TOML_BYTES:
+        raise error(f"{path}: larger than {MAX_TOML_BYTES // (1024 * 1024)} MiB: not a config or scenario file")
+    return data
+
+
+def _decode_toml_bytes(path: str, data: bytes, error: type[ConfigError]) -> str:
+    """``data`` as text: UTF-8 without NUL characters (TOML 1.0 requires UTF-8)."""
+    if data.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)) and not data.startswith(codecs.BOM_UTF8):
+        raise error(f"{path}: UTF-16 text, not UTF-8: save the file as UTF-8")
+    if data.startswith(codecs.BOM_UTF8):
+        data = data[len(codecs.BOM_UTF8) :]
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line, column = _line_column(data, exc.start)
+        raise error(
+            f"{path}: not UTF-8 text: byte 0x{data[exc.start]:02x} at line {line}, column {column}"
+            " (a binary file, or text in another encoding: save it as UTF-8)"
+        ) from exc
+    nul = data.find(b"\0")
+    if nul >= 0:
+        line, column = _line_column(data, nul)
+        raise error(f"{path}: NUL byte at line {line}, column {column}: a binary file, not TOML text")
+    return text
+
+
+def _line_column(data: bytes, offset: int) -> tuple[int, int]:
+    """1-based line and byte column of ``offset`` in ``data``."""
+    line_start = data.rfind(b"\n", 0, offset) + 1
+    return data.count(b"\n", 0, offset) + 1, offset - line_start + 1
+
+
+def _breaks_line(char: str) -> bool:
+    """Whether ``char`` would break or garble a one-line message (control or line-separator character)."""
+    return ord(char) < 0x20 or ord(char) == 0x7F or (char.isspace() and char != " ")
+
+
+def _check_toml_values(path: str, table: dict[str, Any], error: type[ConfigError]) -> None:
+    """Refuse integers outside 64 bits and keys with control characters, naming the dotted key."""
+    stack: list[tuple[str, Any]] = [("", table)]
+    while stack:
+        key, value = stack.pop()
+        if isinstance(value, dict):
+            for name, item in value.items():
+                if any(_breaks_line(c) for c in name):
+                    raise error(f"{path}: key {_join(key, name)!r}: control character in a key name")
+                stack.append((_join(key, name), item))
+        elif isinstance(value, list):
+            stack.extend((f"{key}[{i}]", item) for i, item in enumerate(value))
+        elif isinstance(value, int) and not isinstance(value, bool) and not _TOML_INT_MIN <= value <= _TOML_INT_MAX:
+            raise error(f"{path}: key '{key}': integer of {value.bit_length()} bits is outside TOML's 64 bits")
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
