@@ -10,7 +10,8 @@ Two clocks implement it:
   executor, say) holds time still, so results never depend on how fast the
   machine is. Participants due at the same instant wake in registration
   order, which makes the data flow within one tick fixed (plant, sensors,
-  estimator, controller, gate, recorder) and the run bit-reproducible.
+  estimator, controller, gate, referee) and the run bit-reproducible. They
+  wake one at a time: the next waits until the one before it waits again.
 
 Periodic tasks pace against an absolute schedule (``start + k * period``) so
 timing errors do not accumulate; a late tick skips the missed ones instead of
@@ -40,6 +41,21 @@ class Participant:
 
     async def sleep_until(self, deadline_s: float) -> None:
         await self.clock._sleep_until(self, deadline_s)
+
+    def park(self) -> None:
+        """Stop holding time: the task now waits on something other than the clock.
+
+        A task that waits for a message (a camera frame, a gamepad event) parks
+        so that a lock-step clock does not wait for it; whoever hands it the
+        message calls ``unpark()`` at once, before time can move on.
+        """
+        if not self._closed:
+            self.clock._park(self)
+
+    def unpark(self) -> None:
+        """Hold time again (idempotent)."""
+        if not self._closed:
+            self.clock._unpark(self)
 
     def close(self) -> None:
         if not self._closed:
@@ -72,6 +88,20 @@ class Clock(ABC):
 
     def _remove(self, handle: Participant) -> None:
         del handle
+
+    def _park(self, handle: Participant) -> None:
+        del handle
+
+    def _unpark(self, handle: Participant) -> None:
+        del handle
+
+    def at_end_of_instant(self, callback: Callable[[], None]) -> None:
+        """Call ``callback`` once every task due now has stepped (at once on a real clock).
+
+        A run that ends at ``t`` thus ends after the whole tick ``t``: every node
+        due at ``t`` steps and publishes first, whatever the tick order.
+        """
+        callback()
 
     @abstractmethod
     async def _sleep_until(self, handle: Participant, deadline_s: float) -> None: ...
@@ -111,6 +141,7 @@ class LockstepClock(Clock):
         self._participants: set[int] = set()
         self._waiting: list[tuple[float, int, asyncio.Future[None]]] = []
         self._advance_scheduled = False
+        self._instant_end: list[Callable[[], None]] = []
 
     @property
     def lockstep(self) -> bool:
@@ -126,6 +157,17 @@ class LockstepClock(Clock):
         self._participants.discard(handle.order)
         self._waiting = [w for w in self._waiting if w[1] != handle.order]
         heapq.heapify(self._waiting)
+        self._advance_if_all_wait()
+
+    def _park(self, handle: Participant) -> None:
+        self._participants.discard(handle.order)
+        self._advance_if_all_wait()
+
+    def _unpark(self, handle: Participant) -> None:
+        self._participants.add(handle.order)
+
+    def at_end_of_instant(self, callback: Callable[[], None]) -> None:
+        self._instant_end.append(callback)
         self._advance_if_all_wait()
 
     async def _sleep_until(self, handle: Participant, deadline_s: float) -> None:
@@ -144,19 +186,33 @@ class LockstepClock(Clock):
         # register first, and so that a lone participant still yields.
         if self._advance_scheduled or len(self._waiting) < len(self._participants):
             return
+        if not self._waiting and not self._instant_end:
+            return
         self._advance_scheduled = True
         asyncio.get_running_loop().call_soon(self._advance)
 
     def _advance(self) -> None:
         self._advance_scheduled = False
-        if not self._waiting or len(self._waiting) < len(self._participants):
+        if len(self._waiting) < len(self._participants):
             return
-        deadline_s = self._waiting[0][0]
+        if self._instant_end and (not self._waiting or self._waiting[0][0] > self._now_s):
+            # Everyone due now has stepped: the instant is over.
+            callbacks, self._instant_end = self._instant_end, []
+            for callback in callbacks:
+                callback()
+            self._advance_if_all_wait()
+            return
+        if not self._waiting:
+            return
+        # One participant at a time: the next one due wakes only once this one
+        # waits again, so a step that awaits (a device, an executor) still
+        # finishes before the steps after it in the tick begin.
+        deadline_s, _, future = heapq.heappop(self._waiting)
+        if future.done():  # cancelled meanwhile: move on to the next
+            self._advance_if_all_wait()
+            return
         self._now_s = deadline_s
-        while self._waiting and self._waiting[0][0] == deadline_s:
-            _, _, future = heapq.heappop(self._waiting)
-            if not future.done():
-                future.set_result(None)
+        future.set_result(None)
 
 
 @dataclass

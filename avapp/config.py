@@ -16,7 +16,6 @@ from avapp.errors import ConfigError
 from avapp.pipeline.lateral import PurePursuitParams, SlidingModeParams
 from avapp.pipeline.longitudinal import SpeedParams
 from avapp.safety.gate import SafetyConfig
-from avapp.sim.truth import TruthEstimatorConfig, TruthPerceptionConfig
 from avapp.vehicle import MODEL3, PROFILES, R2G, VehicleParams
 
 DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "config.toml"
@@ -27,6 +26,22 @@ CONTROLLERS = ("sliding", "pursuit")
 class AppConfig:
     vehicle: str = setting("r2g", choices=tuple(PROFILES))
     controller: str = setting("sliding", choices=CONTROLLERS)
+
+
+@dataclass(frozen=True)
+class TruthPerceptionConfig:
+    camera_fov_deg: float = setting(120.0, unit="deg", above=0.0, max=360.0)
+    max_range_m: float = setting(2.5, unit="m", above=0.0)
+    noise_per_m: float = setting(0.02, unit="m/m", min=0.0)
+    miss_probability: float = setting(0.05, unit="1", min=0.0, max=1.0)
+
+
+@dataclass(frozen=True)
+class TruthEstimatorConfig:
+    position_noise_m: float = setting(0.001, unit="m", min=0.0)
+    yaw_noise_rad: float = setting(0.001, unit="rad", min=0.0)
+    velocity_noise_mps: float = setting(0.005, unit="m/s", min=0.0)
+    yaw_rate_noise_radps: float = setting(0.005, unit="rad/s", min=0.0)
 
 
 @dataclass(frozen=True)
@@ -42,14 +57,21 @@ class SimConfig:
 
 @dataclass(frozen=True)
 class DriversConfig:
-    motor: str = "sim"
-    servo: str = "sim"
+    """The car's devices; the ``sim`` platform replaces each with its simulated twin."""
+
+    motor: str = "vesc"
+    servo: str = "vesc"
+    serial_port: str = "/dev/ttyACM0"
+    serial_baudrate: int = setting(115200, unit="baud", min=1)
+    read_timeout_s: float = setting(0.05, unit="s", above=0.0, max=10.0)
+    lockstep_read_timeout_s: float = setting(2.0, unit="s", above=0.0, max=60.0)
 
 
 @dataclass(frozen=True)
 class LoggingConfig:
     level: str = setting("info", choices=("debug", "info", "warning", "error"))
     status_line_hz: float = setting(2.0, unit="Hz", above=0.0, max=50.0)
+    run_dir: str = "runs"
 
 
 @dataclass(frozen=True)

@@ -137,3 +137,56 @@ class ActuatorCommand:
     gate_state: GateState
     reasons: tuple[str, ...] = field(default_factory=tuple)
     frame_id: str = FRAME_BASE_LINK
+
+
+@dataclass(frozen=True, slots=True)
+class AppEvent:
+    """Something that happened to the run: start, stop, a device fault, a crash.
+
+    ``kind`` is one of ``EVENT_KINDS``; ``detail`` says what, in one line. Events
+    are rare (on change), so the run log tells the story of a run next to
+    its data.
+    """
+
+    stamp_s: float
+    kind: str
+    source: str
+    detail: str = ""
+    frame_id: str = ""
+
+
+EVENT_KINDS = ("start", "stop", "device_fault", "device_recovered", "crash", "gate", "warning")
+
+
+@dataclass(frozen=True, slots=True)
+class RunInfo:
+    """What a run is: published once at start, so that its log explains itself.
+
+    ``config_json`` is the effective configuration (file plus ``--set``) as JSON.
+    """
+
+    stamp_s: float
+    version: str
+    platform: str
+    scenario: str
+    vehicle: str
+    controller: str
+    feedforward: str
+    seed: int
+    lockstep: bool
+    duration_limit_s: float
+    max_steer_rad: float
+    config_json: str
+    frame_id: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class Route:
+    """The route the car follows, a polyline in ``frame_id``; published once at start."""
+
+    stamp_s: float
+    x_m: tuple[float, ...]
+    y_m: tuple[float, ...]
+    goal_tolerance_m: float
+    top_speed_mps: float
+    frame_id: str = FRAME_MAP

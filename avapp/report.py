@@ -1,4 +1,9 @@
-"""What a run leaves behind: ``summary.json``, ``trajectory.csv``, ``trajectory.png``.
+"""What a run leaves behind, computed from its run log: ``python -m avapp report RUN``.
+
+``RUN/log.mcap`` holds every message of the run (see ``avapp.runlog``);
+``summary.json``, ``trajectory.csv`` and ``trajectory.png`` are computed from
+it, so any run can be reported again, a killed one included (its summary
+covers the part that ran, ``exit_reason`` "killed").
 
 ``summary.json`` (schema version 1) is read by later tools and users; its
 keys never change meaning within a schema version:
@@ -7,44 +12,50 @@ keys never change meaning within a schema version:
 |---|---|---|
 | schema | - | 1 |
 | scenario, vehicle, controller, feedforward, seed | - | what was run (feedforward: null for pure pursuit) |
+| success | bool | route completed, no collision, and the CTE never beyond the course's margin |
 | route_completed | bool | the car reached the route end within the goal tolerance |
 | lap_time_s | s | sim time from start to route completion (null if not completed) |
 | duration_s | s | sim time the run lasted |
 | route_length_m | m | length of the route |
 | cte_rms_m, cte_max_m | m | true cross-track error to the route, RMS and max of abs, up to completion |
+| course_margin_m | m | largest CTE the course allows (null: no margin given) |
 | collisions | count | contacts between the car and any cone, obstacle or wall |
 | min_clearance_m | m | smallest distance between the car's body and anything |
 | steer_saturation_share | 1 | share of control ticks whose steering demand hit the limit |
 | steer_cmd_rate_rms_radps | rad/s | RMS rate of the commanded steering up to completion (chattering) |
-| control_period_ms | ms | p50 / p99 / max interval between control ticks |
-| control_overruns | count | control ticks skipped because the loop was late |
+| control_period_ms | ms | p50 / p99 / max interval between control commands |
+| control_overruns | count | control periods missed (an interval of k periods counts k - 1) |
 | realtime_factor | 1 | sim time / wall time |
 | gate_stops | count | times the safety gate left ENGAGED |
-| exit_reason | - | route_completed, duration, signal or error |
+| messages | count | messages in the run log, per topic |
+| exit_reason | - | route_completed, duration, signal, error, or killed (no end in the log) |
 
-``trajectory.csv`` has one row per control tick with the columns of
+``trajectory.csv`` has one row per simulator tick with the columns of
 ``TRAJECTORY_COLUMNS`` (true state from the simulator, commands from the app).
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
+import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 from typing import TYPE_CHECKING, Any
 
-import cv2
 import numpy as np
-import numpy.typing as npt
 
-from avapp.messages import ActuatorCommand, ControlCommand, GateState
+from avapp.messages import ActuatorCommand, AppEvent, ControlCommand, GateState, Route, RunInfo
 from avapp.pipeline.path import Path
 
-if TYPE_CHECKING:  # the simulator (and pymunk) loads only when a run uses it
-    from avapp.sim.world import CarState
+if TYPE_CHECKING:  # the simulator's message types load only to read a sim run
+    from avapp.sim.topics import SimScene, SimTruth
 
 SCHEMA_VERSION = 1
+LOG_NAME = "log.mcap"
+IN_PROGRESS_NAME = "IN_PROGRESS"
 
 TRAJECTORY_COLUMNS = (
     "t_s",
@@ -66,81 +77,132 @@ TRAJECTORY_COLUMNS = (
 )
 
 
+class Completion:
+    """Whether the car has reached the end of the route (shared by the referee and the report)."""
+
+    def __init__(self, route: Path, goal_tolerance_m: float) -> None:
+        self.route = route
+        self.goal_tolerance_m = goal_tolerance_m
+        self.completed_at_s: float | None = None
+        self._hint: int | None = None
+        self._end = route.point_at(route.length_m)
+
+    def update(self, x_m: float, y_m: float, now_s: float) -> tuple[float, float]:
+        """Project the car on the route; returns (cross-track error m, progress m)."""
+        proj = self.route.project(x_m, y_m, hint_index=self._hint)
+        self._hint = proj.index
+        if self.completed_at_s is None:
+            at_end = math.hypot(x_m - self._end[0], y_m - self._end[1]) <= self.goal_tolerance_m
+            if at_end and proj.s_m >= self.route.length_m - self.goal_tolerance_m:
+                self.completed_at_s = now_s
+        return proj.cross_track_error_m, proj.s_m
+
+
 @dataclass
-class RunRecorder:
-    """Collects one row per control tick and the run's figures."""
+class Scorer:
+    """The run's figures, one row per simulator tick, from its messages in log order.
+
+    A row for tick t holds the true state published at t and the latest
+    commands published up to the end of tick t, as the car had them.
+    """
 
     route: Path
     goal_tolerance_m: float
-    rows: list[tuple[Any, ...]] = field(default_factory=list)
+    control_max_age_s: float
     cte_sq_sum_m2: float = 0.0
     cte_count: int = 0
     cte_max_m: float = 0.0
     min_clearance_m: float = math.inf
-    completed_at_s: float | None = None
     saturated_ticks: int = 0
     control_ticks: int = 0
     gate_stops: int = 0
+    collisions: int = 0
+    collisions_xy: list[tuple[float, float]] = field(default_factory=list)
     steer_rate_sq_sum: float = 0.0
     steer_rate_count: int = 0
+    last_t_s: float = 0.0
+    _completion: Completion | None = None
+    _truth: SimTruth | None = None
+    _control: tuple[float, ControlCommand] | None = None
+    _actuator: ActuatorCommand | None = None
     _last_steer_cmd: tuple[float, float] | None = None
-    _hint: int | None = None
     _last_gate: GateState | None = None
 
-    def record(
-        self,
-        car: CarState,
-        *,
-        control: ControlCommand | None,
-        actuator: ActuatorCommand | None,
-        clearance_m: float,
-        now_s: float,
-    ) -> None:
-        proj = self.route.project(car.x_m, car.y_m, hint_index=self._hint)
-        self._hint = proj.index
-        if self.completed_at_s is None:
-            cte = proj.cross_track_error_m
+    def __post_init__(self) -> None:
+        self._completion = Completion(self.route, self.goal_tolerance_m)
+
+    @property
+    def completed_at_s(self) -> float | None:
+        assert self._completion is not None
+        return self._completion.completed_at_s
+
+    def control(self, message: ControlCommand, log_time_s: float) -> None:
+        self._control = (log_time_s, message)
+
+    def actuator(self, message: ActuatorCommand) -> None:
+        self._actuator = message
+
+    def truth(self, message: SimTruth) -> tuple[Any, ...] | None:
+        """Start tick ``message.stamp_s``; returns the finished row of the tick before."""
+        row = self.finish()
+        self._truth = message
+        return row
+
+    def finish(self) -> tuple[Any, ...] | None:
+        """The row of the tick in progress (None before the first truth)."""
+        car = self._truth
+        if car is None:
+            return None
+        self._truth = None
+        assert self._completion is not None
+        now_s = car.stamp_s
+        self.last_t_s = now_s
+        was_done = self._completion.completed_at_s is not None
+        cte, progress = self._completion.update(car.x_m, car.y_m, now_s)
+        if not was_done:
             self.cte_sq_sum_m2 += cte * cte
             self.cte_count += 1
             self.cte_max_m = max(self.cte_max_m, abs(cte))
-            end_x, end_y = self.route.point_at(self.route.length_m)
-            at_end = math.hypot(car.x_m - end_x, car.y_m - end_y) <= self.goal_tolerance_m
-            if at_end and proj.s_m >= self.route.length_m - self.goal_tolerance_m:
-                self.completed_at_s = now_s
-        self.min_clearance_m = min(self.min_clearance_m, clearance_m)
+        self.min_clearance_m = min(self.min_clearance_m, car.clearance_m)
+        if car.collisions > self.collisions:
+            self.collisions_xy.append((car.x_m, car.y_m))
+        self.collisions = car.collisions
+        control = None
+        if self._control is not None and now_s - self._control[0] <= self.control_max_age_s:
+            control = self._control[1]
+        done = self._completion.completed_at_s is not None
         if control is not None:
             self.control_ticks += 1
             self.saturated_ticks += int(control.steer_saturated)
             last = self._last_steer_cmd
-            if last is not None and now_s > last[0] and self.completed_at_s is None:
+            if last is not None and now_s > last[0] and not done:
                 rate = (control.steer_angle_rad - last[1]) / (now_s - last[0])
                 self.steer_rate_sq_sum += rate * rate
                 self.steer_rate_count += 1
             self._last_steer_cmd = (now_s, control.steer_angle_rad)
+        actuator = self._actuator
         gate = actuator.gate_state if actuator is not None else GateState.STOPPED
         if gate is not GateState.ENGAGED and self._last_gate is GateState.ENGAGED:
             self.gate_stops += 1
         self._last_gate = gate
         sideslip = math.atan2(car.vy_mps, abs(car.vx_mps)) if abs(car.vx_mps) > 1e-6 else 0.0
-        self.rows.append(
-            (
-                now_s,
-                car.x_m,
-                car.y_m,
-                car.yaw_rad,
-                car.vx_mps,
-                car.vy_mps,
-                car.yaw_rate_radps,
-                sideslip,
-                control.steer_angle_rad if control is not None else math.nan,
-                car.steer_angle_rad,
-                actuator.duty if actuator is not None else 0.0,
-                control.target_speed_mps if control is not None else math.nan,
-                proj.cross_track_error_m,
-                proj.s_m,
-                clearance_m,
-                gate.value,
-            )
+        return (
+            now_s,
+            car.x_m,
+            car.y_m,
+            car.yaw_rad,
+            car.vx_mps,
+            car.vy_mps,
+            car.yaw_rate_radps,
+            sideslip,
+            control.steer_angle_rad if control is not None else math.nan,
+            car.steer_angle_rad,
+            actuator.duty if actuator is not None else 0.0,
+            control.target_speed_mps if control is not None else math.nan,
+            cte,
+            progress,
+            car.clearance_m,
+            gate.value,
         )
 
     @property
@@ -159,128 +221,187 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def write_trajectory_csv(path: FsPath, rows: list[tuple[Any, ...]]) -> None:
-    with open(path, "w", encoding="utf-8") as handle:
-        handle.write(",".join(TRAJECTORY_COLUMNS) + "\n")
-        for row in rows:
-            handle.write(",".join(_fmt(v) for v in row) + "\n")
+def _percentiles_ms(intervals_s: list[float]) -> dict[str, float]:
+    """p50, p99 and max of the intervals in milliseconds (NaN before two samples)."""
+    if not intervals_s:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan}
+    ordered = sorted(intervals_s)
+
+    def pick(q: float) -> float:
+        return round(1e3 * ordered[min(len(ordered) - 1, int(q * (len(ordered) - 1) + 0.5))], 6)
+
+    return {"p50": pick(0.50), "p99": pick(0.99), "max": round(1e3 * ordered[-1], 6)}
 
 
-def write_summary(path: FsPath, summary: dict[str, Any]) -> None:
-    def clean(value: Any) -> Any:
-        # JSON has no NaN or infinity: unknown figures are null.
-        if isinstance(value, float) and not math.isfinite(value):
-            return None
-        if isinstance(value, dict):
-            return {k: clean(v) for k, v in value.items()}
-        return value
-
-    path.write_text(json.dumps(clean(summary), indent=2, sort_keys=False) + "\n", encoding="utf-8")
+def _clean(value: Any) -> Any:
+    # JSON has no NaN or infinity: unknown figures are null.
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    return value
 
 
-# --- plot -----------------------------------------------------------------
-
-_BG = (255, 255, 255)
-_ROUTE = (170, 170, 170)
-_TRACK = (200, 90, 20)
-_CONE = (0, 140, 255)
-_OBSTACLE = (90, 90, 90)
-_TEXT = (30, 30, 30)
+def write_atomic(path: FsPath, text: str) -> None:
+    """Write ``text`` to a temporary name beside ``path``, then rename it into place."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
 
 
-def write_plot(
-    path: FsPath,
-    *,
-    route_xy: npt.NDArray[Any],
-    cones_xy: npt.NDArray[Any],
-    obstacles: list[npt.NDArray[Any]],
-    walls: list[npt.NDArray[Any]],
+@dataclass
+class RunReport:
+    summary: dict[str, Any]
+    rows: list[tuple[Any, ...]]
+    plot: Any  # avapp.plot.PlotData, or None for a run without a simulator
+
+
+def analyse(log_path: FsPath, *, course_margin_m: float | None = None) -> RunReport:
+    """Read a run log and compute its summary, trajectory rows and plot data."""
+    from avapp.runlog import read_messages, topic_counts
+
+    info: RunInfo | None = None
+    route_msg: Route | None = None
+    scene: SimScene | None = None
+    scorer: Scorer | None = None
+    rows: list[tuple[Any, ...]] = []
+    control_stamps: list[float] = []
+    exit_reason = "killed"
+    last_log_s = 0.0
+    last_wall_s = 0.0
+    control_period_s = 0.01
+    counts = {name: n for name, n in topic_counts(log_path).items() if n}
+    # Only the topics the report needs: a node's own message types need not be importable here.
+    needed = ("sim_truth", "control_command", "actuator_command", "events", "run_info", "route", "sim_scene")
+    for item in read_messages(log_path, topics=needed):
+        last_log_s = max(last_log_s, item.log_time_s)
+        last_wall_s = max(last_wall_s, item.publish_time_s)
+        message = item.message
+        if item.topic == "sim_truth":
+            if scorer is not None and (row := scorer.truth(message)) is not None:
+                rows.append(row)
+        elif item.topic == "control_command":
+            control_stamps.append(item.log_time_s)
+            if scorer is not None:
+                scorer.control(message, item.log_time_s)
+        elif item.topic == "actuator_command":
+            if scorer is not None:
+                scorer.actuator(message)
+        elif item.topic == "events" and isinstance(message, AppEvent) and message.kind == "stop":
+            exit_reason = message.detail
+        elif item.topic == "run_info":
+            info = message
+        elif item.topic == "route":
+            route_msg = message
+            from avapp.topics import CONTROL_COMMAND
+
+            control_period_s = CONTROL_COMMAND.period_s
+            scorer = Scorer(
+                Path(np.column_stack([message.x_m, message.y_m])),
+                message.goal_tolerance_m,
+                CONTROL_COMMAND.max_age_s,
+            )
+        elif item.topic == "sim_scene":
+            scene = message
+    if scorer is not None and (row := scorer.finish()) is not None:
+        rows.append(row)
+    intervals = [b - a for a, b in itertools.pairwise(control_stamps)]
+    overruns = sum(max(0, round(dt / control_period_s) - 1) for dt in intervals)
+    s = scorer
+    completed = s is not None and s.completed_at_s is not None
+    within = s is not None and (course_margin_m is None or s.cte_max_m <= course_margin_m)
+    summary: dict[str, Any] = {
+        "schema": SCHEMA_VERSION,
+        "scenario": info.scenario if info else None,
+        "vehicle": info.vehicle if info else None,
+        "controller": info.controller if info else None,
+        "feedforward": (info.feedforward if info.controller == "sliding" else None) if info else None,
+        "seed": info.seed if info else None,
+        "success": bool(completed and s is not None and s.collisions == 0 and within),
+        "route_completed": completed,
+        "lap_time_s": s.completed_at_s if s else None,
+        "duration_s": s.last_t_s if s and rows else last_log_s,
+        "route_length_m": s.route.length_m if s else None,
+        "cte_rms_m": s.cte_rms_m if s else math.nan,
+        "cte_max_m": s.cte_max_m if s else math.nan,
+        "course_margin_m": course_margin_m,
+        "collisions": s.collisions if s else 0,
+        "min_clearance_m": s.min_clearance_m if s else math.nan,
+        "steer_saturation_share": s.saturated_ticks / s.control_ticks if s and s.control_ticks else 0.0,
+        "steer_cmd_rate_rms_radps": s.steer_cmd_rate_rms_radps if s else math.nan,
+        "control_period_ms": _percentiles_ms(intervals),
+        "control_overruns": overruns,
+        "realtime_factor": last_log_s / last_wall_s if last_wall_s > 0 else math.inf,
+        "gate_stops": s.gate_stops if s else 0,
+        "messages": dict(sorted(counts.items())),
+        "exit_reason": exit_reason,
+    }
+    plot = None
+    if s is not None and route_msg is not None and rows:
+        plot = _plot_data(route_msg, scene, rows, s, info, summary)
+    return RunReport(summary, rows, plot)
+
+
+def _plot_data(
+    route: Route,
+    scene: SimScene | None,
     rows: list[tuple[Any, ...]],
-    title: str,
-) -> None:
-    """Trajectory over the route (top) and steering delta(t) (bottom), as one PNG."""
-    width, map_h, plot_h, margin = 1200, 820, 300, 50
-    canvas = np.full((map_h + plot_h, width, 3), _BG, dtype=np.uint8)
-    traj = np.array([(r[1], r[2]) for r in rows], dtype=float).reshape(-1, 2)
-    pts = [route_xy, traj] + ([cones_xy] if len(cones_xy) else []) + obstacles + walls
-    allxy = np.vstack([p for p in pts if len(p)])
-    lo, hi = allxy.min(axis=0), allxy.max(axis=0)
-    span = np.maximum(hi - lo, 1e-6)
-    scale = min((width - 2 * margin) / span[0], (map_h - 2 * margin) / span[1])
+    s: Scorer,
+    info: RunInfo | None,
+    summary: dict[str, Any],
+) -> Any:
+    from avapp.plot import PlotData
 
-    def to_px(xy: npt.NDArray[Any]) -> npt.NDArray[Any]:
-        px = (xy - lo) * scale
-        out = np.empty_like(px)
-        out[:, 0] = margin + px[:, 0]
-        out[:, 1] = map_h - margin - px[:, 1]  # image y grows downwards
-        pixels: npt.NDArray[Any] = np.round(out).astype(np.int32)
-        return pixels
-
-    for poly in obstacles:
-        cv2.fillPoly(canvas, [to_px(poly)], _OBSTACLE)
-    for segment in walls:
-        cv2.polylines(canvas, [to_px(segment)], False, _OBSTACLE, 3, cv2.LINE_AA)
-    cv2.polylines(canvas, [to_px(route_xy)], False, _ROUTE, 6, cv2.LINE_AA)
-    if len(traj) > 1:
-        cv2.polylines(canvas, [to_px(traj)], False, _TRACK, 2, cv2.LINE_AA)
-    for x, y in to_px(cones_xy) if len(cones_xy) else []:
-        cv2.circle(canvas, (int(x), int(y)), 4, _CONE, -1, cv2.LINE_AA)
-    cv2.putText(canvas, title, (margin, 32), cv2.FONT_HERSHEY_SIMPLEX, 0.7, _TEXT, 2, cv2.LINE_AA)
-    legend = "grey: route, blue: car, orange: cones, dark: obstacles"
-    cv2.putText(canvas, legend, (margin, 56), cv2.FONT_HERSHEY_SIMPLEX, 0.5, _TEXT, 1, cv2.LINE_AA)
-    bar_m = _nice_length(span.max() / 5)
-    x0, y0 = width - margin - int(bar_m * scale), map_h - 20
-    cv2.line(canvas, (x0, y0), (x0 + int(bar_m * scale), y0), _TEXT, 2)
-    cv2.putText(canvas, f"{bar_m:g} m", (x0, y0 - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.5, _TEXT, 1, cv2.LINE_AA)
-
-    # delta(t): commanded (thin) and actual (thick) steering angle.
-    top, bottom = map_h + 30, map_h + plot_h - 40
-    cv2.rectangle(canvas, (margin, top), (width - margin, bottom), _ROUTE, 1)
-    cv2.putText(
-        canvas,
-        "steering angle delta(t) [rad], + = left; green: commanded, blue: actual",
-        (margin, top - 8),
-        cv2.FONT_HERSHEY_SIMPLEX,
-        0.55,
-        _TEXT,
-        1,
-        cv2.LINE_AA,
+    columns = np.array([r[:10] for r in rows], dtype=float)
+    cones = np.column_stack([scene.cones_x_m, scene.cones_y_m]) if scene and scene.cones_x_m else np.zeros((0, 2))
+    obstacles = [np.column_stack([p.x_m, p.y_m]) for p in scene.obstacles] if scene else []
+    walls = [np.column_stack([p.x_m, p.y_m]) for p in scene.walls] if scene else []
+    if info is not None:
+        ff = f", feedforward {info.feedforward}" if info.controller == "sliding" else ""
+        what = f"{info.scenario} ({info.vehicle}), {info.controller}{ff}, seed {info.seed}"
+    else:
+        what = "run"
+    title = f"{what}: cte rms {summary['cte_rms_m']:.3f} m, collisions {summary['collisions']}"
+    return PlotData(
+        route_xy=np.column_stack([route.x_m, route.y_m]),
+        cones_xy=cones,
+        obstacles=obstacles,
+        walls=walls,
+        t_s=columns[:, 0],
+        x_m=columns[:, 1],
+        y_m=columns[:, 2],
+        yaw_rad=columns[:, 3],
+        steer_cmd_rad=columns[:, 8],
+        steer_rad=columns[:, 9],
+        max_steer_rad=info.max_steer_rad if info else float(np.nanmax(np.abs(columns[:, 9])) or 1.0),
+        collisions_xy=np.array(s.collisions_xy, dtype=float).reshape(-1, 2),
+        title=title,
     )
-    if len(rows) > 1:
-        t = np.array([r[0] for r in rows])
-        cmd = np.array([r[8] for r in rows], dtype=float)
-        act = np.array([r[9] for r in rows], dtype=float)
-        limit = max(1e-3, float(np.nanmax(np.abs(np.concatenate([cmd, act])))))
-        t_span = max(float(t[-1] - t[0]), 1e-6)
-
-        def plot_px(values: npt.NDArray[Any]) -> npt.NDArray[Any]:
-            xs = margin + (t - t[0]) / t_span * (width - 2 * margin)
-            ys = (top + bottom) / 2 - np.nan_to_num(values) / limit * (bottom - top) / 2
-            pixels: npt.NDArray[Any] = np.round(np.stack([xs, ys], axis=1)).astype(np.int32)
-            return pixels
-
-        mid = (top + bottom) // 2
-        cv2.line(canvas, (margin, mid), (width - margin, mid), _ROUTE, 1)
-        cv2.polylines(canvas, [plot_px(cmd)], False, (120, 180, 120), 1, cv2.LINE_AA)
-        cv2.polylines(canvas, [plot_px(act)], False, _TRACK, 2, cv2.LINE_AA)
-        for label, y in ((f"+{limit:.2f}", top + 14), (f"-{limit:.2f}", bottom - 4)):
-            cv2.putText(canvas, label, (margin + 4, y), cv2.FONT_HERSHEY_SIMPLEX, 0.45, _TEXT, 1)
-        cv2.putText(
-            canvas,
-            f"t = {t[0]:.0f} .. {t[-1]:.1f} s",
-            (width - margin - 160, bottom + 22),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.5,
-            _TEXT,
-            1,
-            cv2.LINE_AA,
-        )
-    cv2.imwrite(str(path), canvas)
 
 
-def _nice_length(target_m: float) -> float:
-    exponent = math.floor(math.log10(max(target_m, 1e-6)))
-    for mantissa in (1, 2, 5, 10):
-        if mantissa * 10**exponent >= target_m:
-            return float(mantissa * 10**exponent)
-    return float(10 ** (exponent + 1))
+def _csv_lines(rows: list[tuple[Any, ...]]) -> Iterator[str]:
+    yield ",".join(TRAJECTORY_COLUMNS) + "\n"
+    for row in rows:
+        yield ",".join(_fmt(v) for v in row) + "\n"
+
+
+def write_report(run_dir: FsPath, report: RunReport) -> None:
+    """summary.json, trajectory.csv and trajectory.png into ``run_dir``, each written atomically."""
+    if report.rows:
+        write_atomic(run_dir / "trajectory.csv", "".join(_csv_lines(report.rows)))
+    if report.plot is not None:
+        from avapp.plot import write_plot
+
+        tmp = run_dir / ".trajectory.tmp.png"
+        write_plot(tmp, report.plot)
+        os.replace(tmp, run_dir / "trajectory.png")
+    # The summary last: its presence says the run's outputs are complete.
+    write_atomic(run_dir / "summary.json", json.dumps(_clean(report.summary), indent=2) + "\n")
+    (run_dir / IN_PROGRESS_NAME).unlink(missing_ok=True)
+
+
+def report_run(run_dir: FsPath, *, course_margin_m: float | None = None) -> dict[str, Any]:
+    """Redo a run's outputs from ``run_dir/log.mcap``; returns the summary."""
+    report = analyse(run_dir / LOG_NAME, course_margin_m=course_margin_m)
+    write_report(run_dir, report)
+    return report.summary

@@ -2,22 +2,32 @@
 
 A topic keeps only its latest message, so a slow reader never makes anything
 back up. Liveness is derived from the declared rate: a topic is stale when its
-latest message is older than ``STALE_AFTER_PERIODS`` periods. The tasks that
-produce a topic run at the topic's rate (see ``avapp.main``), so this table is
-also the schedule of the app.
+latest message is older than ``STALE_AFTER_PERIODS`` periods. A topic with no
+rate (``rate_hz=None``) carries occasional messages (events, the route) and is
+never stale. The nodes that produce a topic run at the topic's rate (see
+``avapp.runtime``), so this table is also the schedule of the app.
+
+The topics here are the app's own; a platform or a node may declare more
+(the simulator's ground truth is in ``avapp.sim.topics``). The bus of a run
+holds exactly the topics its nodes declare, and every message published on it
+goes to the run log.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
 from avapp.messages import (
     ActuatorCommand,
+    AppEvent,
     ConeDetections,
     ControlCommand,
     MotorTelemetry,
+    Route,
+    RunInfo,
     VehicleState,
 )
 
@@ -32,17 +42,18 @@ STALE_AFTER_PERIODS = 5.0
 class TopicSpec(Generic[T]):
     name: str
     msg_type: type[T]
-    rate_hz: float
+    rate_hz: float | None
     producer: str
     description: str
 
     @property
     def period_s(self) -> float:
-        return 1.0 / self.rate_hz
+        """Declared period; infinite for a topic without a rate."""
+        return math.inf if self.rate_hz is None else 1.0 / self.rate_hz
 
     @property
     def max_age_s(self) -> float:
-        return STALE_AFTER_PERIODS / self.rate_hz
+        return math.inf if self.rate_hz is None else STALE_AFTER_PERIODS / self.rate_hz
 
 
 MOTOR_TELEMETRY = TopicSpec(
@@ -81,25 +92,54 @@ ACTUATOR_COMMAND = TopicSpec(
     "what the safety gate sent to servo and motor",
 )
 
+EVENTS = TopicSpec(
+    "events",
+    AppEvent,
+    None,
+    "app",
+    "start, stop, device faults, crashes, gate changes: on change only",
+)
+RUN_INFO = TopicSpec(
+    "run_info",
+    RunInfo,
+    None,
+    "app",
+    "what the run is (platform, scenario, seed, config); once at start",
+)
+ROUTE = TopicSpec(
+    "route",
+    Route,
+    None,
+    "app",
+    "the route the car follows; once at start",
+)
+
 ALL_TOPICS: tuple[TopicSpec[Any], ...] = (
     MOTOR_TELEMETRY,
     CONES,
     VEHICLE_STATE,
     CONTROL_COMMAND,
     ACTUATOR_COMMAND,
+    EVENTS,
+    RUN_INFO,
+    ROUTE,
 )
+
+
+PublishHook = Callable[[TopicSpec[Any], Any, float], None]
 
 
 class Topic(Generic[T]):
     """Latest value of one topic, with the clock time it was published."""
 
-    __slots__ = ("count", "latest", "published_s", "spec")
+    __slots__ = ("_waiters", "count", "latest", "published_s", "spec")
 
     def __init__(self, spec: TopicSpec[T]) -> None:
         self.spec = spec
         self.latest: T | None = None
         self.published_s = -math.inf
         self.count = 0
+        self._waiters: list[Callable[[], None]] = []
 
     def publish(self, message: T, now_s: float) -> None:
         if not isinstance(message, self.spec.msg_type):
@@ -109,6 +149,12 @@ class Topic(Generic[T]):
         self.latest = message
         self.published_s = now_s
         self.count += 1
+        for notify in self._waiters:
+            notify()
+
+    def on_publish(self, notify: Callable[[], None]) -> None:
+        """Call ``notify()`` synchronously on every publish (message-triggered nodes)."""
+        self._waiters.append(notify)
 
     def age_s(self, now_s: float) -> float:
         return now_s - self.published_s
@@ -122,17 +168,45 @@ class Topic(Generic[T]):
 
 
 class Bus:
-    """All declared topics of one app instance."""
+    """The topics of one app instance; every publish also goes to ``hooks`` (the run log)."""
 
-    def __init__(self, specs: tuple[TopicSpec[Any], ...] = ALL_TOPICS) -> None:
-        names = [spec.name for spec in specs]
-        if len(set(names)) != len(names):
-            raise ValueError(f"topic declared twice in {names}")
-        self._topics: dict[str, Topic[Any]] = {spec.name: Topic(spec) for spec in specs}
+    def __init__(self, specs: Iterable[TopicSpec[Any]] = ALL_TOPICS) -> None:
+        self._topics: dict[str, Topic[Any]] = {}
+        self._hooks: list[PublishHook] = []
+        for spec in specs:
+            self.declare(spec)
+
+    def declare(self, spec: TopicSpec[Any]) -> None:
+        """Add a topic; declaring the same spec twice is a no-op, another spec of the same name an error."""
+        known = self._topics.get(spec.name)
+        if known is not None:
+            if known.spec != spec:
+                raise ValueError(f"topic {spec.name!r} declared twice with different specs")
+            return
+        self._topics[spec.name] = Topic(spec)
+
+    def add_hook(self, hook: PublishHook) -> None:
+        self._hooks.append(hook)
+
+    @property
+    def specs(self) -> tuple[TopicSpec[Any], ...]:
+        return tuple(t.spec for t in self._topics.values())
+
+    def __contains__(self, spec: TopicSpec[Any]) -> bool:
+        return spec.name in self._topics
 
     def __getitem__(self, spec: TopicSpec[T]) -> Topic[T]:
-        topic: Topic[T] = self._topics[spec.name]
+        try:
+            topic: Topic[T] = self._topics[spec.name]
+        except KeyError:
+            raise KeyError(f"topic {spec.name!r} is not declared on this bus") from None
         return topic
+
+    def publish(self, spec: TopicSpec[T], message: T, now_s: float) -> None:
+        """Publish on ``spec`` and hand the message to every hook (the run log)."""
+        self[spec].publish(message, now_s)
+        for hook in self._hooks:
+            hook(spec, message, now_s)
 
     def stale(self, now_s: float) -> list[str]:
         """Names of topics that have published before but are now stale."""

@@ -12,14 +12,17 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import tempfile
 import time
+from pathlib import Path
 
 import uvloop
 
 from avapp import log
+from avapp.app import build_app
 from avapp.clock import PeriodStats
 from avapp.config import load_config
-from avapp.main import RunOptions, SimApp
+from avapp.platform import RunOptions
 
 PERIOD_S = 0.01
 
@@ -36,19 +39,21 @@ async def bare_loop(seconds: float) -> PeriodStats:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--scenario", default="cone-track")
     args = parser.parse_args()
     log.configure("error")
     bare = uvloop.run(bare_loop(args.seconds))
-    app = SimApp(load_config(), RunOptions(scenario=args.scenario, duration_s=args.seconds))
-    uvloop.run(app.run())
+    with tempfile.TemporaryDirectory() as out:
+        options = RunOptions(scenario=args.scenario, duration_s=args.seconds, out_dir=Path(out))
+        app = build_app(load_config(), options)
+        uvloop.run(app.run())
     print(f"{'100 Hz loop':34s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'overruns':>9s}")
     for name, stats in (("bare uvloop task", bare), (f"avapp controller ({args.scenario})", app.control_stats)):
         p = stats.percentiles_ms()
         print(f"{name:34s} {p['p50']:8.2f} {p['p99']:8.2f} {p['max']:8.2f} {stats.overruns:9d}")
-    print(f"gate stops in the app run: {app.recorder.gate_stops}")
+    print(f"gate stops in the app run: {app.summary['gate_stops'] if app.summary else '-'}")
 
 
 if __name__ == "__main__":

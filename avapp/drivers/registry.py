@@ -1,35 +1,42 @@
-"""Driver backends picked by config name, imported only when chosen.
+"""The car's device drivers, picked by config name, imported only when chosen.
 
-The lazy import keeps hardware-only modules (serial ports, V4L2) out of a
-simulator run and the simulator out of the car's process.
+Every factory has one signature: ``factory(section, shared) -> device``, with
+its config section (``[drivers]``) and the resources it shares with the
+others (``CarResources``: the one serial link that the VESC's motor and servo
+outputs share). The lazy import keeps hardware-only modules (serial ports,
+V4L2) out of a simulator run; the simulator's devices are its own
+(``avapp.sim.drivers``).
 """
 
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
 from typing import Any
 
 from avapp.errors import ConfigError
 
-# kind -> backend name -> "module:Class"
-BACKENDS: dict[str, dict[str, str]] = {
-    "motor": {"sim": "avapp.sim.drivers:SimMotorController"},
-    "servo": {"sim": "avapp.sim.drivers:SimSteeringServo"},
+# kind -> driver name -> "module:factory". The VESC, V4L2/CSI camera and
+# joystick drivers register here.
+DRIVERS: dict[str, dict[str, str]] = {
+    "motor": {},
+    "servo": {},
 }
 
 
-def backend_class(kind: str, name: str) -> type[Any]:
-    """The class registered for device ``kind`` under ``name``."""
+def driver_factory(kind: str, name: str) -> Callable[..., Any]:
+    """The factory registered for device ``kind`` under ``name``."""
     try:
-        backends = BACKENDS[kind]
+        drivers = DRIVERS[kind]
     except KeyError:
         raise ConfigError(f"drivers: unknown device kind {kind!r}") from None
     try:
-        target = backends[name]
+        target = drivers[name]
     except KeyError:
-        known = ", ".join(sorted(backends))
-        raise ConfigError(f"drivers.{kind}: unknown backend {name!r} (available: {known})") from None
-    module_name, _, class_name = target.partition(":")
-    module = importlib.import_module(module_name)
-    cls: type[Any] = getattr(module, class_name)
-    return cls
+        known = ", ".join(sorted(drivers)) or "none yet"
+        raise ConfigError(
+            f"drivers.{kind} = {name!r}: no such {kind} driver in this build (available: {known}); run with --sim"
+        ) from None
+    module_name, _, factory_name = target.partition(":")
+    factory: Callable[..., Any] = getattr(importlib.import_module(module_name), factory_name)
+    return factory

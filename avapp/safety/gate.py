@@ -20,9 +20,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum, IntEnum
+from typing import Any
 
 from avapp.configload import setting
-from avapp.messages import ActuatorCommand, ControlCommand, GateState, MotorTelemetry
+from avapp.messages import ActuatorCommand, AppEvent, ControlCommand, GateState, MotorTelemetry
+from avapp.pipeline.odometry import speed_from_erpm
+from avapp.runtime import Inputs, Node, Outputs, Rate
+from avapp.topics import ACTUATOR_COMMAND, CONTROL_COMMAND, EVENTS, MOTOR_TELEMETRY, VEHICLE_STATE, TopicSpec
 
 
 class Severity(IntEnum):
@@ -84,22 +88,63 @@ def next_state(
     return GateState.STOPPING if moving else GateState.STOPPED
 
 
-class SafetyGate:
-    """Sanitizes controller commands and stops the car on stop events."""
+class SafetyGate(Node):
+    """Sanitizes controller commands and stops the car on stop events.
 
-    def __init__(self, config: SafetyConfig, *, max_steer_rad: float, max_brake_current_a: float) -> None:
+    As a node it reads the controller's command, the liveness of the state
+    estimate and the motor telemetry from their topics, and publishes what
+    it sends (the actuation node writes it to the devices) plus an event on
+    every change of state or reasons.
+    """
+
+    name = "safety_gate"
+    inputs = (CONTROL_COMMAND, VEHICLE_STATE, MOTOR_TELEMETRY)
+    outputs = (ACTUATOR_COMMAND, EVENTS)
+    assert ACTUATOR_COMMAND.rate_hz is not None
+    trigger = Rate(ACTUATOR_COMMAND.rate_hz)
+
+    def __init__(
+        self,
+        config: SafetyConfig,
+        *,
+        max_steer_rad: float,
+        max_brake_current_a: float,
+        erpm_per_mps: float = 1.0,
+    ) -> None:
         self.config = config
         self.max_steer_rad = max_steer_rad
         self.max_brake_current_a = max_brake_current_a
+        self.erpm_per_mps = erpm_per_mps
         self.state = GateState.STOPPED
         self.latched: set[Reason] = set()
         self._last_stop_s = -math.inf
         self._held_steer_rad = 0.0
+        self._last_key: tuple[GateState, tuple[str, ...]] | None = None
 
     def request_shutdown(self) -> None:
         self.latched.add(Reason.SHUTDOWN)
 
-    def step(
+    def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        telemetry = inputs.fresh(MOTOR_TELEMETRY)
+        # Speed from the motor controller, independent of the estimator, so
+        # that one failing source does not blind the gate.
+        speed_mps = speed_from_erpm(telemetry.erpm, self.erpm_per_mps) if telemetry else math.nan
+        command = self.judge(
+            inputs.fresh(CONTROL_COMMAND),
+            state_fresh=inputs.alive(VEHICLE_STATE),
+            telemetry=telemetry,
+            speed_mps=speed_mps,
+            now_s=now_s,
+        )
+        out: dict[TopicSpec[Any], Any] = {ACTUATOR_COMMAND: command}
+        key = (command.gate_state, command.reasons)
+        if key != self._last_key:
+            self._last_key = key
+            detail = command.gate_state.value + (f": {', '.join(command.reasons)}" if command.reasons else "")
+            out[EVENTS] = AppEvent(now_s, "gate", self.name, detail)
+        return out
+
+    def judge(
         self,
         command: ControlCommand | None,
         *,

@@ -6,6 +6,9 @@ drivers, so the app above them cannot tell the difference.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+from avapp.config import DriversConfig
 from avapp.drivers.base import MotorController, SteeringServo
 from avapp.messages import MotorTelemetry
 from avapp.sim.vehicle_model import MotorMode
@@ -61,3 +64,24 @@ class SimSteeringServo(SteeringServo):
     def _send_position(self, position: float) -> None:
         angle_rad = (position - self.params.servo_offset) / self.params.servo_gain_per_rad
         self.world.set_steer_command(angle_rad)
+
+
+@dataclass(frozen=True)
+class SimResources:
+    """What the simulated devices share: the world they act on, the car's parameters."""
+
+    world: SimWorld
+    vehicle: VehicleParams
+    max_duty: float
+
+
+# Typed factories, one signature for every device: its config section and the
+# shared resources (the car's drivers take the serial link instead of the world).
+def sim_motor(section: DriversConfig, shared: SimResources) -> MotorController:
+    del section  # the twin of any motor driver
+    return SimMotorController(shared.world, shared.vehicle, max_duty=shared.max_duty)
+
+
+def sim_servo(section: DriversConfig, shared: SimResources) -> SteeringServo:
+    del section
+    return SimSteeringServo(shared.world, shared.vehicle)

@@ -15,17 +15,16 @@ Both take a seeded ``numpy.random.Generator``, so runs are reproducible.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
-from avapp.configload import setting
+from avapp.config import TruthEstimatorConfig, TruthPerceptionConfig
 from avapp.messages import FRAME_MAP, Cone, ConeDetections, VehicleState
 
-if TYPE_CHECKING:  # the world (and pymunk) is only needed to run the simulator
-    from avapp.sim.world import CarState
+if TYPE_CHECKING:
+    from avapp.sim.topics import SimTruth
 
 # Camera yaw in base_link: front, left, rear, right.
 CAMERA_YAWS_RAD: dict[str, float] = {
@@ -34,22 +33,6 @@ CAMERA_YAWS_RAD: dict[str, float] = {
     "rear": math.pi,
     "right": -math.pi / 2,
 }
-
-
-@dataclass(frozen=True)
-class TruthPerceptionConfig:
-    camera_fov_deg: float = setting(120.0, unit="deg", above=0.0, max=360.0)
-    max_range_m: float = setting(2.5, unit="m", above=0.0)
-    noise_per_m: float = setting(0.02, unit="m/m", min=0.0)
-    miss_probability: float = setting(0.05, unit="1", min=0.0, max=1.0)
-
-
-@dataclass(frozen=True)
-class TruthEstimatorConfig:
-    position_noise_m: float = setting(0.001, unit="m", min=0.0)
-    yaw_noise_rad: float = setting(0.001, unit="rad", min=0.0)
-    velocity_noise_mps: float = setting(0.005, unit="m/s", min=0.0)
-    yaw_rate_noise_radps: float = setting(0.005, unit="rad/s", min=0.0)
 
 
 class TruthConeSource:
@@ -61,7 +44,7 @@ class TruthConeSource:
         self.rng = rng
         self._half_fov_rad = math.radians(config.camera_fov_deg) / 2
 
-    def step(self, car: CarState, now_s: float) -> ConeDetections:
+    def step(self, car: SimTruth, now_s: float) -> ConeDetections:
         if not len(self.cones_xy):
             return ConeDetections(now_s, (), "truth")
         cos_yaw, sin_yaw = math.cos(car.yaw_rad), math.sin(car.yaw_rad)
@@ -92,7 +75,7 @@ class TruthStateEstimator:
         self.config = config
         self.rng = rng
 
-    def step(self, car: CarState, now_s: float) -> VehicleState:
+    def step(self, car: SimTruth, now_s: float) -> VehicleState:
         c = self.config
         n = self.rng.standard_normal(6)
         return VehicleState(

@@ -10,10 +10,24 @@ from typing import Any
 
 import pytest
 
+from avapp.app import App, build_app
 from avapp.config import load_config
-from avapp.main import RunOptions, SimApp
+from avapp.platform import RunOptions
+from avapp.sim.platform import SimPlatform
+from avapp.sim.world import SimWorld
 
 RunSim = Callable[..., tuple[dict[str, Any], Path]]
+
+
+def sim_app(tmp_path: Path, scenario: str = "cone-track", *, overrides: tuple[str, ...] = (), **options: Any) -> App:
+    """The app on the simulator, lock-step, writing into ``tmp_path``."""
+    options.setdefault("fast", True)
+    return build_app(load_config(None, list(overrides)), RunOptions(scenario=scenario, out_dir=tmp_path, **options))
+
+
+def world_of(app: App) -> SimWorld:
+    assert isinstance(app.platform, SimPlatform) and app.platform.world is not None
+    return app.platform.world
 
 
 @pytest.fixture
@@ -28,18 +42,7 @@ def run_sim(tmp_path: Path) -> RunSim:
         name: str = "run",
     ) -> tuple[dict[str, Any], Path]:
         out = tmp_path / name
-        app = SimApp(
-            load_config(None, list(overrides)),
-            RunOptions(
-                scenario=scenario,
-                fast=True,
-                duration_s=duration_s,
-                seed=seed,
-                controller=controller,
-                out_dir=out,
-                status_line=False,
-            ),
-        )
+        app = sim_app(out, scenario, overrides=overrides, duration_s=duration_s, seed=seed, controller=controller)
         assert asyncio.run(app.run()) == 0
         summary: dict[str, Any] = json.loads((out / "summary.json").read_text())
         return summary, out

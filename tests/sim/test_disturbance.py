@@ -8,39 +8,46 @@ instead of entering a steering limit cycle.
 from __future__ import annotations
 
 import asyncio
+from pathlib import Path
+from typing import Any
 
 import pytest
 
-from avapp.config import load_config
-from avapp.main import RunOptions, SimApp
+from avapp.runtime import Inputs, Outputs
+from tests.sim.conftest import sim_app
 
 STALLS_S = (3.4, 7.0, 10.0)
 STALL_LENGTH_S = 0.07
 
 
-def _run_with_stalls(scenario: str, controller: str) -> dict[str, float]:
-    app = SimApp(load_config(), RunOptions(scenario=scenario, fast=True, controller=controller))
-    controller_step = app._controller
+def _run_with_stalls(tmp_path: Path, scenario: str, controller: str) -> dict[str, Any]:
+    app = sim_app(tmp_path, scenario, controller=controller)
+    node = app.node("controller")
+    controller_step = node.step
 
-    def stalling_controller(now_s: float) -> None:
-        if not any(t <= now_s < t + STALL_LENGTH_S for t in STALLS_S):
-            controller_step(now_s)
+    def stalling_controller(inputs: Inputs, now_s: float) -> Outputs | None:
+        if any(t <= now_s < t + STALL_LENGTH_S for t in STALLS_S):
+            return None
+        result = controller_step(inputs, now_s)
+        assert not hasattr(result, "__await__")
+        return result
 
-    app._controller = stalling_controller  # type: ignore[method-assign]
+    node.step = stalling_controller  # type: ignore[method-assign]
     assert asyncio.run(app.run()) == 0
-    return app.summary(1.0)
+    assert app.summary is not None
+    return app.summary
 
 
 @pytest.mark.parametrize("controller", ["sliding", "pursuit"])
-def test_cone_track_recovers_from_control_stalls(controller: str) -> None:
-    s = _run_with_stalls("cone-track", controller)
+def test_cone_track_recovers_from_control_stalls(tmp_path: Path, controller: str) -> None:
+    s = _run_with_stalls(tmp_path, "cone-track", controller)
     assert s["route_completed"] and s["collisions"] == 0
     assert s["gate_stops"] >= len(STALLS_S)  # each stall did make the gate brake
     assert s["cte_rms_m"] <= 0.04
     assert s["steer_saturation_share"] < 0.15
 
 
-def test_town02_recovers_from_control_stalls() -> None:
-    s = _run_with_stalls("town02", "sliding")
+def test_town02_recovers_from_control_stalls(tmp_path: Path) -> None:
+    s = _run_with_stalls(tmp_path, "town02", "sliding")
     assert s["route_completed"] and s["collisions"] == 0
     assert s["cte_rms_m"] <= 0.25

@@ -7,9 +7,11 @@ import math
 
 import pytest
 
-from avapp.drivers.registry import backend_class
+from avapp.config import DriversConfig
+from avapp.drivers.nodes import Devices
+from avapp.drivers.registry import driver_factory
 from avapp.errors import ConfigError
-from avapp.sim.drivers import SimMotorController, SimSteeringServo
+from avapp.sim.drivers import SimMotorController, SimResources, SimSteeringServo, sim_motor, sim_servo
 from avapp.sim.scenario import load_scenario
 from avapp.sim.vehicle_model import MotorMode
 from avapp.sim.world import SimWorld
@@ -31,11 +33,33 @@ class _RecordingWorld(SimWorld):
         super().set_steer_command(steer_angle_rad)
 
 
-def test_registry_picks_sim_backends_and_names_unknown_ones() -> None:
-    assert backend_class("motor", "sim") is SimMotorController
-    assert backend_class("servo", "sim") is SimSteeringServo
-    with pytest.raises(ConfigError, match=r"drivers.motor: unknown backend 'warp' \(available: sim\)"):
-        backend_class("motor", "warp")
+def test_sim_factories_build_the_twins_on_the_shared_world() -> None:
+    world = _RecordingWorld()
+    shared = SimResources(world=world, vehicle=R2G, max_duty=0.5)
+    motor, servo = sim_motor(DriversConfig(), shared), sim_servo(DriversConfig(), shared)
+    assert isinstance(motor, SimMotorController) and isinstance(servo, SimSteeringServo)
+    assert motor.world is world and servo.world is world and motor.max_duty == 0.5
+
+
+def test_car_registry_names_a_driver_missing_from_this_build() -> None:
+    with pytest.raises(ConfigError, match=r"drivers.motor = 'vesc': no such motor driver in this build"):
+        driver_factory("motor", "vesc")
+    with pytest.raises(ConfigError, match="unknown device kind"):
+        driver_factory("teleporter", "x")
+
+
+def test_closing_all_devices_closes_each_even_when_one_fails() -> None:
+    world = _RecordingWorld()
+    motor, servo = SimMotorController(world, R2G), SimSteeringServo(world, R2G)
+
+    def broken_release() -> None:
+        raise OSError("port vanished")
+
+    motor._release = broken_release  # type: ignore[method-assign]
+    errors = Devices(motor=motor, servo=servo).close_all()
+    assert len(errors) == 1 and "motor" in errors[0] and "port vanished" in errors[0]
+    assert world.motor_log[-1] == (MotorMode.DUTY, 0.0)  # zero throttle was still sent
+    assert world.steer_log[-1] == 0.0  # and the steering centred
 
 
 def test_motor_commands_are_clipped_and_non_finite_zeroed() -> None:

@@ -32,7 +32,7 @@ def _tick(gate: SafetyGate, t: float, *, speed: float = 1.0, **over: Any) -> Act
         "speed_mps": speed,
     }
     inputs.update(over)
-    return gate.step(inputs.pop("command"), now_s=t, **inputs)
+    return gate.judge(inputs.pop("command"), now_s=t, **inputs)
 
 
 def _gate_in(state: GateState) -> tuple[SafetyGate, float]:

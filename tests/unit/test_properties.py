@@ -37,7 +37,7 @@ def test_gate_output_is_always_finite_and_within_limits(
     gate = SafetyGate(config, max_steer_rad=MAX_STEER_RAD, max_brake_current_a=20.0)
     for i, (command, state_fresh, fault, speed) in enumerate(ticks):
         t = 0.01 * i
-        out = gate.step(
+        out = gate.judge(
             None if command is None else ControlCommand(t, command[0], command[1], 1.0, 0.0, 0.0, False, False, "x"),
             state_fresh=state_fresh,
             telemetry=None if fault is None else MotorTelemetry(t, 0.0, 0.0, 0.0, 11.0, 0, fault_code=fault),
@@ -53,7 +53,7 @@ def test_gate_output_is_always_finite_and_within_limits(
             assert out.duty == 0.0 and out.brake_current_a > 0.0
         if fault:  # a motor fault stops the car for good
             assert (
-                gate.step(None, state_fresh=True, telemetry=None, speed_mps=0.0, now_s=t).gate_state
+                gate.judge(None, state_fresh=True, telemetry=None, speed_mps=0.0, now_s=t).gate_state
                 is not GateState.ENGAGED
             )
 

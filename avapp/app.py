@@ -1,0 +1,312 @@
+"""The app: one process, one event loop, one supervised task per node.
+
+``App`` takes a platform (the car or the simulator), asks it for the mission,
+the devices and its own nodes, adds the pipeline's nodes (estimator,
+controller), the safety gate and the device nodes, wires them through one
+``Bus`` and runs them until the run ends. Every message published goes to
+``RUN/log.mcap``; at the end ``summary.json``, ``trajectory.csv`` and
+``trajectory.png`` are computed from that log (``avapp.report``).
+
+The run ends on the platform's referee (route completed, duration), a
+signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT: exit 0) or a crash (any task that
+ends on its own: exit 1). Every way out stops the car: the gate latches
+shutdown and every device is closed (zero throttle, steering centred), each
+in its own ``try``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import signal
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path as FsPath
+from typing import Any
+
+from avapp import __version__, log
+from avapp.clock import Clock, LockstepClock, PeriodStats, RealClock
+from avapp.config import Config
+from avapp.drivers.nodes import ActuationNode, Devices, MotorTelemetryNode
+from avapp.errors import ConfigError
+from avapp.messages import AppEvent, Route, RunInfo
+from avapp.pipeline.nodes import ESTIMATORS, BuildContext, Mission, make_controller
+from avapp.platform import Parts, Platform, RunOptions, platform_class
+from avapp.report import IN_PROGRESS_NAME, LOG_NAME, report_run
+from avapp.runtime import Inputs, Node, Outputs, Rate, Supervisor, check_wiring, order_nodes, run_node
+from avapp.safety.gate import SafetyGate
+from avapp.topics import (
+    ACTUATOR_COMMAND,
+    ALL_TOPICS,
+    CONTROL_COMMAND,
+    EVENTS,
+    ROUTE,
+    RUN_INFO,
+    VEHICLE_STATE,
+    Bus,
+    TopicSpec,
+)
+
+logger = log.get_logger("avapp")
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
+_EVENT_LEVELS = {"device_fault": "error", "crash": "error", "warning": "warning"}
+
+
+class StatusLine(Node):
+    """One line on a terminal: time, speed, CTE, gate state, real-time factor."""
+
+    name = "status_line"
+    feedback = (VEHICLE_STATE, CONTROL_COMMAND, ACTUATOR_COMMAND)
+
+    def __init__(self, label: str, rate_hz: float) -> None:
+        self.label = label
+        self.trigger = Rate(rate_hz)
+        self._wall_start_s = time.monotonic()
+
+    def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        state = inputs.latest(VEHICLE_STATE)
+        control = inputs.latest(CONTROL_COMMAND)
+        gate = inputs.latest(ACTUATOR_COMMAND)
+        rtf = now_s / max(time.monotonic() - self._wall_start_s, 1e-9)
+        sys.stdout.write(
+            f"\r{self.label} t={now_s:6.1f}s v={(state.vx_mps if state else 0.0):5.2f}m/s "
+            f"cte={(control.cross_track_error_m if control else 0.0):+.3f}m "
+            f"gate={(gate.gate_state.value if gate else '-'):8s} rtf={rtf:5.1f}x \x1b[K"
+        )
+        sys.stdout.flush()
+        return {}
+
+
+class App:
+    """One run of the car's software on a platform."""
+
+    def __init__(self, config: Config, options: RunOptions, platform: Platform) -> None:
+        self.config = config
+        self.options = options
+        self.platform = platform
+        self.vehicle, self.control = config.vehicle_profile(platform.vehicle_name)
+        self.vehicle.validate()
+        self.mission: Mission = platform.mission()
+        self.ctx = BuildContext(
+            config=config,
+            vehicle=self.vehicle,
+            control=self.control,
+            mission=self.mission,
+            controller=options.controller,
+            seed=options.seed,
+        )
+        self.out_dir = options.out_dir or FsPath(config.logging.run_dir) / time.strftime(
+            f"{self.mission.name}-%Y%m%d-%H%M%S", time.gmtime()
+        )
+        self.parts: Parts = platform.build(self.ctx)
+        self.devices: Devices = self.parts.devices
+        self.gate = SafetyGate(
+            config.safety,
+            max_steer_rad=self.vehicle.max_steer_rad,
+            max_brake_current_a=self.vehicle.max_brake_current_a,
+            erpm_per_mps=self.vehicle.erpm_per_mps,
+        )
+        estimator = self.parts.estimator or ESTIMATORS["odometry"](self.ctx)
+        timeout_s = config.drivers.lockstep_read_timeout_s if options.fast else config.drivers.read_timeout_s
+        self._nodes: list[Node] = [
+            *self.parts.nodes,
+            MotorTelemetryNode(self.devices.motor, timeout_s=timeout_s),
+            estimator,
+            make_controller(self.ctx),
+            self.gate,
+            ActuationNode(self.devices.motor, self.devices.servo, self.vehicle),
+        ]
+        if options.status_line:
+            self._nodes.append(StatusLine(self.mission.name, config.logging.status_line_hz))
+        self._topics: list[TopicSpec[Any]] = [*ALL_TOPICS, *self.parts.topics]
+        self.control_stats = PeriodStats("controller", CONTROL_COMMAND.period_s)
+        self.exit_reason = "running"
+        self.summary: dict[str, Any] | None = None
+        # Wall seconds of the run loop and of writing the outputs (benchmarks read them).
+        self.loop_wall_s = math.nan
+        self.outputs_wall_s = math.nan
+        self._supervisor: Supervisor | None = None
+
+    def add_node(self, node: Node, *, topics: tuple[TopicSpec[Any], ...] = ()) -> None:
+        """Add a node (and any topics it declares) before ``run()``: nothing else to edit."""
+        self._nodes.append(node)
+        self._topics.extend(topics)
+
+    @property
+    def nodes(self) -> list[Node]:
+        """Every node, in tick order (producers before consumers)."""
+        return order_nodes(self._nodes)
+
+    def node(self, name: str) -> Node:
+        for node in self._nodes:
+            if node.name == name:
+                return node
+        raise KeyError(f"no node {name!r} (nodes: {', '.join(n.name for n in self._nodes)})")
+
+    def request_stop(self, reason: str) -> None:
+        if self._supervisor is not None:
+            if not self._supervisor.stopping:
+                logger.info("stopping", reason=reason)
+            self._supervisor.request_stop(reason)
+
+    def _run_info(self) -> RunInfo:
+        sliding = self.control.sliding
+        return RunInfo(
+            stamp_s=0.0,
+            version=__version__,
+            platform=self.platform.name,
+            scenario=self.mission.name,
+            vehicle=self.vehicle.name,
+            controller=self.options.controller,
+            feedforward=sliding.feedforward,
+            seed=self.options.seed,
+            lockstep=self.options.fast,
+            duration_limit_s=self.mission.duration_s,
+            max_steer_rad=self.vehicle.max_steer_rad,
+            config_json=json.dumps(asdict(self.config), default=str, sort_keys=True),
+        )
+
+    def _open_log(self, bus: Bus, clock: Clock) -> Any:
+        from avapp.runlog import RunLogWriter
+
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        (self.out_dir / IN_PROGRESS_NAME).write_text("the run has not written its summary yet\n", encoding="utf-8")
+        writer = RunLogWriter(
+            self.out_dir / LOG_NAME,
+            metadata={
+                "platform": self.platform.name,
+                "scenario": self.mission.name,
+                "vehicle": self.vehicle.name,
+                "controller": self.options.controller,
+                "seed": str(self.options.seed),
+                "version": __version__,
+            },
+        )
+        for spec in bus.specs:
+            writer.add_topic(spec.name, spec.msg_type)
+        wall_start_s = time.monotonic()
+
+        def to_log(spec: TopicSpec[Any], message: Any, now_s: float) -> None:
+            # log time: the app's clock; publish time: wall time since start.
+            writer.write(spec.name, message, log_time_s=now_s, publish_time_s=time.monotonic() - wall_start_s)
+
+        bus.add_hook(to_log)
+        return writer
+
+    @staticmethod
+    def _log_event(spec: TopicSpec[Any], message: Any, now_s: float) -> None:
+        if spec is not EVENTS and spec.name != EVENTS.name:
+            return
+        event: AppEvent = message
+        level = _EVENT_LEVELS.get(event.kind, "info")
+        emit = getattr(logger, level)
+        emit(event.kind.replace("_", " "), source=event.source, detail=event.detail, t_s=round(now_s, 3))
+
+    async def run(self) -> int:
+        loop = asyncio.get_running_loop()
+        clock: Clock = LockstepClock() if self.options.fast else RealClock()
+        bus = Bus(self._topics)
+        nodes = self.nodes
+        check_wiring(nodes, bus)
+        writer = self._open_log(bus, clock)
+        bus.add_hook(self._log_event)
+        supervisor = self._supervisor = Supervisor()
+        for signum in STOP_SIGNALS:
+            loop.add_signal_handler(signum, self.request_stop, "signal")
+        exit_code = 0
+        try:
+            now_s = clock.now()
+            bus.publish(RUN_INFO, self._run_info(), now_s)
+            xs, ys = self.mission.route_xy[:, 0], self.mission.route_xy[:, 1]
+            route = Route(
+                now_s,
+                tuple(float(x) for x in xs),
+                tuple(float(y) for y in ys),
+                self.mission.goal_tolerance_m,
+                self.mission.top_speed_mps,
+            )
+            bus.publish(ROUTE, route, now_s)
+            for spec, message in self.parts.once:
+                bus.publish(spec, message, now_s)
+            feedforward = self.control.sliding.feedforward if self.options.controller == "sliding" else None
+            detail = (
+                f"{self.platform.name} {self.mission.name} ({self.vehicle.name}), {self.options.controller}"
+                + (f", feedforward {feedforward}" if feedforward else "")
+                + f", seed {self.options.seed}{', lock-step' if self.options.fast else ''}"
+            )
+            bus.publish(EVENTS, AppEvent(now_s, "start", "app", detail), now_s)
+            wall_start_s = time.perf_counter()
+            for node in nodes:
+                stats = self.control_stats if node.timed else None
+                supervisor.start(node.name, run_node(node, bus, clock, on_stop=self.request_stop, stats=stats))
+            await supervisor.wait()
+            self.loop_wall_s = time.perf_counter() - wall_start_s
+            for crash in supervisor.crashes:
+                exit_code = 1
+                bus.publish(EVENTS, AppEvent(clock.now(), "crash", crash.task, crash.cause), clock.now())
+                if crash.error is not None:
+                    logger.error("task crashed", task=crash.task, error=crash.cause, exc_info=crash.error)
+            self.exit_reason = "error" if exit_code else (supervisor.stop_reason or "error")
+        finally:
+            # Signals stay handled (as "stop") until the outputs are written, so
+            # a second SIGTERM cannot cut them short.
+            self.safe_stop(bus, clock)
+            bus.publish(EVENTS, AppEvent(clock.now(), "stop", "app", self.exit_reason), clock.now())
+            outputs_start_s = time.perf_counter()
+            writer.close()
+            self._write_outputs()
+            self.outputs_wall_s = time.perf_counter() - outputs_start_s
+            for signum in STOP_SIGNALS:
+                loop.remove_signal_handler(signum)
+        return exit_code
+
+    def safe_stop(self, bus: Bus, clock: Clock) -> None:
+        """Latch shutdown, then zero throttle and centred steering on every device."""
+        self.gate.request_shutdown()
+        for error in self.devices.close_all():
+            now_s = clock.now()
+            bus.publish(EVENTS, AppEvent(now_s, "device_fault", "shutdown", f"close failed: {error}"), now_s)
+        for node in self._nodes:
+            try:
+                node.close()
+            except Exception as error:  # a node's close must not keep the rest from closing
+                logger.error("node close failed", node=node.name, error=f"{type(error).__name__}: {error}")
+
+    def _write_outputs(self) -> None:
+        if self.options.status_line:
+            sys.stdout.write("\n")
+        try:
+            summary = report_run(self.out_dir, course_margin_m=self.parts.course_margin_m)
+        except (OSError, ValueError) as error:
+            logger.error("outputs not written", out=str(self.out_dir), error=f"{type(error).__name__}: {error}")
+            return
+        self.summary = summary
+        cte = summary["cte_rms_m"]
+        logger.info(
+            "outputs written",
+            out=str(self.out_dir),
+            success=summary["success"],
+            route_completed=summary["route_completed"],
+            cte_rms_m=round(cte, 4) if isinstance(cte, float) and math.isfinite(cte) else None,
+            collisions=summary["collisions"],
+            exit_reason=summary["exit_reason"],
+        )
+
+
+def check_out_dir(path: FsPath) -> None:
+    """Fail at start, not after the run, when ``path`` cannot hold a run's outputs."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".avapp-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as error:
+        raise ConfigError(f"--out {path}: cannot write there: {error.strerror or error}") from error
+
+
+def build_app(config: Config, options: RunOptions, *, platform: str = "sim") -> App:
+    """The app on the platform named ``platform`` ("sim" or "car")."""
+    return App(config, options, platform_class(platform)(config, options))

@@ -1,0 +1,51 @@
+"""The ``car`` platform: the real devices, named in ``[drivers]``.
+
+It builds each device through its registered factory (``drivers/registry.py``)
+with the ``[drivers]`` section and the shared ``CarResources``. A device whose
+driver is not in this build stops start-up with one line naming it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from avapp.config import Config
+from avapp.drivers.nodes import Devices
+from avapp.drivers.registry import driver_factory
+from avapp.errors import ConfigError
+from avapp.pipeline.nodes import BuildContext, Mission
+from avapp.platform import Parts, Platform, RunOptions
+
+
+@dataclass(frozen=True)
+class CarResources:
+    """What the car's drivers share: the serial link to the VESC (port, baud rate)."""
+
+    serial_port: str
+    serial_baudrate: int
+
+
+class CarPlatform(Platform):
+    name = "car"
+
+    def __init__(self, config: Config, options: RunOptions) -> None:
+        super().__init__(config, options)
+        if options.scenario is not None or options.start is not None:
+            raise ConfigError("--scenario and --start are for the simulator: add --sim")
+        # Resolve the drivers first: a missing one is the first thing to say.
+        self._factories = {kind: driver_factory(kind, getattr(config.drivers, kind)) for kind in ("motor", "servo")}
+
+    @property
+    def vehicle_name(self) -> str:
+        return self.config.app.vehicle
+
+    def mission(self) -> Mission:  # pragma: no cover - reached once the drivers exist
+        raise ConfigError("car platform: no route source in this build yet (missions come with localization)")
+
+    def build(self, ctx: BuildContext) -> Parts:  # pragma: no cover - reached once the drivers exist
+        shared = CarResources(self.config.drivers.serial_port, self.config.drivers.serial_baudrate)
+        devices = Devices(
+            motor=self._factories["motor"](self.config.drivers, shared),
+            servo=self._factories["servo"](self.config.drivers, shared),
+        )
+        return Parts(devices=devices)

@@ -1,0 +1,150 @@
+"""The nodes at the device edge: sensors onto topics, the gate's command onto actuators.
+
+They are the only nodes that call devices. Every device call is bounded:
+a reading that does not come back within its timeout is a
+``DriverTimeoutError``, in real time and in lock-step time alike (a hung
+call holds a lock-step clock still, so the bound is wall time). A driver's
+operation or timeout error is a device fault, never a crash: it is
+published once on ``events`` (and ``device_recovered`` once it clears), the
+sensor's topic goes stale, and the safety gate stops the car.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Awaitable
+from dataclasses import dataclass, field, replace
+from typing import Any, TypeVar
+
+from avapp import log
+from avapp.drivers.base import Camera, Gamepad, MotorController, SteeringServo
+from avapp.errors import DriverOperationError, DriverTimeoutError
+from avapp.messages import ActuatorCommand, AppEvent
+from avapp.runtime import Inputs, Node, OnMessage, Outputs, Rate
+from avapp.topics import ACTUATOR_COMMAND, EVENTS, MOTOR_TELEMETRY, TopicSpec
+from avapp.vehicle import VehicleParams
+
+T = TypeVar("T")
+logger = log.get_logger("avapp.drivers")
+
+
+@dataclass
+class Devices:
+    """What a platform hands the app: one object per device, closed by ``close_all``."""
+
+    motor: MotorController
+    servo: SteeringServo
+    cameras: dict[str, Camera] = field(default_factory=dict)
+    gamepad: Gamepad | None = None
+
+    def close_all(self) -> list[str]:
+        """Close every device, each in its own ``try``; the errors, one line each."""
+        errors: list[str] = []
+        closers: list[tuple[str, Any]] = [("motor", self.motor), ("servo", self.servo)]
+        closers += [(f"camera {name}", camera) for name, camera in self.cameras.items()]
+        if self.gamepad is not None:
+            closers.append(("gamepad", self.gamepad))
+        for name, device in closers:
+            try:
+                device.close()
+            except Exception as error:  # one failing close must not keep the others open
+                errors.append(f"{name}: {type(error).__name__}: {error}")
+        return errors
+
+
+async def bounded(call: Awaitable[T], timeout_s: float, what: str) -> T:
+    """Await a device call; past ``timeout_s`` (wall time) it is a ``DriverTimeoutError``."""
+    try:
+        return await asyncio.wait_for(call, timeout_s)
+    except asyncio.TimeoutError:
+        raise DriverTimeoutError(f"{what}: no answer within {timeout_s * 1e3:.0f} ms") from None
+
+
+class DeviceHealth:
+    """Turns driver errors into events, once per change (not every tick)."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+        self._faults: dict[str, str | None] = {}
+
+    def update(self, device: str, error: Exception | None, now_s: float) -> AppEvent | None:
+        text = None if error is None else f"{device}: {type(error).__name__}: {error}"
+        if text == self._faults.get(device, None):
+            return None
+        known = device in self._faults
+        self._faults[device] = text
+        if text is None:
+            return AppEvent(now_s, "device_recovered", self.source, device) if known else None
+        return AppEvent(now_s, "device_fault", self.source, text)
+
+
+class MotorTelemetryNode(Node):
+    """Reads the motor controller's values (COMM_GET_VALUES) at the topic's rate."""
+
+    name = "motor_telemetry"
+    outputs = (MOTOR_TELEMETRY, EVENTS)
+
+    def __init__(self, motor: MotorController, *, timeout_s: float) -> None:
+        assert MOTOR_TELEMETRY.rate_hz is not None
+        self.trigger = Rate(MOTOR_TELEMETRY.rate_hz)
+        self.motor = motor
+        self.timeout_s = timeout_s
+        self.health = DeviceHealth(self.name)
+
+    async def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        del inputs
+        try:
+            telemetry = await bounded(self.motor.read_telemetry(), self.timeout_s, "motor telemetry")
+        except (DriverOperationError, DriverTimeoutError) as error:
+            # Not a crash: the topic goes stale and the safety gate stops the car.
+            event = self.health.update("motor", error, now_s)
+            return {EVENTS: event} if event else {}
+        out: dict[TopicSpec[Any], Any] = {MOTOR_TELEMETRY: replace(telemetry, stamp_s=now_s)}
+        if (event := self.health.update("motor", None, now_s)) is not None:
+            out[EVENTS] = event
+        return out
+
+
+class ActuationNode(Node):
+    """Sends every command of the safety gate to the servo and the motor, at once."""
+
+    name = "actuation"
+    inputs = (ACTUATOR_COMMAND,)
+    outputs = (EVENTS,)
+    trigger = OnMessage(ACTUATOR_COMMAND)
+
+    def __init__(self, motor: MotorController, servo: SteeringServo, vehicle: VehicleParams) -> None:
+        self.motor = motor
+        self.servo = servo
+        self.vehicle = vehicle
+        self.health = DeviceHealth(self.name)
+
+    def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        command = inputs.latest(ACTUATOR_COMMAND)
+        if command is None:
+            return {}
+        events = [event for event in self.actuate(command, now_s) if event is not None]
+        # Two faults in one tick are rare; the second is reported on the next change.
+        return {EVENTS: events[0]} if events else {}
+
+    def actuate(self, command: ActuatorCommand, now_s: float) -> list[AppEvent | None]:
+        v = self.vehicle
+        steer = command.steer_angle_rad if math.isfinite(command.steer_angle_rad) else 0.0
+        events: list[AppEvent | None] = []
+        try:
+            self.servo.set_position(v.servo_offset + v.servo_gain_per_rad * steer)
+            events.append(self.health.update("servo", None, now_s))
+        except (DriverOperationError, DriverTimeoutError) as error:
+            events.append(self.health.update("servo", error, now_s))
+        # A motor that cannot be written to is stopped by its own firmware
+        # timeout; keep trying every tick meanwhile.
+        try:
+            if command.brake_current_a > 0.0:
+                self.motor.set_current_brake(command.brake_current_a)
+            else:
+                self.motor.set_duty(command.duty)
+            events.append(self.health.update("motor_command", None, now_s))
+        except (DriverOperationError, DriverTimeoutError) as error:
+            events.append(self.health.update("motor_command", error, now_s))
+        return events

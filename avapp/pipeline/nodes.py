@@ -1,0 +1,130 @@
+"""The pipeline's nodes: pure steps wrapped with their topics.
+
+``ESTIMATORS`` and ``CONTROLLERS`` name what config and the command line can
+pick (``sim.estimator``, ``--controller``); a platform may offer more (the
+simulator's ground-truth estimator). A factory takes the ``BuildContext``
+and returns the node.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+from avapp.config import Config, ControlProfile
+from avapp.messages import ControlCommand, GateState
+from avapp.pipeline.estimation import OdometryEstimator
+from avapp.pipeline.follower import PathFollower
+from avapp.pipeline.lateral import LATERAL_CONTROLLERS, make_lateral_controller
+from avapp.pipeline.longitudinal import SpeedPid
+from avapp.pipeline.odometry import Pose2D
+from avapp.pipeline.path import Path
+from avapp.runtime import Inputs, Node, Outputs, Rate
+from avapp.topics import ACTUATOR_COMMAND, CONTROL_COMMAND, MOTOR_TELEMETRY, VEHICLE_STATE
+from avapp.vehicle import VehicleParams
+
+
+@dataclass(frozen=True)
+class Mission:
+    """What the car is to do: follow ``route_xy`` from ``start`` at up to ``top_speed_mps``."""
+
+    name: str
+    route_xy: Any  # (N, 2) array, map frame, m
+    start: Pose2D
+    top_speed_mps: float
+    goal_tolerance_m: float
+    duration_s: float  # the run ends after this long (s of the app's clock)
+
+
+@dataclass(frozen=True)
+class BuildContext:
+    """Everything a node factory may need."""
+
+    config: Config
+    vehicle: VehicleParams
+    control: ControlProfile
+    mission: Mission
+    controller: str
+    seed: int
+
+
+class OdometryNode(Node):
+    """Dead reckoning from the motor's ERPM and the steering the gate sent."""
+
+    name = "estimator"
+    inputs = (MOTOR_TELEMETRY,)
+    feedback = (ACTUATOR_COMMAND,)
+    outputs = (VEHICLE_STATE,)
+    assert VEHICLE_STATE.rate_hz is not None
+    trigger = Rate(VEHICLE_STATE.rate_hz)
+
+    def __init__(self, estimator: OdometryEstimator) -> None:
+        self.estimator = estimator
+
+    def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        sent = inputs.latest(ACTUATOR_COMMAND)
+        state = self.estimator.step(inputs.fresh(MOTOR_TELEMETRY), sent.steer_angle_rad if sent else 0.0, now_s)
+        return {VEHICLE_STATE: state}
+
+
+def make_odometry(ctx: BuildContext) -> Node:
+    return OdometryNode(OdometryEstimator(ctx.vehicle, ctx.mission.start))
+
+
+ESTIMATORS: dict[str, Callable[[BuildContext], Node]] = {"odometry": make_odometry}
+
+
+class ControllerNode(Node):
+    """The path follower: lateral law plus speed PID, on the estimated state."""
+
+    name = "controller"
+    inputs = (VEHICLE_STATE,)
+    # What the gate sent last tick: while it brakes instead of us, the speed
+    # loop restarts from the measured speed so its integral does not wind up.
+    feedback = (ACTUATOR_COMMAND,)
+    outputs = (CONTROL_COMMAND,)
+    assert CONTROL_COMMAND.rate_hz is not None
+    trigger = Rate(CONTROL_COMMAND.rate_hz)
+    timed = True
+
+    def __init__(self, follower: PathFollower, controller: str) -> None:
+        self.follower = follower
+        self.controller = controller
+
+    def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        state = inputs.fresh(VEHICLE_STATE)
+        if state is None:
+            return {}  # nothing to act on; the gate sees the command go stale
+        sent = inputs.latest(ACTUATOR_COMMAND)
+        if sent is not None and sent.gate_state is not GateState.ENGAGED:
+            self.follower.speed.reset()
+        out = self.follower.step(state, now_s)
+        return {
+            CONTROL_COMMAND: ControlCommand(
+                stamp_s=now_s,
+                steer_angle_rad=out.steer_angle_rad,
+                duty=out.duty,
+                target_speed_mps=out.target_speed_mps,
+                cross_track_error_m=out.cross_track_error_m,
+                path_progress_m=out.progress_m,
+                steer_saturated=out.steer_saturated,
+                route_done=out.route_done,
+                controller=self.controller,
+            )
+        }
+
+
+def make_controller(ctx: BuildContext) -> Node:
+    if ctx.controller not in LATERAL_CONTROLLERS:
+        from avapp.errors import ConfigError
+
+        raise ConfigError(f"controller {ctx.controller!r}: must be one of {', '.join(LATERAL_CONTROLLERS)}")
+    speed = replace(ctx.control.speed, top_speed_mps=ctx.mission.top_speed_mps)
+    lateral = make_lateral_controller(
+        ctx.controller, ctx.control.sliding.params(ctx.vehicle), ctx.control.pursuit.params(ctx.vehicle)
+    )
+    follower = PathFollower(
+        Path(ctx.mission.route_xy), lateral, SpeedPid(speed), speed, goal_tolerance_m=ctx.mission.goal_tolerance_m
+    )
+    return ControllerNode(follower, ctx.controller)

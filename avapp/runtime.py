@@ -1,0 +1,298 @@
+"""Nodes, the one runner that steps them, and the supervisor of their tasks.
+
+A node declares what it reads, what it publishes and what makes it run:
+
+- ``inputs``: topics it reads this tick (their producers run before it);
+- ``feedback``: topics it reads as last published (their producers may run
+  after it in a tick: the controller reads what the gate sent last);
+- ``outputs``: topics it publishes;
+- ``trigger``: ``Rate(hz)`` (run on the clock) or ``OnMessage(topic)`` (run on
+  every message of a topic: a camera frame, a gamepad event, a command).
+
+Its ``step(inputs, now_s)`` returns ``{topic: message}`` (or None) and may
+be a coroutine function when it awaits executor work or a device. One runner
+(``run_node``) reads the inputs, steps and publishes, for every node alike;
+``order_nodes`` sorts nodes so that within one tick every producer steps
+before its consumers, which is what makes a lock-step run reproducible.
+Adding a node is declaring it and handing it to the app; nothing central is
+edited.
+
+``Supervisor`` runs one task per node. Any task that ends while the app
+runs (returns, is cancelled, raises) is a crash: the run stops, the cause is
+logged, the exit code is 1.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import inspect
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Awaitable, Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+from avapp.clock import Clock, PeriodStats
+from avapp.topics import Bus, TopicSpec
+
+T = TypeVar("T")
+
+Outputs = Mapping[TopicSpec[Any], Any]
+
+
+@dataclass(frozen=True)
+class Rate:
+    """Run every ``1 / hz`` seconds on the app's clock (absolute schedule)."""
+
+    hz: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.hz) and self.hz > 0):
+            raise ValueError(f"rate must be > 0 Hz, got {self.hz}")
+
+
+@dataclass(frozen=True)
+class OnMessage:
+    """Run once for every message published on ``topic``."""
+
+    topic: TopicSpec[Any]
+
+
+Trigger = Rate | OnMessage
+
+
+class StopRun(Exception):
+    """Raised by a node's step to end the run in an orderly way (``reason`` goes to the summary)."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+class Inputs:
+    """What a node may read in one step: its declared topics, as of ``now_s``."""
+
+    __slots__ = ("_allowed", "_bus", "_node", "now_s")
+
+    def __init__(self, bus: Bus, node: Node) -> None:
+        self._bus = bus
+        self._node = node.name
+        self._allowed = frozenset(spec.name for spec in (*node.inputs, *node.feedback))
+        self.now_s = 0.0
+
+    def _topic(self, spec: TopicSpec[T]) -> Any:
+        if spec.name not in self._allowed:
+            raise KeyError(f"node {self._node!r} reads {spec.name!r} without declaring it")
+        return self._bus[spec]
+
+    def fresh(self, spec: TopicSpec[T]) -> T | None:
+        """The latest message if it is not stale (see ``topics.STALE_AFTER_PERIODS``), else None."""
+        value: T | None = self._topic(spec).fresh(self.now_s)
+        return value
+
+    def latest(self, spec: TopicSpec[T]) -> T | None:
+        """The latest message however old (None before the first)."""
+        value: T | None = self._topic(spec).latest
+        return value
+
+    def alive(self, spec: TopicSpec[Any]) -> bool:
+        alive: bool = self._topic(spec).alive(self.now_s)
+        return alive
+
+
+class Node(ABC):
+    """A stage of the app: declared topics, a trigger and a pure ``step``."""
+
+    name: str = ""
+    inputs: tuple[TopicSpec[Any], ...] = ()
+    feedback: tuple[TopicSpec[Any], ...] = ()
+    outputs: tuple[TopicSpec[Any], ...] = ()
+    trigger: Trigger = Rate(100.0)
+    # Record the interval between steps (the summary's control period).
+    timed: bool = False
+
+    @abstractmethod
+    def step(self, inputs: Inputs, now_s: float) -> Outputs | Awaitable[Outputs | None] | None:
+        """One step at ``now_s``: read ``inputs``, return ``{topic: message}`` to publish."""
+
+    def close(self) -> None:
+        """Release what the node holds; called once when the run ends."""
+
+
+def order_nodes(nodes: Sequence[Node]) -> list[Node]:
+    """Producers before consumers (stable: ties keep the given order).
+
+    Only ``inputs`` make edges; ``feedback`` is read as last published and so
+    breaks the loops of a control system (controller -> gate -> controller).
+    """
+    producers: dict[str, list[int]] = {}
+    for index, node in enumerate(nodes):
+        for spec in node.outputs:
+            producers.setdefault(spec.name, []).append(index)
+    after: list[set[int]] = [set() for _ in nodes]
+    for index, node in enumerate(nodes):
+        for spec in node.inputs:
+            after[index].update(p for p in producers.get(spec.name, ()) if p != index)
+    ordered: list[int] = []
+    placed: set[int] = set()
+    while len(ordered) < len(nodes):
+        ready = [i for i in range(len(nodes)) if i not in placed and after[i] <= placed]
+        if not ready:
+            cycle = sorted(nodes[i].name for i in range(len(nodes)) if i not in placed)
+            raise ValueError(f"nodes read each other's outputs in a loop: {cycle}; declare one input as feedback")
+        ordered.append(ready[0])
+        placed.add(ready[0])
+    return [nodes[i] for i in ordered]
+
+
+def check_wiring(nodes: Iterable[Node], bus: Bus) -> None:
+    """Every topic a node uses is on the bus; a topic with a rate has one producer.
+
+    Occasional topics (no rate: events) may have many.
+    """
+    seen: dict[str, str] = {}
+    for node in nodes:
+        for spec in (*node.inputs, *node.feedback, *node.outputs):
+            if spec not in bus:
+                raise ValueError(f"node {node.name!r} uses topic {spec.name!r}, which no one declared")
+        for spec in node.outputs:
+            if spec.rate_hz is None:
+                continue
+            if spec.name in seen:
+                raise ValueError(f"topic {spec.name!r} is published by both {seen[spec.name]!r} and {node.name!r}")
+            seen[spec.name] = node.name
+
+
+async def run_node(
+    node: Node,
+    bus: Bus,
+    clock: Clock,
+    *,
+    on_stop: Callable[[str], None],
+    stats: PeriodStats | None = None,
+) -> None:
+    """Step ``node`` on its trigger until cancelled; publish what it returns."""
+    inputs = Inputs(bus, node)
+    outputs = {spec.name for spec in node.outputs}
+    handle = clock.participant(node.name)
+
+    async def once(now_s: float) -> None:
+        inputs.now_s = now_s
+        try:
+            result = node.step(inputs, now_s)
+            if inspect.isawaitable(result):
+                result = await result
+        except StopRun as stop:
+            reason = stop.reason
+            clock.at_end_of_instant(lambda: on_stop(reason))
+            return
+        if result:
+            for spec, message in result.items():
+                if spec.name not in outputs:
+                    raise KeyError(f"node {node.name!r} published {spec.name!r} without declaring it")
+                bus.publish(spec, message, now_s)
+
+    try:
+        trigger = node.trigger
+        if isinstance(trigger, OnMessage):
+            # The publisher marks us busy synchronously, so that a lock-step
+            # clock cannot move on before this node has seen the message.
+            pending = 0
+            wake = asyncio.Event()
+
+            def notify() -> None:
+                nonlocal pending
+                pending += 1
+                handle.unpark()
+                wake.set()
+
+            bus[trigger.topic].on_publish(notify)
+            while True:
+                if not pending:
+                    handle.park()
+                    wake.clear()
+                    await wake.wait()
+                pending -= 1
+                now_s = clock.now()
+                if stats is not None:
+                    stats.record(now_s)
+                await once(now_s)
+        else:
+            period_s = 1.0 / trigger.hz
+            start_s = clock.now()
+            tick = 0
+            while True:
+                # Rounded so that nodes at different rates agree on shared instants.
+                await handle.sleep_until(round(start_s + tick * period_s, 9))
+                now_s = clock.now()
+                if stats is not None:
+                    stats.record(now_s)
+                await once(now_s)
+                tick += 1
+                missed = math.floor((clock.now() - start_s) / period_s) - tick
+                if missed > 0:
+                    # Skip ticks whose slot has fully passed instead of bursting.
+                    tick += missed
+                    if stats is not None:
+                        stats.overruns += missed
+    finally:
+        handle.close()
+
+
+@dataclass(frozen=True)
+class Crash:
+    """Why a task ended while the app ran."""
+
+    task: str
+    cause: str
+    error: BaseException | None
+
+
+class Supervisor:
+    """One task per node; a task that ends on its own is a crash.
+
+    ``request_stop`` cancels every task at once (synchronously), so no node
+    steps again after the stop is decided.
+    """
+
+    def __init__(self) -> None:
+        self.stopping = False
+        self.stop_reason: str | None = None
+        self.crashes: list[Crash] = []
+        self._tasks: list[asyncio.Task[None]] = []
+        self._done = asyncio.Event()
+
+    def start(self, name: str, coro: Awaitable[None]) -> None:
+        task = asyncio.ensure_future(coro)
+        task.set_name(name)
+        task.add_done_callback(self._on_done)
+        self._tasks.append(task)
+
+    def _on_done(self, task: asyncio.Task[None]) -> None:
+        if self.stopping and task.cancelled():
+            return
+        if task.cancelled():
+            crash = Crash(task.get_name(), "cancelled while the app ran", None)
+        elif (error := task.exception()) is not None:
+            crash = Crash(task.get_name(), f"{type(error).__name__}: {error}", error)
+        elif not self.stopping:
+            crash = Crash(task.get_name(), "returned while the app ran", None)
+        else:
+            return
+        self.crashes.append(crash)
+        self.request_stop("error")
+
+    def request_stop(self, reason: str) -> None:
+        if self.stop_reason is None:
+            self.stop_reason = reason
+        if self.stopping:
+            return
+        self.stopping = True
+        for task in self._tasks:
+            task.cancel()
+        self._done.set()
+
+    async def wait(self) -> None:
+        """Until a stop is requested, then until every task has ended."""
+        await self._done.wait()
+        await asyncio.gather(*self._tasks, return_exceptions=True)

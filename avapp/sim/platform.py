@@ -1,0 +1,225 @@
+"""The ``sim`` platform: a scenario's world, simulated devices, ground-truth nodes.
+
+Its nodes, in tick order:
+
+- ``plant`` (100 Hz): integrates the world from the last tick to now with
+  the commands the simulated devices hold, publishes ``sim_truth``;
+- ``truth_perception`` (15 Hz): the cones the four cameras would see
+  (``sim.perception = "truth"``), on ``cones``;
+- ``estimator`` when ``sim.estimator = "truth"``: the true state with noise;
+- ``referee`` (100 Hz, after the gate): ends the run once the route is
+  completed and the car has settled, or at the duration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from avapp.config import Config
+from avapp.drivers.nodes import Devices
+from avapp.errors import ScenarioError
+from avapp.messages import VehicleState
+from avapp.pipeline.nodes import ESTIMATORS, BuildContext, Mission
+from avapp.pipeline.odometry import Pose2D
+from avapp.pipeline.path import Path
+from avapp.platform import Parts, Platform, RunOptions
+from avapp.report import Completion
+from avapp.runtime import Inputs, Node, Outputs, Rate, StopRun
+from avapp.sim.drivers import SimResources, sim_motor, sim_servo
+from avapp.sim.scenario import Scenario, load_scenario, start_conflicts
+from avapp.sim.topics import SIM_SCENE, SIM_TRUTH, Polygon, SimScene, SimTruth
+from avapp.sim.truth import TruthConeSource, TruthStateEstimator
+from avapp.sim.world import SimWorld
+from avapp.topics import CONES, VEHICLE_STATE
+
+# Longest real-time gap the plant integrates in one go (a stalled loop must
+# not teleport the car).
+MAX_PLANT_STEP_S = 0.05
+# After the route end is reached the run waits for the car to stop, at most this long.
+SETTLE_AFTER_DONE_S = 3.0
+
+
+class PlantNode(Node):
+    """Moves the world to ``now_s`` and publishes the truth."""
+
+    name = "plant"
+    outputs = (SIM_TRUTH,)
+    trigger = Rate(100.0)
+
+    def __init__(self, world: SimWorld) -> None:
+        self.world = world
+        self._last_s: float | None = None
+
+    def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        del inputs
+        dt_s = 0.0 if self._last_s is None else now_s - self._last_s
+        self._last_s = now_s
+        if dt_s > 0.0:
+            self.world.step(min(dt_s, MAX_PLANT_STEP_S))
+        car = self.world.state
+        truth = SimTruth(
+            stamp_s=now_s,
+            x_m=car.x_m,
+            y_m=car.y_m,
+            yaw_rad=car.yaw_rad,
+            vx_mps=car.vx_mps,
+            vy_mps=car.vy_mps,
+            yaw_rate_radps=car.yaw_rate_radps,
+            steer_angle_rad=car.steer_angle_rad,
+            wheel_speed_mps=car.wheel_speed_mps,
+            erpm=car.erpm,
+            tachometer=car.tachometer,
+            duty_applied=car.duty_applied,
+            clearance_m=self.world.clearance_m(),
+            collisions=self.world.collisions,
+        )
+        return {SIM_TRUTH: truth}
+
+
+class TruthPerceptionNode(Node):
+    name = "truth_perception"
+    inputs = (SIM_TRUTH,)
+    outputs = (CONES,)
+    assert CONES.rate_hz is not None
+    trigger = Rate(CONES.rate_hz)
+
+    def __init__(self, source: TruthConeSource) -> None:
+        self.source = source
+
+    def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        truth = inputs.latest(SIM_TRUTH)
+        return {CONES: self.source.step(truth, now_s)} if truth is not None else {}
+
+
+class TruthEstimatorNode(Node):
+    name = "estimator"
+    inputs = (SIM_TRUTH,)
+    outputs = (VEHICLE_STATE,)
+    assert VEHICLE_STATE.rate_hz is not None
+    trigger = Rate(VEHICLE_STATE.rate_hz)
+
+    def __init__(self, estimator: TruthStateEstimator) -> None:
+        self.estimator = estimator
+
+    def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        truth = inputs.latest(SIM_TRUTH)
+        state: VehicleState | None = self.estimator.step(truth, now_s) if truth is not None else None
+        return {VEHICLE_STATE: state} if state is not None else {}
+
+
+class RefereeNode(Node):
+    """Ends the run: route completed and settled, or the duration is up.
+
+    The run ends after the tick in which it decides (``StopRun``): every node
+    due then still steps, so the last tick is complete in the log.
+    """
+
+    name = "referee"
+    inputs = (SIM_TRUTH,)
+    trigger = Rate(100.0)
+
+    def __init__(self, completion: Completion, *, duration_s: float, stopped_speed_mps: float) -> None:
+        self.completion = completion
+        self.duration_s = duration_s
+        self.stopped_speed_mps = stopped_speed_mps
+
+    def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        truth = inputs.latest(SIM_TRUTH)
+        if truth is None:
+            return {}
+        self.completion.update(truth.x_m, truth.y_m, now_s)
+        done_at = self.completion.completed_at_s
+        if done_at is not None:
+            if abs(truth.vx_mps) < self.stopped_speed_mps or now_s - done_at >= SETTLE_AFTER_DONE_S:
+                raise StopRun("route_completed")
+        elif now_s >= self.duration_s:
+            raise StopRun("duration")
+        return {}
+
+
+class SimPlatform(Platform):
+    name = "sim"
+
+    def __init__(self, config: Config, options: RunOptions) -> None:
+        super().__init__(config, options)
+        scenario = load_scenario(options.scenario or config.sim.scenario)
+        if options.start is not None:
+            from avapp.sim.scenario import Pose2D as ScenarioPose
+
+            start = options.start
+            scenario = dataclasses.replace(scenario, start=ScenarioPose(start.x_m, start.y_m, start.yaw_rad))
+        self.scenario: Scenario = scenario
+        self.world: SimWorld | None = None  # made by build()
+
+    @classmethod
+    def list_scenarios(cls) -> list[tuple[str, str]]:
+        from avapp.sim.scenario import list_scenarios
+
+        return list_scenarios()
+
+    @property
+    def vehicle_name(self) -> str:
+        return self.scenario.vehicle
+
+    def mission(self) -> Mission:
+        s = self.scenario
+        top_speed = self.options.top_speed_mps if self.options.top_speed_mps is not None else s.top_speed_mps
+        duration = self.options.duration_s if self.options.duration_s is not None else s.max_duration_s
+        return Mission(
+            name=s.name,
+            route_xy=s.route_xy,
+            start=Pose2D(s.start.x_m, s.start.y_m, s.start.yaw_rad),
+            top_speed_mps=top_speed,
+            goal_tolerance_m=s.goal_tolerance_m,
+            duration_s=duration,
+        )
+
+    def build(self, ctx: BuildContext) -> Parts:
+        s = self.scenario
+        config = self.config
+        self._check_start(ctx)
+        world = self.world = SimWorld(s, ctx.vehicle, substep_s=config.sim.physics_substep_s)
+        shared = SimResources(world=world, vehicle=ctx.vehicle, max_duty=config.safety.max_duty)
+        devices = Devices(motor=sim_motor(config.drivers, shared), servo=sim_servo(config.drivers, shared))
+        perception_seed, estimator_seed = np.random.SeedSequence(ctx.seed).spawn(2)
+        perception = TruthConeSource(s.cones_xy, config.sim.truth_perception, np.random.default_rng(perception_seed))
+        if config.sim.estimator == "truth":
+            estimator: Node = TruthEstimatorNode(
+                TruthStateEstimator(config.sim.truth_estimator, np.random.default_rng(estimator_seed))
+            )
+        else:
+            estimator = ESTIMATORS[config.sim.estimator](ctx)
+        referee = RefereeNode(
+            Completion(Path(s.route_xy), s.goal_tolerance_m),
+            duration_s=ctx.mission.duration_s,
+            stopped_speed_mps=config.safety.stopped_speed_mps,
+        )
+        scene = SimScene(
+            stamp_s=0.0,
+            scenario=s.name,
+            cones_x_m=tuple(float(x) for x in s.cones_xy[:, 0]),
+            cones_y_m=tuple(float(y) for y in s.cones_xy[:, 1]),
+            obstacles=tuple(_polygon(box.corners_xy()) for box in s.obstacles),
+            walls=tuple(Polygon((w.x1_m, w.x2_m), (w.y1_m, w.y2_m)) for w in s.walls),
+        )
+        return Parts(
+            devices=devices,
+            nodes=[PlantNode(world), TruthPerceptionNode(perception), referee],
+            topics=[SIM_TRUTH, SIM_SCENE],
+            once=[(SIM_SCENE, scene)],
+            estimator=estimator,
+            course_margin_m=getattr(s, "margin_m", None),
+        )
+
+    def _check_start(self, ctx: BuildContext) -> None:
+        # The scenario loader checks the start with the profile's default body;
+        # this checks the body the run actually drives (config may change it).
+        conflict = start_conflicts(self.scenario, ctx.vehicle.body_length_m, ctx.vehicle.body_width_m)
+        if conflict:
+            raise ScenarioError(f"scenario {self.scenario.name!r}: start: {conflict}")
+
+
+def _polygon(corners: np.ndarray) -> Polygon:
+    return Polygon(tuple(float(x) for x in corners[:, 0]), tuple(float(y) for y in corners[:, 1]))
