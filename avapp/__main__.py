@@ -1,7 +1,5 @@
-"""Entry point: ``python -m avapp``."""
+"""Entry point: ``python -m avapp`` (the same as the ``avapp`` console script)."""
 
-import sys
+from avapp.main import cli
 
-from avapp.main import main
-
-sys.exit(main())
+cli()

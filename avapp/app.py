@@ -167,6 +167,7 @@ class App:
             duration_limit_s=self.mission.duration_s,
             max_steer_rad=self.vehicle.max_steer_rad,
             config_json=json.dumps(asdict(self.config), default=str, sort_keys=True),
+            course_margin_m=self.parts.course_margin_m,
         )
 
     def _open_log(self, bus: Bus, clock: Clock) -> Any:
@@ -244,6 +245,8 @@ class App:
                 supervisor.start(node.name, run_node(node, bus, clock, on_stop=self.request_stop, stats=stats))
             await supervisor.wait()
             self.loop_wall_s = time.perf_counter() - wall_start_s
+            for name in supervisor.stuck:
+                bus.publish(EVENTS, AppEvent(clock.now(), "warning", name, "task did not end when stopped"), clock.now())
             for crash in supervisor.crashes:
                 exit_code = 1
                 bus.publish(EVENTS, AppEvent(clock.now(), "crash", crash.task, crash.cause), clock.now())
@@ -279,7 +282,7 @@ class App:
         if self.options.status_line:
             sys.stdout.write("\n")
         try:
-            summary = report_run(self.out_dir, course_margin_m=self.parts.course_margin_m)
+            summary = report_run(self.out_dir)
         except (OSError, ValueError) as error:
             logger.error("outputs not written", out=str(self.out_dir), error=f"{type(error).__name__}: {error}")
             return

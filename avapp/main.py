@@ -171,3 +171,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"avapp: {error}", file=sys.stderr)
         return 1
     return _run_loop(app.run())
+
+
+def cli() -> None:
+    """The ``avapp`` console script."""
+    sys.exit(main())

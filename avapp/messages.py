@@ -177,6 +177,7 @@ class RunInfo:
     duration_limit_s: float
     max_steer_rad: float
     config_json: str
+    course_margin_m: float | None = None  # the largest CTE the course allows (None: none given)
     frame_id: str = ""
 
 

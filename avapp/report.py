@@ -40,7 +40,7 @@ import itertools
 import json
 import math
 import os
-from collections.abc import Iterator
+from array import array
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 from typing import TYPE_CHECKING, Any
@@ -252,19 +252,47 @@ def write_atomic(path: FsPath, text: str) -> None:
 @dataclass
 class RunReport:
     summary: dict[str, Any]
-    rows: list[tuple[Any, ...]]
+    rows: int  # trajectory rows (one per simulator tick)
     plot: Any  # avapp.plot.PlotData, or None for a run without a simulator
 
 
-def analyse(log_path: FsPath, *, course_margin_m: float | None = None) -> RunReport:
-    """Read a run log and compute its summary, trajectory rows and plot data."""
+class _Rows:
+    """Trajectory rows streamed to a CSV file; only the plot's columns stay in memory."""
+
+    def __init__(self, csv_path: FsPath | None) -> None:
+        self.count = 0
+        self.columns: list[array[float]] = [array("d") for _ in _PLOT_COLUMNS]
+        self._handle = open(csv_path, "w", encoding="utf-8") if csv_path is not None else None  # noqa: SIM115
+        if self._handle is not None:
+            self._handle.write(",".join(TRAJECTORY_COLUMNS) + "\n")
+
+    def append(self, row: tuple[Any, ...]) -> None:
+        self.count += 1
+        for column, index in zip(self.columns, _PLOT_COLUMNS, strict=True):
+            column.append(row[index])
+        if self._handle is not None:
+            self._handle.write(",".join(_fmt(v) for v in row) + "\n")
+
+    def close(self) -> None:
+        if self._handle is not None:
+            self._handle.close()
+
+
+# t, x, y, yaw, commanded steering, actual steering
+_PLOT_COLUMNS = (0, 1, 2, 3, 8, 9)
+
+
+def analyse(
+    log_path: FsPath, *, course_margin_m: float | None = None, csv_path: FsPath | None = None
+) -> RunReport:
+    """Read a run log and compute its summary and plot data; the trajectory rows go to ``csv_path``."""
     from avapp.runlog import read_messages, topic_counts
 
     info: RunInfo | None = None
     route_msg: Route | None = None
     scene: SimScene | None = None
     scorer: Scorer | None = None
-    rows: list[tuple[Any, ...]] = []
+    rows = _Rows(csv_path)
     control_stamps: list[float] = []
     exit_reason = "killed"
     last_log_s = 0.0
@@ -305,6 +333,9 @@ def analyse(log_path: FsPath, *, course_margin_m: float | None = None) -> RunRep
             scene = message
     if scorer is not None and (row := scorer.finish()) is not None:
         rows.append(row)
+    rows.close()
+    if course_margin_m is None and info is not None:
+        course_margin_m = info.course_margin_m
     intervals = [b - a for a, b in itertools.pairwise(control_stamps)]
     overruns = sum(max(0, round(dt / control_period_s) - 1) for dt in intervals)
     s = scorer
@@ -320,7 +351,7 @@ def analyse(log_path: FsPath, *, course_margin_m: float | None = None) -> RunRep
         "success": bool(completed and s is not None and s.collisions == 0 and within),
         "route_completed": completed,
         "lap_time_s": s.completed_at_s if s else None,
-        "duration_s": s.last_t_s if s and rows else last_log_s,
+        "duration_s": s.last_t_s if s and rows.count else last_log_s,
         "route_length_m": s.route.length_m if s else None,
         "cte_rms_m": s.cte_rms_m if s else math.nan,
         "cte_max_m": s.cte_max_m if s else math.nan,
@@ -337,22 +368,22 @@ def analyse(log_path: FsPath, *, course_margin_m: float | None = None) -> RunRep
         "exit_reason": exit_reason,
     }
     plot = None
-    if s is not None and route_msg is not None and rows:
+    if s is not None and route_msg is not None and rows.count:
         plot = _plot_data(route_msg, scene, rows, s, info, summary)
-    return RunReport(summary, rows, plot)
+    return RunReport(summary, rows.count, plot)
 
 
 def _plot_data(
     route: Route,
     scene: SimScene | None,
-    rows: list[tuple[Any, ...]],
+    rows: _Rows,
     s: Scorer,
     info: RunInfo | None,
     summary: dict[str, Any],
 ) -> Any:
     from avapp.plot import PlotData
 
-    columns = np.array([r[:10] for r in rows], dtype=float)
+    t_s, x_m, y_m, yaw_rad, steer_cmd_rad, steer_rad = (np.frombuffer(c, dtype=float) for c in rows.columns)
     cones = np.column_stack([scene.cones_x_m, scene.cones_y_m]) if scene and scene.cones_x_m else np.zeros((0, 2))
     obstacles = [np.column_stack([p.x_m, p.y_m]) for p in scene.obstacles] if scene else []
     walls = [np.column_stack([p.x_m, p.y_m]) for p in scene.walls] if scene else []
@@ -367,28 +398,25 @@ def _plot_data(
         cones_xy=cones,
         obstacles=obstacles,
         walls=walls,
-        t_s=columns[:, 0],
-        x_m=columns[:, 1],
-        y_m=columns[:, 2],
-        yaw_rad=columns[:, 3],
-        steer_cmd_rad=columns[:, 8],
-        steer_rad=columns[:, 9],
-        max_steer_rad=info.max_steer_rad if info else float(np.nanmax(np.abs(columns[:, 9])) or 1.0),
+        t_s=t_s,
+        x_m=x_m,
+        y_m=y_m,
+        yaw_rad=yaw_rad,
+        steer_cmd_rad=steer_cmd_rad,
+        steer_rad=steer_rad,
+        max_steer_rad=info.max_steer_rad if info else math.nan,
         collisions_xy=np.array(s.collisions_xy, dtype=float).reshape(-1, 2),
         title=title,
     )
 
 
-def _csv_lines(rows: list[tuple[Any, ...]]) -> Iterator[str]:
-    yield ",".join(TRAJECTORY_COLUMNS) + "\n"
-    for row in rows:
-        yield ",".join(_fmt(v) for v in row) + "\n"
-
-
-def write_report(run_dir: FsPath, report: RunReport) -> None:
-    """summary.json, trajectory.csv and trajectory.png into ``run_dir``, each written atomically."""
-    if report.rows:
-        write_atomic(run_dir / "trajectory.csv", "".join(_csv_lines(report.rows)))
+def write_report(run_dir: FsPath, report: RunReport, csv_tmp: FsPath | None = None) -> None:
+    """trajectory.csv (from ``csv_tmp``), trajectory.png and summary.json into ``run_dir``, each atomically."""
+    if csv_tmp is not None:
+        if report.rows:
+            os.replace(csv_tmp, run_dir / "trajectory.csv")
+        else:
+            csv_tmp.unlink(missing_ok=True)
     if report.plot is not None:
         from avapp.plot import write_plot
 
@@ -402,6 +430,7 @@ def write_report(run_dir: FsPath, report: RunReport) -> None:
 
 def report_run(run_dir: FsPath, *, course_margin_m: float | None = None) -> dict[str, Any]:
     """Redo a run's outputs from ``run_dir/log.mcap``; returns the summary."""
-    report = analyse(run_dir / LOG_NAME, course_margin_m=course_margin_m)
-    write_report(run_dir, report)
+    csv_tmp = run_dir / ".trajectory.csv.tmp"
+    report = analyse(run_dir / LOG_NAME, course_margin_m=course_margin_m, csv_path=csv_tmp)
+    write_report(run_dir, report, csv_tmp)
     return report.summary

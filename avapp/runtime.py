@@ -39,6 +39,10 @@ T = TypeVar("T")
 
 Outputs = Mapping[TopicSpec[Any], Any]
 
+# How long the tasks have to end once a stop is decided, before the app goes
+# on to stop the car and write its outputs without them.
+SHUTDOWN_GRACE_S = 2.0
+
 
 @dataclass(frozen=True)
 class Rate:
@@ -259,6 +263,7 @@ class Supervisor:
         self.stopping = False
         self.stop_reason: str | None = None
         self.crashes: list[Crash] = []
+        self.stuck: list[str] = []
         self._tasks: list[asyncio.Task[None]] = []
         self._done = asyncio.Event()
 
@@ -293,6 +298,22 @@ class Supervisor:
         self._done.set()
 
     async def wait(self) -> None:
-        """Until a stop is requested, then until every task has ended."""
+        """Until a stop is requested, then until every task has ended (at most ``SHUTDOWN_GRACE_S``).
+
+        A cancellation can be swallowed (``asyncio.wait_for`` on Python 3.10 and
+        3.11 loses one that arrives as its inner call completes), so the tasks
+        still running are cancelled again until they end. A task that still
+        will not end is named in ``stuck`` and left behind: the app stops the
+        car and writes its outputs regardless.
+        """
         await self._done.wait()
-        await asyncio.gather(*self._tasks, return_exceptions=True)
+        loop = asyncio.get_running_loop()
+        deadline_s = loop.time() + SHUTDOWN_GRACE_S
+        pending = {task for task in self._tasks if not task.done()}
+        while pending:
+            _, pending = await asyncio.wait(pending, timeout=0.05)
+            if loop.time() > deadline_s:
+                self.stuck = sorted(task.get_name() for task in pending)
+                return
+            for task in pending:
+                task.cancel()

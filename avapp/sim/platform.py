@@ -210,7 +210,7 @@ class SimPlatform(Platform):
             topics=[SIM_TRUTH, SIM_SCENE],
             once=[(SIM_SCENE, scene)],
             estimator=estimator,
-            course_margin_m=getattr(s, "margin_m", None),
+            course_margin_m=s.margin_m,
         )
 
     def _check_start(self, ctx: BuildContext) -> None:

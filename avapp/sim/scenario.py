@@ -13,6 +13,8 @@ File format (keys not listed here are errors)::
     goal_tolerance_m = 0.3            # route done within this distance of its end, m
     route_spacing_m = 0.05            # optional, resampling step of route_xy, m
                                       # (default 0.05 for r2g, 0.5 for model3)
+    margin_m = 0.18                   # optional, largest cross-track error the course
+                                      # allows, m: a run succeeds only within it
 
     [start]                           # optional; default: route start and heading
     x_m = 0.0
@@ -193,6 +195,7 @@ class Scenario:
     max_duration_s: float
     goal_tolerance_m: float
     route_spacing_m: float
+    margin_m: float | None = None
 
     @property
     def route_length_m(self) -> float:
@@ -479,6 +482,7 @@ def _load(path: Path) -> Scenario:
     max_duration_s = top.number("max_duration_s", positive=True, magnitude=MAX_DURATION_S, unit="s")
     goal_tolerance_m = top.number("goal_tolerance_m", positive=True)
     spacing_m = top.number("route_spacing_m", _DEFAULT_ROUTE_SPACING_M.get(vehicle, 0.05), at_least=MIN_ROUTE_SPACING_M)
+    margin_m = top.number("margin_m", positive=True, magnitude=MAX_COORDINATE_M) if top.has("margin_m") else None
 
     route = top.subtable("route")
     # Arcs and splines are sampled finer than the output so that resampling
@@ -600,6 +604,7 @@ def _load(path: Path) -> Scenario:
         max_duration_s=max_duration_s,
         goal_tolerance_m=goal_tolerance_m,
         route_spacing_m=spacing_m,
+        margin_m=margin_m,
     )
     conflict = start_conflicts(scenario, body.body_length_m, body.body_width_m)
     if conflict is not None and top.has("start"):
