@@ -246,7 +246,9 @@ class App:
             await supervisor.wait()
             self.loop_wall_s = time.perf_counter() - wall_start_s
             for name in supervisor.stuck:
-                bus.publish(EVENTS, AppEvent(clock.now(), "warning", name, "task did not end when stopped"), clock.now())
+                bus.publish(
+                    EVENTS, AppEvent(clock.now(), "warning", name, "task did not end when stopped"), clock.now()
+                )
             for crash in supervisor.crashes:
                 exit_code = 1
                 bus.publish(EVENTS, AppEvent(clock.now(), "crash", crash.task, crash.cause), clock.now())
