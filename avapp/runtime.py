@@ -179,22 +179,26 @@ async def run_node(
     inputs = Inputs(bus, node)
     outputs = {spec.name for spec in node.outputs}
     handle = clock.participant(node.name)
+    # A coroutine-function step is awaited; a plain one returns its outputs.
+    is_async = inspect.iscoroutinefunction(node.step)
 
-    async def once(now_s: float) -> None:
-        inputs.now_s = now_s
-        try:
-            result = node.step(inputs, now_s)
-            if inspect.isawaitable(result):
-                result = await result
-        except StopRun as stop:
-            reason = stop.reason
-            clock.at_end_of_instant(lambda: on_stop(reason))
-            return
+    def publish(result: Outputs | None, now_s: float) -> None:
         if result:
             for spec, message in result.items():
                 if spec.name not in outputs:
                     raise KeyError(f"node {node.name!r} published {spec.name!r} without declaring it")
                 bus.publish(spec, message, now_s)
+
+    def stop(reason: str) -> None:
+        clock.at_end_of_instant(lambda: on_stop(reason))
+
+    async def once(now_s: float) -> None:
+        # Only for steps that return an awaitable; plain steps run inline below
+        # (no coroutine per tick: this is the hot loop of a lock-step run).
+        try:
+            publish(await node.step(inputs, now_s), now_s)  # type: ignore[misc]
+        except StopRun as error:
+            stop(error.reason)
 
     try:
         trigger = node.trigger
@@ -220,7 +224,14 @@ async def run_node(
                 now_s = clock.now()
                 if stats is not None:
                     stats.record(now_s)
-                await once(now_s)
+                inputs.now_s = now_s
+                if is_async:
+                    await once(now_s)
+                else:
+                    try:
+                        publish(node.step(inputs, now_s), now_s)  # type: ignore[arg-type]
+                    except StopRun as error:
+                        stop(error.reason)
         else:
             period_s = 1.0 / trigger.hz
             start_s = clock.now()
@@ -231,7 +242,14 @@ async def run_node(
                 now_s = clock.now()
                 if stats is not None:
                     stats.record(now_s)
-                await once(now_s)
+                inputs.now_s = now_s
+                if is_async:
+                    await once(now_s)
+                else:
+                    try:
+                        publish(node.step(inputs, now_s), now_s)  # type: ignore[arg-type]
+                    except StopRun as error:
+                        stop(error.reason)
                 tick += 1
                 missed = math.floor((clock.now() - start_s) / period_s) - tick
                 if missed > 0:

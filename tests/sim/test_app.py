@@ -332,3 +332,52 @@ def test_scenario_values_from_the_command_line(tmp_path: Path) -> None:
     assert top_speed() == 1.5  # cone-track's
     assert top_speed("--set", "control.r2g.speed.top_speed_mps=1.2") == 1.2
     assert top_speed("--top-speed", "1.1", "--set", "control.r2g.speed.top_speed_mps=1.2") == 1.1
+
+
+def test_a_failing_close_still_closes_the_rest_and_writes_the_outputs(tmp_path: Path) -> None:
+    app = sim_app(tmp_path, duration_s=1.0)
+    world = world_of(app)
+
+    def broken_release() -> None:
+        raise OSError("port vanished")
+
+    app.devices.motor._release = broken_release  # type: ignore[method-assign]
+    assert asyncio.run(app.run()) == 0
+    assert world.commanded[0] == 0.0  # the steering was still centred
+    assert (tmp_path / "summary.json").exists()
+    events = [m.message for m in read_messages(tmp_path / "log.mcap", topics=["events"])]
+    assert any(e.kind == "device_fault" and "port vanished" in e.detail for e in events)
+
+
+@pytest.mark.parametrize(
+    ("make_args", "needle"),
+    [
+        (lambda d: ["--config", str(d)], "directory"),
+        (lambda d: ["--config", str(_write(d / "latin1.toml", "x = 'caf\xe9'".encode("latin-1")))], "UTF-8"),
+        (lambda d: ["--scenario", str(d)], "directory"),
+        (
+            lambda d: [
+                "--scenario",
+                str(
+                    _write(
+                        d / "huge.toml",
+                        b'description = "x"\nvehicle = "r2g"\ntop_speed_mps = 1.0\nmax_duration_s = 10.0\n'
+                        b"goal_tolerance_m = 0.3\nroute_spacing_m = 0.05\n[route]\nwaypoints = [[0.0, 0.0], [1e6, 0.0]]\n",
+                    )
+                ),
+            ],
+            "huge.toml",
+        ),
+    ],
+)
+def test_bad_files_exit_2_with_one_line(
+    tmp_path: Path, make_args: Any, needle: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["--sim", "--fast", *make_args(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err, err
+
+
+def _write(path: Path, data: bytes) -> Path:
+    path.write_bytes(data)
+    return path
