@@ -362,7 +362,8 @@ def test_a_failing_close_still_closes_the_rest_and_writes_the_outputs(tmp_path: 
                     _write(
                         d / "huge.toml",
                         b'description = "x"\nvehicle = "r2g"\ntop_speed_mps = 1.0\nmax_duration_s = 10.0\n'
-                        b"goal_tolerance_m = 0.3\nroute_spacing_m = 0.05\n[route]\nwaypoints = [[0.0, 0.0], [1e6, 0.0]]\n",
+                        b"goal_tolerance_m = 0.3\nroute_spacing_m = 0.05\n"
+                        b"[route]\nwaypoints = [[0.0, 0.0], [1e6, 0.0]]\n",
                     )
                 ),
             ],
