@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass
 from typing import TypeAlias
 
-from avapp.configload import require
+from avapp.configload import Settings, require, setting
 from avapp.errors import ConfigError
 from avapp.messages import VehicleState
 from avapp.pipeline.path import Path, Projection, wrap_angle
@@ -48,70 +48,38 @@ def _finite(x: float) -> bool:
     return math.isfinite(x)
 
 
-@dataclass(frozen=True, slots=True)
-class SlidingModeParams:
-    """Parameters of the sliding-mode law (5.2)-(5.3).
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SlidingModeParams(Settings):
+    """Tunables of the sliding-mode law (5.2)-(5.3): ``[control.<profile>.sliding]``.
 
-    Defaults are the study's validation values (L = 2.0 m, a11 = 2,
-    a12 = 0.2, a0 = 1, Phi = 0.4, gamma0 = 2) and a 1:10 car geometry.
-
-    - ``lookahead_m``: L, arc length from the closest path point to the
-      followed point (m).
-    - ``a11`` (dimensionless), ``a12`` (m), ``a0`` (s): eq. 5.2 constants,
-      units such that gamma is in rad; ``gamma0`` (rad): base gain.
-    - ``boundary_layer``: Phi (rad of heading error).
-    - ``feedforward``: "study" (``v * dpsi_d/dt``) or "kinematic"
-      (``wheelbase_m * dpsi_d/dt / max(v, min_speed_mps)``).
-    - ``wheelbase_m`` (m), ``max_steer_rad`` (rad, output clip).
-    - ``min_speed_mps``: guard on every division by v (m/s).
-    - ``heading_rate_filter_s``: time constant of the first-order low-pass
-      on dpsi_d/dt (s), 0 = unfiltered.
+    The vehicle geometry (wheelbase, steering limit) is not here: the
+    controller takes it from the vehicle profile. The profiles'
+    values are in ``avapp.profiles``.
     """
 
-    lookahead_m: float = 2.0
-    a11: float = 2.0
-    a12: float = 0.2
-    a0: float = 1.0
-    boundary_layer: float = 0.4
-    gamma0: float = 2.0
-    feedforward: str = FEEDFORWARD_KINEMATIC
-    wheelbase_m: float = 0.26
-    max_steer_rad: float = 0.35
-    min_speed_mps: float = 0.5
-    heading_rate_filter_s: float = 0.05
+    lookahead_m: float = setting(
+        unit="m", above=0.0, help="L: arc length from the closest path point to the followed point"
+    )
+    a11: float = setting(unit="1", min=0.0, help="eq. 5.2 gain on |beta|")
+    a12: float = setting(unit="m", min=0.0, help="eq. 5.2 gain on |r| / v")
+    a0: float = setting(unit="s", min=0.0, help="eq. 5.2 gain on |beta| |r|")
+    boundary_layer: float = setting(unit="rad", above=0.0, help="Phi: the heading error at which sat() saturates")
+    gamma0: float = setting(unit="rad", min=0.0, help="base gain: gamma >= gamma0 / 2")
+    feedforward: str = setting(
+        FEEDFORWARD_KINEMATIC,
+        choices=FEEDFORWARDS,
+        help='"study" = v dpsi_d/dt as written; "kinematic" = wheelbase dpsi_d/dt / v',
+    )
+    min_speed_mps: float = setting(unit="m/s", above=0.0, help="guard on every division by v")
+    heading_rate_filter_s: float = setting(
+        unit="s", min=0.0, help="time constant of the low-pass on dpsi_d/dt, 0 = unfiltered"
+    )
 
-    def validate(self) -> None:
-        """Raise :class:`ConfigError` naming the first out-of-range field."""
-        require(_finite(self.lookahead_m) and self.lookahead_m > 0, "lookahead_m", self.lookahead_m, "> 0")
-        for name in ("a11", "a12", "a0", "gamma0"):
-            value = getattr(self, name)
-            require(_finite(value) and value >= 0, name, value, ">= 0")
-        require(
-            _finite(self.boundary_layer) and self.boundary_layer > 0,
-            "boundary_layer",
-            self.boundary_layer,
-            "> 0",
-        )
-        require(self.feedforward in FEEDFORWARDS, "feedforward", self.feedforward, f"one of {FEEDFORWARDS}")
-        require(_finite(self.wheelbase_m) and self.wheelbase_m > 0, "wheelbase_m", self.wheelbase_m, "> 0")
-        require(
-            _finite(self.max_steer_rad) and 0 < self.max_steer_rad < math.pi / 2,
-            "max_steer_rad",
-            self.max_steer_rad,
-            "in (0, pi/2)",
-        )
-        require(
-            _finite(self.min_speed_mps) and self.min_speed_mps > 0,
-            "min_speed_mps",
-            self.min_speed_mps,
-            "> 0",
-        )
-        require(
-            _finite(self.heading_rate_filter_s) and self.heading_rate_filter_s >= 0,
-            "heading_rate_filter_s",
-            self.heading_rate_filter_s,
-            ">= 0",
-        )
+
+def _check_geometry(wheelbase_m: float, max_steer_rad: float) -> None:
+    """The vehicle geometry a controller is given (the vehicle profile checks its own ranges)."""
+    require(_finite(wheelbase_m) and wheelbase_m > 0, "wheelbase_m", wheelbase_m, "> 0")
+    require(_finite(max_steer_rad) and 0 < max_steer_rad < math.pi / 2, "max_steer_rad", max_steer_rad, "in (0, pi/2)")
 
 
 def sliding_gain(speed_mps: float, sideslip_rad: float, yaw_rate_radps: float, params: SlidingModeParams) -> float:
@@ -130,12 +98,14 @@ def sliding_gain(speed_mps: float, sideslip_rad: float, yaw_rate_radps: float, p
     return v * (params.a11 / v * b + params.a12 / (v * v) * r + b * params.a0 * r / v) + 0.5 * params.gamma0
 
 
-def sliding_feedforward(desired_heading_rate_radps: float, speed_mps: float, params: SlidingModeParams) -> float:
+def sliding_feedforward(
+    desired_heading_rate_radps: float, speed_mps: float, params: SlidingModeParams, *, wheelbase_m: float
+) -> float:
     """Feed-forward term of eq. 5.3 (rad): "study" ``v * dpsi_d/dt`` or
     "kinematic" ``wheelbase * dpsi_d/dt / max(v, min_speed)``."""
     if params.feedforward == FEEDFORWARD_STUDY:
         return speed_mps * desired_heading_rate_radps
-    return params.wheelbase_m * desired_heading_rate_radps / max(speed_mps, params.min_speed_mps)
+    return wheelbase_m * desired_heading_rate_radps / max(speed_mps, params.min_speed_mps)
 
 
 def sliding_mode_steer(
@@ -146,18 +116,21 @@ def sliding_mode_steer(
     sideslip_rad: float,
     yaw_rate_radps: float,
     params: SlidingModeParams,
+    *,
+    wheelbase_m: float,
 ) -> float:
     """Unclipped steering angle (rad, + left), eq. 5.3 with the boundary layer::
 
         delta = -gamma * sat(wrap(psi - psi_d) / Phi) + ff
 
     ``wrap`` maps the heading error into (-pi, pi]; gamma is eq. 5.2 and ff
-    is :func:`sliding_feedforward`. The caller clips to the steering limit.
+    is :func:`sliding_feedforward` (``wheelbase_m`` in m). The caller clips
+    to the steering limit.
     """
     gamma = sliding_gain(speed_mps, sideslip_rad, yaw_rate_radps, params)
     error = wrap_angle(heading_rad - desired_heading_rad)
     return -gamma * sat(error / params.boundary_layer) + sliding_feedforward(
-        desired_heading_rate_radps, speed_mps, params
+        desired_heading_rate_radps, speed_mps, params, wheelbase_m=wheelbase_m
     )
 
 
@@ -223,13 +196,18 @@ class SlidingModeController:
     ``y += (1 - exp(-dt/tau)) * (x - y)`` (a zero-dt step leaves the filter
     output unchanged; with tau = 0 the rate is then 0).
 
+    ``wheelbase_m`` (m) enters the kinematic feed-forward; the output is
+    clipped to +-``max_steer_rad`` (rad): both from the vehicle profile.
+
     State: hint segment index, last unwrapped psi_d (rad), last now_s (s),
     filtered dpsi_d/dt (rad/s).
     """
 
-    def __init__(self, params: SlidingModeParams) -> None:
-        params.validate()
+    def __init__(self, params: SlidingModeParams, *, wheelbase_m: float, max_steer_rad: float) -> None:
+        _check_geometry(wheelbase_m, max_steer_rad)
         self.params = params
+        self.wheelbase_m = wheelbase_m
+        self.max_steer_rad = max_steer_rad
         self.reset()
 
     def reset(self) -> None:
@@ -287,10 +265,11 @@ class SlidingModeController:
             state.sideslip_rad,
             state.yaw_rate_radps,
             p,
+            wheelbase_m=self.wheelbase_m,
         )
         return _output(
             unclipped,
-            p.max_steer_rad,
+            self.max_steer_rad,
             desired_heading_rad=psi_d,
             lookahead_xy=la,
             lookahead_s_m=s_la,
@@ -298,36 +277,17 @@ class SlidingModeController:
         )
 
 
-@dataclass(frozen=True, slots=True)
-class PurePursuitParams:
-    """Parameters of pure pursuit.
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PurePursuitParams(Settings):
+    """Tunables of pure pursuit: ``[control.<profile>.pursuit]``, ``Ld = max(lookahead_m, gain * |v|)``.
 
-    ``lookahead_m``: minimum look-ahead (m); ``lookahead_gain_s``: look-ahead
-    growth with speed (s), ``Ld = max(lookahead_m, gain * |v|)``;
-    ``wheelbase_m`` (m); ``max_steer_rad`` (rad, output clip).
+    The vehicle geometry is the controller's, from the vehicle profile.
     """
 
-    lookahead_m: float = 1.0
-    lookahead_gain_s: float = 0.4
-    wheelbase_m: float = 0.26
-    max_steer_rad: float = 0.35
-
-    def validate(self) -> None:
-        """Raise :class:`ConfigError` naming the first out-of-range field."""
-        require(_finite(self.lookahead_m) and self.lookahead_m > 0, "lookahead_m", self.lookahead_m, "> 0")
-        require(
-            _finite(self.lookahead_gain_s) and self.lookahead_gain_s >= 0,
-            "lookahead_gain_s",
-            self.lookahead_gain_s,
-            ">= 0",
-        )
-        require(_finite(self.wheelbase_m) and self.wheelbase_m > 0, "wheelbase_m", self.wheelbase_m, "> 0")
-        require(
-            _finite(self.max_steer_rad) and 0 < self.max_steer_rad < math.pi / 2,
-            "max_steer_rad",
-            self.max_steer_rad,
-            "in (0, pi/2)",
-        )
+    lookahead_m: float = setting(unit="m", above=0.0, help="minimum look-ahead distance")
+    lookahead_gain_s: float = setting(
+        0.0, unit="s", min=0.0, help="look-ahead growth with speed, Ld = max(lookahead_m, gain x |v|); 0 = fixed"
+    )
 
 
 def pure_pursuit_steer(alpha_rad: float, lookahead_m: float, wheelbase_m: float) -> float:
@@ -353,12 +313,16 @@ class PurePursuitController:
     ``sin(beta) / lr`` rather than ``tan(delta) / W``; for small steering
     the difference is second order. The Ld in the formula is the nominal
     look-ahead, not the measured chord, so the gain does not grow as the
-    look-ahead point collapses onto the route end.
+    look-ahead point collapses onto the route end. ``wheelbase_m`` (m, the
+    W above) and ``max_steer_rad`` (rad, the output clip) come from the
+    vehicle profile.
     """
 
-    def __init__(self, params: PurePursuitParams) -> None:
-        params.validate()
+    def __init__(self, params: PurePursuitParams, *, wheelbase_m: float, max_steer_rad: float) -> None:
+        _check_geometry(wheelbase_m, max_steer_rad)
         self.params = params
+        self.wheelbase_m = wheelbase_m
+        self.max_steer_rad = max_steer_rad
         self.reset()
 
     def reset(self) -> None:
@@ -375,10 +339,10 @@ class PurePursuitController:
         s_la = min(proj.s_m + ld, path.length_m)
         la = path.point_at(s_la)
         bearing = _bearing(state, path, la, s_la)
-        unclipped = pure_pursuit_steer(wrap_angle(bearing - state.yaw_rad), ld, p.wheelbase_m)
+        unclipped = pure_pursuit_steer(wrap_angle(bearing - state.yaw_rad), ld, self.wheelbase_m)
         return _output(
             unclipped,
-            p.max_steer_rad,
+            self.max_steer_rad,
             desired_heading_rad=bearing,
             lookahead_xy=la,
             lookahead_s_m=s_la,
@@ -391,10 +355,17 @@ LateralController: TypeAlias = SlidingModeController | PurePursuitController
 LATERAL_CONTROLLERS = ("sliding", "pursuit")
 
 
-def make_lateral_controller(name: str, sliding: SlidingModeParams, pursuit: PurePursuitParams) -> LateralController:
-    """Build the lateral controller named ``name`` ("sliding" or "pursuit")."""
+def make_lateral_controller(
+    name: str,
+    sliding: SlidingModeParams,
+    pursuit: PurePursuitParams,
+    *,
+    wheelbase_m: float,
+    max_steer_rad: float,
+) -> LateralController:
+    """Build the lateral controller named ``name`` ("sliding" or "pursuit") for a car of this geometry."""
     if name == "sliding":
-        return SlidingModeController(sliding)
+        return SlidingModeController(sliding, wheelbase_m=wheelbase_m, max_steer_rad=max_steer_rad)
     if name == "pursuit":
-        return PurePursuitController(pursuit)
+        return PurePursuitController(pursuit, wheelbase_m=wheelbase_m, max_steer_rad=max_steer_rad)
     raise ConfigError(f"lateral controller = {name!r} is unknown: must be one of {LATERAL_CONTROLLERS}")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from avapp.configload import require
+from avapp.configload import Settings, setting
 
 
 def desired_speed(
@@ -47,75 +47,48 @@ def braking_speed_limit(distance_to_end_m: float, max_decel_mps2: float) -> floa
     return math.sqrt(2.0 * max_decel_mps2 * max(distance_to_end_m, 0.0))
 
 
-@dataclass(frozen=True, slots=True)
-class SpeedParams:
-    """Speed targeting (eq. 5.4) and speed PID parameters.
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SpeedParams(Settings):
+    """Speed targeting (eq. 5.4) and speed PID: ``[control.<profile>.speed]``.
 
-    - ``gamma_p_per_s`` (1/s), ``lambda_mps`` (m/s), ``top_speed_mps``: eq. 5.4.
-    - ``max_accel_mps2``, ``max_decel_mps2``: how fast the speed SETPOINT may
-      rise and fall (m/s^2, > 0).
-    - ``kp_duty_per_mps``: duty per m/s of speed error;
-      ``ki_duty_per_m``: duty per m of integrated speed error;
-      ``kd_duty_per_mps2``: duty per m/s^2 of measured acceleration
-      (derivative on measurement).
-    - ``feedforward_duty_per_mps``: 1 / no-load speed at full duty (duty s/m).
-    - ``max_duty``, ``min_duty``: output clip (fractions; ``min_duty`` < 0
-      brakes by reverse duty).
-    - ``integral_limit_duty``: clamp on the integral term (duty).
-    - ``lateral_accel_limit_mps2``: curve speed limit ``v <= sqrt(a / |kappa|)``
-      at the look-ahead point, 0 disables (our addition, off in the study).
-    - ``end_braking``: also cap the desired speed by the braking limit
-      ``sqrt(2 max_decel (length - progress))`` so that the ramped setpoint
-      can stop at the route end (our addition: eq. 5.4 alone asks for
-      ``gamma_p * v`` of deceleration, 12.5 m/s^2 at 5 m/s with the study's
-      values, and the ramp then overshoots the end by about a metre).
-    - ``standstill_speed_mps``: with a zero setpoint and the car slower than
-      this, the duty is 0 and the integral is cleared, so that a stopped car
-      does not creep or hunt in reverse on leftover integral.
+    Each profile chooses the gains and limits (``avapp.profiles``); the
+    defaults here are the switches that mean the same on any car. Our
+    additions to the study: the curve speed limit (off by default), the end
+    braking (eq. 5.4 alone asks for ``gamma_p * v`` of deceleration, 12.5
+    m/s^2 at 5 m/s with the study's values, and the ramp then overshoots the
+    end by about a metre) and the standstill hold (a stopped car does not
+    creep or hunt in reverse on leftover integral).
     """
 
-    gamma_p_per_s: float = 2.5
-    lambda_mps: float = 0.0
-    top_speed_mps: float = 5.0
-    max_accel_mps2: float = 3.0
-    max_decel_mps2: float = 5.0
-    kp_duty_per_mps: float = 0.05
-    ki_duty_per_m: float = 0.05
-    kd_duty_per_mps2: float = 0.0
-    feedforward_duty_per_mps: float = 0.1
-    max_duty: float = 0.6
-    min_duty: float = -0.3
-    integral_limit_duty: float = 0.2
-    lateral_accel_limit_mps2: float = 0.0
-    standstill_speed_mps: float = 0.05
-    end_braking: bool = True
-
-    def validate(self) -> None:
-        """Raise :class:`ConfigError` naming the first out-of-range field."""
-        require(self.gamma_p_per_s >= 0, "gamma_p_per_s", self.gamma_p_per_s, ">= 0")
-        require(True, "lambda_mps", self.lambda_mps, "finite")
-        require(self.top_speed_mps > 0, "top_speed_mps", self.top_speed_mps, "> 0")
-        require(self.max_accel_mps2 > 0, "max_accel_mps2", self.max_accel_mps2, "> 0")
-        require(self.max_decel_mps2 > 0, "max_decel_mps2", self.max_decel_mps2, "> 0")
-        require(self.kp_duty_per_mps >= 0, "kp_duty_per_mps", self.kp_duty_per_mps, ">= 0")
-        require(self.ki_duty_per_m >= 0, "ki_duty_per_m", self.ki_duty_per_m, ">= 0")
-        require(self.kd_duty_per_mps2 >= 0, "kd_duty_per_mps2", self.kd_duty_per_mps2, ">= 0")
-        require(
-            self.feedforward_duty_per_mps >= 0,
-            "feedforward_duty_per_mps",
-            self.feedforward_duty_per_mps,
-            ">= 0",
-        )
-        require(0 < self.max_duty <= 1, "max_duty", self.max_duty, "in (0, 1]")
-        require(-1 <= self.min_duty <= 0, "min_duty", self.min_duty, "in [-1, 0]")
-        require(self.integral_limit_duty >= 0, "integral_limit_duty", self.integral_limit_duty, ">= 0")
-        require(
-            self.lateral_accel_limit_mps2 >= 0,
-            "lateral_accel_limit_mps2",
-            self.lateral_accel_limit_mps2,
-            ">= 0 (0 disables)",
-        )
-        require(self.standstill_speed_mps >= 0, "standstill_speed_mps", self.standstill_speed_mps, ">= 0")
+    gamma_p_per_s: float = setting(
+        unit="1/s",
+        min=0.0,
+        help="gamma_p of eq. 5.4: v_d = gamma_p rho + lambda, rho = distance to the look-ahead point",
+    )
+    lambda_mps: float = setting(0.0, unit="m/s", help="lambda of eq. 5.4 (0 in the study)")
+    top_speed_mps: float = setting(unit="m/s", above=0.0, help="speed cap (a scenario sets its own)")
+    max_accel_mps2: float = setting(unit="m/s^2", above=0.0, help="setpoint ramp up")
+    max_decel_mps2: float = setting(unit="m/s^2", above=0.0, help="setpoint ramp down")
+    kp_duty_per_mps: float = setting(unit="s/m", min=0.0, help="duty per m/s of speed error")
+    ki_duty_per_m: float = setting(unit="1/m", min=0.0, help="duty per m of integrated speed error")
+    kd_duty_per_mps2: float = setting(
+        0.0, unit="s^2/m", min=0.0, help="duty per m/s^2 of measured acceleration (derivative on measurement); 0 = off"
+    )
+    feedforward_duty_per_mps: float = setting(
+        unit="s/m", min=0.0, help="duty per m/s of setpoint: 1 / the vehicle's no_load_speed_mps"
+    )
+    max_duty: float = setting(unit="1", above=0.0, max=1.0, help="largest duty the PID asks for")
+    min_duty: float = setting(unit="1", min=-1.0, max=0.0, help="smallest duty; negative duty brakes")
+    integral_limit_duty: float = setting(unit="1", min=0.0, help="clamp on the integral term")
+    lateral_accel_limit_mps2: float = setting(
+        0.0, unit="m/s^2", min=0.0, help="curve speed limit sqrt(a / |kappa|) at the look-ahead point; 0 = off (study)"
+    )
+    standstill_speed_mps: float = setting(
+        0.05, unit="m/s", min=0.0, help="below this with a zero setpoint the duty is 0 and the integral cleared"
+    )
+    end_braking: bool = setting(
+        True, help="cap the speed at sqrt(2 max_decel x distance left) to stop at the route end"
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -149,7 +122,6 @@ class SpeedPid:
     """
 
     def __init__(self, params: SpeedParams) -> None:
-        params.validate()
         self.params = params
         self.reset()
 

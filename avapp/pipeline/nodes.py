@@ -122,7 +122,11 @@ def make_controller(ctx: BuildContext) -> Node:
         raise ConfigError(f"controller {ctx.controller!r}: must be one of {', '.join(LATERAL_CONTROLLERS)}")
     speed = replace(ctx.control.speed, top_speed_mps=ctx.mission.top_speed_mps)
     lateral = make_lateral_controller(
-        ctx.controller, ctx.control.sliding.params(ctx.vehicle), ctx.control.pursuit.params(ctx.vehicle)
+        ctx.controller,
+        ctx.control.sliding,
+        ctx.control.pursuit,
+        wheelbase_m=ctx.vehicle.wheelbase_m,
+        max_steer_rad=ctx.vehicle.max_steer_rad,
     )
     follower = PathFollower(
         Path(ctx.mission.route_xy), lateral, SpeedPid(speed), speed, goal_tolerance_m=ctx.mission.goal_tolerance_m

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from enum import Enum, IntEnum
 from typing import Any
 
-from avapp.configload import setting
+from avapp.configload import Settings, setting
 from avapp.messages import ActuatorCommand, AppEvent, ControlCommand, GateState, MotorTelemetry
 from avapp.pipeline.odometry import speed_from_erpm
 from avapp.runtime import Inputs, Node, Outputs, Rate
@@ -62,13 +62,17 @@ SEVERITY: dict[Reason, Severity] = {
 LATCHED: frozenset[Reason] = frozenset({Reason.MOTOR_FAULT, Reason.SHUTDOWN})
 
 
-@dataclass(frozen=True)
-class SafetyConfig:
-    max_duty: float = setting(0.8, unit="duty", above=0.0, max=1.0)
-    soft_brake_share: float = setting(0.3, unit="1", above=0.0, max=1.0)
-    hard_brake_share: float = setting(1.0, unit="1", above=0.0, max=1.0)
-    recover_after_s: float = setting(0.5, unit="s", min=0.0)
-    stopped_speed_mps: float = setting(0.05, unit="m/s", above=0.0)
+@dataclass(frozen=True, kw_only=True)
+class SafetyConfig(Settings):
+    max_duty: float = setting(0.8, unit="1", above=0.0, max=1.0, help="largest duty cycle ever sent to the motor")
+    soft_brake_share: float = setting(
+        0.3, unit="1", above=0.0, max=1.0, help="share of the vehicle's max brake current used for a soft stop"
+    )
+    hard_brake_share: float = setting(1.0, unit="1", above=0.0, max=1.0, help="share used for an immediate stop")
+    recover_after_s: float = setting(
+        0.5, unit="s", min=0.0, help="inputs must be healthy this long before the gate re-engages"
+    )
+    stopped_speed_mps: float = setting(0.05, unit="m/s", above=0.0, help="below this the car counts as stopped")
 
 
 def next_state(

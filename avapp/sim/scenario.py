@@ -87,7 +87,7 @@ import numpy.typing as npt
 
 from avapp.configload import read_toml
 from avapp.errors import ScenarioError
-from avapp.vehicle import PROFILES
+from avapp.profiles import PROFILES
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 _DEFAULT_ROUTE_SPACING_M = {"r2g": 0.05, "model3": 0.5}

@@ -11,11 +11,11 @@ from avapp.config import DriversConfig
 from avapp.drivers.nodes import Devices
 from avapp.drivers.registry import driver_factory
 from avapp.errors import ConfigError
+from avapp.profiles import R2G
 from avapp.sim.drivers import SimMotorController, SimResources, SimSteeringServo, sim_motor, sim_servo
 from avapp.sim.scenario import load_scenario
 from avapp.sim.vehicle_model import MotorMode
 from avapp.sim.world import SimWorld
-from avapp.vehicle import R2G
 
 
 class _RecordingWorld(SimWorld):

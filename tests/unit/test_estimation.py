@@ -9,10 +9,10 @@ import pytest
 from avapp.messages import MotorTelemetry
 from avapp.pipeline.estimation import OdometryEstimator
 from avapp.pipeline.odometry import Pose2D
+from avapp.profiles import R2G
 from avapp.sim.scenario import load_scenario
 from avapp.sim.vehicle_model import MotorMode
 from avapp.sim.world import SimWorld
-from avapp.vehicle import R2G
 
 
 def _drive(duty: float, steer_rad: float, seconds: float) -> tuple[float, float]:

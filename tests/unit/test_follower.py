@@ -11,15 +11,12 @@ import pytest
 
 from avapp.messages import VehicleState
 from avapp.pipeline.follower import FollowerOutput, PathFollower
-from avapp.pipeline.lateral import (
-    PurePursuitParams,
-    SlidingModeParams,
-    make_lateral_controller,
-)
+from avapp.pipeline.lateral import SlidingModeParams, make_lateral_controller
 from avapp.pipeline.longitudinal import SpeedParams, SpeedPid
 from avapp.pipeline.path import Path
+from tests.unit import param_sets
+from tests.unit.param_sets import MAX_STEER_RAD, PURSUIT, STUDY_SLIDING, WHEELBASE_M
 
-WHEELBASE_M = 0.26
 LR_M = 0.13  # CG halfway between the axles
 NO_LOAD_SPEED_MPS = 10.0  # speed at full duty; feed-forward = 1 / this
 MOTOR_TAU_S = 0.3
@@ -77,14 +74,15 @@ def straight_arc_path(straight_m: float, radius_m: float, angle_rad: float, tail
     return Path(np.vstack(pts))
 
 
-SPEED = SpeedParams(
+SPEED = replace(
+    param_sets.SPEED,
     feedforward_duty_per_mps=1.0 / NO_LOAD_SPEED_MPS,
     kp_duty_per_mps=0.4,
     ki_duty_per_m=0.2,
     max_duty=0.8,
 )
-SLIDING = SlidingModeParams(wheelbase_m=WHEELBASE_M)
-PURSUIT = PurePursuitParams(wheelbase_m=WHEELBASE_M)
+# The study's values with the kinematic feed-forward and a 50 ms heading-rate filter.
+SLIDING = replace(STUDY_SLIDING, feedforward="kinematic", heading_rate_filter_s=0.05)
 
 
 def run(
@@ -99,7 +97,7 @@ def run(
     car = start if start is not None else Bicycle()
     follower = PathFollower(
         path,
-        make_lateral_controller(name, sliding, PURSUIT),
+        make_lateral_controller(name, sliding, PURSUIT, wheelbase_m=WHEELBASE_M, max_steer_rad=MAX_STEER_RAD),
         SpeedPid(speed),
         speed,
         goal_tolerance_m=0.2,

@@ -4,17 +4,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import Any, cast
 
 import pytest
 
 from avapp.errors import ConfigError
 from avapp.pipeline.longitudinal import (
-    SpeedParams,
     SpeedPid,
     braking_speed_limit,
     curve_speed_limit,
     desired_speed,
 )
+from tests.unit.param_sets import SPEED
 
 DT_S = 0.02
 
@@ -38,18 +39,22 @@ def test_curve_and_braking_limits() -> None:
     assert braking_speed_limit(-1.0, 5.0) == 0.0
 
 
-def test_validate_names_the_field() -> None:
-    with pytest.raises(ConfigError, match="max_accel_mps2"):
-        SpeedParams(max_accel_mps2=0.0).validate()
-    with pytest.raises(ConfigError, match="min_duty"):
-        SpeedPid(SpeedParams(min_duty=0.5))
-    with pytest.raises(ConfigError, match="kp_duty_per_mps"):
-        SpeedParams(kp_duty_per_mps=math.nan).validate()
-    SpeedParams().validate()
+def test_out_of_range_params_are_refused_when_built_naming_the_field() -> None:
+    with pytest.raises(ConfigError, match=r"max_accel_mps2: must be > 0.0 m/s\^2, got 0.0"):
+        replace(SPEED, max_accel_mps2=0.0)
+    with pytest.raises(ConfigError, match=r"min_duty: must be <= 0\.0, got 0\.5"):
+        replace(SPEED, min_duty=0.5)
+    with pytest.raises(ConfigError, match="kp_duty_per_mps: must be finite"):
+        replace(SPEED, kp_duty_per_mps=math.nan)
+    with pytest.raises(ConfigError, match="end_braking: expected true or false"):
+        replace(SPEED, end_braking=cast(Any, 1))
+    # The switches that mean the same on any car have defaults; the rest each profile sets.
+    assert (SPEED.lambda_mps, SPEED.kd_duty_per_mps2, SPEED.lateral_accel_limit_mps2) == (0.0, 0.0, 0.0)
+    assert SPEED.end_braking and SPEED.standstill_speed_mps == 0.05
 
 
 def test_first_step_is_feedforward_and_p_from_the_measured_speed() -> None:
-    pid = SpeedPid(SpeedParams(feedforward_duty_per_mps=0.1, kp_duty_per_mps=0.2))
+    pid = SpeedPid(replace(SPEED, feedforward_duty_per_mps=0.1, kp_duty_per_mps=0.2))
     out = pid.step(5.0, 2.0, 10.0)
     # Bumpless: the setpoint starts at the measured 2 m/s, e = 0: duty = 0.1 * 2 = 0.2.
     assert out.setpoint_mps == pytest.approx(2.0)
@@ -58,7 +63,7 @@ def test_first_step_is_feedforward_and_p_from_the_measured_speed() -> None:
 
 
 def test_setpoint_ramp_respects_accel_and_decel() -> None:
-    pid = SpeedPid(SpeedParams(max_accel_mps2=3.0, max_decel_mps2=5.0))
+    pid = SpeedPid(replace(SPEED, max_accel_mps2=3.0, max_decel_mps2=5.0))
     pid.step(5.0, 0.0, 0.0)
     setpoints = [pid.step(5.0, 0.0, (k + 1) * 0.1).setpoint_mps for k in range(20)]
     # +3 m/s^2 * 0.1 s = 0.3 m/s per step until 5 m/s.
@@ -70,7 +75,8 @@ def test_setpoint_ramp_respects_accel_and_decel() -> None:
 
 
 def test_derivative_on_measurement_gives_no_kick_on_a_setpoint_step() -> None:
-    params = SpeedParams(
+    params = replace(
+        SPEED,
         kp_duty_per_mps=0.2,
         ki_duty_per_m=0.0,
         kd_duty_per_mps2=0.5,
@@ -105,7 +111,8 @@ class NaivePi:
 
 
 def test_anti_windup_bounds_the_integral_and_recovers_quickly() -> None:
-    params = SpeedParams(
+    params = replace(
+        SPEED,
         kp_duty_per_mps=0.1,
         ki_duty_per_m=0.5,
         kd_duty_per_mps2=0.0,
@@ -146,7 +153,8 @@ def test_anti_windup_bounds_the_integral_and_recovers_quickly() -> None:
 
 def test_integral_clamp_holds_without_saturation() -> None:
     # Small persistent error, output far from the clip: only the clamp bounds I.
-    params = SpeedParams(
+    params = replace(
+        SPEED,
         kp_duty_per_mps=0.0,
         ki_duty_per_m=1.0,
         feedforward_duty_per_mps=0.0,
@@ -164,7 +172,7 @@ def test_integral_clamp_holds_without_saturation() -> None:
 
 
 def test_standstill_holds_zero_duty() -> None:
-    pid = SpeedPid(replace(SpeedParams(), min_duty=-0.3))
+    pid = SpeedPid(replace(SPEED, min_duty=-0.3))
     pid.step(0.0, 0.0, 0.0)
     out = pid.step(0.0, 0.01, DT_S)
     assert out.duty == 0.0

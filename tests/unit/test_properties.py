@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from avapp.config import load_config
+from avapp.configload import validate_tree
 from avapp.errors import ConfigError
 from avapp.messages import ControlCommand, GateState, MotorTelemetry
 from avapp.safety.gate import SafetyConfig, SafetyGate
@@ -77,6 +77,11 @@ config_key = st.sampled_from(
         "control.r2g.speed.max_duty",
         "vehicle.r2g.mass_kg",
         "vehicle.r2g.cg_to_front_m",
+        "vehicle.r2g.wheelbase_m",
+        "vehicle.model3.servo_gain_per_rad",
+        "vehicle.r2g.name",
+        "control.model3.pursuit.lookahead_gain_s",
+        "control.r2g.speed.end_braking",
         "bogus.key",
         "sim.truth_perception.camera_fov_deg",
         "control.model3.sliding.feedforward",
@@ -87,8 +92,13 @@ config_key = st.sampled_from(
 @settings(max_examples=300, deadline=None, derandomize=True, database=None)
 @given(overrides=st.lists(st.tuples(config_key, toml_value), max_size=4))
 def test_config_either_loads_or_raises_one_line_config_error(overrides: list[tuple[str, str]]) -> None:
-    path = Path(__file__).resolve().parents[2] / "config.toml"
+    texts = [f"{k}={v}" for k, v in overrides]
     try:
-        load_config(path, [f"{k}={v}" for k, v in overrides])
+        config = load_config(None, texts)
     except ConfigError as error:
-        assert "\n" not in str(error) and str(error)
+        message = str(error)
+        assert "\n" not in message and message
+        assert message.startswith("--set "), message  # no file: every error is an override's
+        assert any(message.startswith(f"--set {text}") for text in texts), message
+    else:
+        validate_tree(config, key="", blame=lambda owner, key: "loaded")  # what loads is valid

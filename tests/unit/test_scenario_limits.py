@@ -19,6 +19,7 @@ import numpy.typing as npt
 import pytest
 
 from avapp.errors import ScenarioError
+from avapp.profiles import PROFILES
 from avapp.sim.scenario import (
     MAX_CONES,
     MAX_ROUTE_LENGTH_M,
@@ -29,7 +30,6 @@ from avapp.sim.scenario import (
     resample_polyline,
     start_conflicts,
 )
-from avapp.vehicle import PROFILES
 
 T = TypeVar("T")
 

@@ -9,6 +9,7 @@ from typing import Any
 import pytest
 
 from avapp.errors import ConfigError
+from avapp.profiles import MODEL3, PROFILES, R2G
 from avapp.sim.vehicle_model import (
     GRAVITY_MPS2,
     TRACTION_TIME_CONSTANT_S,
@@ -19,7 +20,6 @@ from avapp.sim.vehicle_model import (
     tire_forces,
     wheel_speed_step,
 )
-from avapp.vehicle import MODEL3, PROFILES, R2G
 
 DT_S = 0.0025
 
@@ -43,8 +43,8 @@ def test_profiles_validate(name: str) -> None:
 
 
 def test_r2g_erpm_per_mps_from_drive_train() -> None:
-    # 2 pole pairs x 3.2 reduction x 60 / (2 pi x 0.032 m)
-    assert R2G.erpm_per_mps == pytest.approx(2 * 3.2 * 60 / (2 * math.pi * 0.032), rel=1e-12)
+    # 2 pole pairs x 3.2 reduction x 60 / (2 pi x 0.032 m), written to 0.01
+    assert R2G.erpm_per_mps == pytest.approx(2 * 3.2 * 60 / (2 * math.pi * 0.032), abs=0.005)
 
 
 @pytest.mark.parametrize(
@@ -59,9 +59,8 @@ def test_r2g_erpm_per_mps_from_drive_train() -> None:
     ],
 )
 def test_validate_names_the_field(change: dict[str, Any], key: str) -> None:
-    bad = dataclasses.replace(R2G, **change)
     with pytest.raises(ConfigError, match=key) as info:
-        bad.validate()
+        dataclasses.replace(R2G, **change).validate()
     assert "\n" not in str(info.value)
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
+from avapp.profiles import R2G
 from avapp.sim.scenario import Box, Pose2D, Scenario, Wall
 from avapp.sim.vehicle_model import MotorMode
 from avapp.sim.world import (
@@ -17,7 +18,7 @@ from avapp.sim.world import (
     CarState,
     SimWorld,
 )
-from avapp.vehicle import R2G, VehicleParams
+from avapp.vehicle import VehicleParams
 
 ORIGIN = Pose2D(0.0, 0.0, 0.0)
 
