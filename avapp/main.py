@@ -81,7 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--start", type=_pose, metavar="X,Y,YAW", help="start pose in the simulator (m, m, rad)")
     parser.add_argument("--out", type=FsPath, metavar="DIR", help="run directory (default: logging.run_dir/NAME-TIME)")
     parser.add_argument("--controller", choices=CONTROLLER_CHOICES, help="lateral controller (default: app.controller)")
-    parser.add_argument("--config", type=FsPath, metavar="PATH", help="config file (default: the shipped config.toml)")
+    parser.add_argument(
+        "--config", type=FsPath, metavar="PATH", help="config file on top of the typed defaults (default: none)"
+    )
     parser.add_argument(
         "--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override one config key (repeatable)"
     )

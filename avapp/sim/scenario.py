@@ -7,7 +7,7 @@ loaded ``Scenario`` (``*_rad``); x east, y north, yaw counter-clockwise from x.
 File format (keys not listed here are errors)::
 
     description = "one line"          # shown by list_scenarios()
-    vehicle = "r2g"                   # profile in avapp.vehicle.PROFILES
+    vehicle = "r2g"                   # profile in avapp.profiles.PROFILES
     top_speed_mps = 1.5               # speed limit for the controller, m/s
     max_duration_s = 60.0             # give up after this simulated time, s
     goal_tolerance_m = 0.3            # route done within this distance of its end, m
