@@ -142,6 +142,7 @@ class LockstepClock(Clock):
         self._waiting: list[tuple[float, int, asyncio.Future[None]]] = []
         self._advance_scheduled = False
         self._instant_end: list[Callable[[], None]] = []
+        self._started = False
 
     @property
     def lockstep(self) -> bool:
@@ -182,17 +183,23 @@ class LockstepClock(Clock):
             raise
 
     def _advance_if_all_wait(self) -> None:
-        # Deferred to the loop so that tasks created but not yet started get to
-        # register first, and so that a lone participant still yields.
         if self._advance_scheduled or len(self._waiting) < len(self._participants):
             return
         if not self._waiting and not self._instant_end:
             return
+        if self._started:
+            # Every task has registered: wake the next one now (its task still
+            # resumes through the loop), which halves the loop turns per tick.
+            self._advance()
+            return
+        # The first advance is deferred to the loop so that tasks created but
+        # not yet started get to register first.
         self._advance_scheduled = True
         asyncio.get_running_loop().call_soon(self._advance)
 
     def _advance(self) -> None:
         self._advance_scheduled = False
+        self._started = True
         if len(self._waiting) < len(self._participants):
             return
         if self._instant_end and (not self._waiting or self._waiting[0][0] > self._now_s):

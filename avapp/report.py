@@ -87,6 +87,15 @@ class Completion:
         self._hint: int | None = None
         self._end = route.point_at(route.length_m)
 
+    def reached(self, x_m: float, y_m: float, now_s: float) -> bool:
+        """Whether the route is completed, projecting only near its end (the referee's cheap check)."""
+        if self.completed_at_s is None:
+            if math.hypot(x_m - self._end[0], y_m - self._end[1]) > self.goal_tolerance_m:
+                self._hint = None  # far from the end: the next projection searches the whole route
+                return False
+            self.update(x_m, y_m, now_s)
+        return self.completed_at_s is not None
+
     def update(self, x_m: float, y_m: float, now_s: float) -> tuple[float, float]:
         """Project the car on the route; returns (cross-track error m, progress m)."""
         proj = self.route.project(x_m, y_m, hint_index=self._hint)

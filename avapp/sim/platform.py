@@ -129,9 +129,9 @@ class RefereeNode(Node):
         truth = inputs.latest(SIM_TRUTH)
         if truth is None:
             return {}
-        self.completion.update(truth.x_m, truth.y_m, now_s)
-        done_at = self.completion.completed_at_s
-        if done_at is not None:
+        if self.completion.reached(truth.x_m, truth.y_m, now_s):
+            done_at = self.completion.completed_at_s
+            assert done_at is not None
             if abs(truth.vx_mps) < self.stopped_speed_mps or now_s - done_at >= SETTLE_AFTER_DONE_S:
                 raise StopRun("route_completed")
         elif now_s >= self.duration_s:
