@@ -1,0 +1,1186 @@
+"""Rendered camera images of the simulated world: what one eye sees at a car pose.
+
+``SceneRenderer`` turns a ``Scenario`` (route, cones, obstacle boxes, walls)
+into images through the same ``avapp.camera.CameraModel`` the car measures
+with, so that a cone drawn at a pixel is a cone the car would locate there:
+
+- **Floor**: a procedural texture per scenario and seed (light concrete tiles
+  with seams and tape lines along the route edges for the 1:10 courses;
+  asphalt with painted lane lines for the full-size car), mip-mapped. Each
+  eye's pixel rays (``CameraModel.pixel_rays``, i.e. ``cv2.undistortPoints``)
+  are intersected with the floor once, giving every pixel a fixed base_link
+  floor point and mip level (from its footprint). Per pose, ``FloorAtlas``
+  resamples each mip level around the car (one ``cv2.warpAffine`` per level,
+  shared by all eyes), and each eye samples it with one ``cv2.remap``
+  through its fixed map: the floor is distorted exactly as the lens model
+  says.
+- **Solids**: cones (truncated square pyramids with the study's 50 mm base
+  and 70 mm height, orange with a white band), obstacle boxes (coloured cars
+  in town02, with dark windows) and walls, as shaded planar faces. Faces are
+  clipped in the camera frame against the near plane and a view frustum
+  kept inside the lens model's valid field, their edges subdivided so that
+  each projected chord is short, and their vertices projected with
+  ``cv2.projectPoints``. A solid is filled supersampled and averaged down
+  (edges within about 0.15 px of the projection; a far cone of a few pixels
+  or a wall with OpenCV's anti-aliased fill, within 0.5 px). Occlusion:
+  solids stand on the floor and do not overlap, so the order in which a ray
+  meets them is the order in which its horizontal projection meets their
+  footprints; solids are drawn back to front in that visibility order (a
+  topological sort of the pairs whose angular extents overlap), and back
+  faces are culled.
+- **Background**: above the floor's range, a fixed gradient (a far wall, the
+  sky) that depends only on each pixel's elevation in base_link.
+- **Sensor**: per-eye fixed white balance (unit-to-unit spread), per-frame
+  auto-exposure and white-balance wander, a black level, Gaussian read
+  noise, and optional motion blur (sub-frames between two poses, averaged).
+
+Everything is deterministic for a seed: the texture depends on (scenario,
+seed), and each frame's random values on (seed, eye name, frame sequence),
+never on the call order or the thread. Rendering makes no event-loop call
+and spends its time in numpy and OpenCV, which release the GIL: run it in
+an executor; several eyes may render at once from different threads (the
+views are read-only, and the atlas of a pose is built once under a lock).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import threading
+import zlib
+from dataclasses import dataclass, replace
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from avapp.camera import CameraModel
+from avapp.sim.scenario import Pose2D, Scenario
+
+FloatArray = npt.NDArray[np.float64]
+Image = npt.NDArray[np.uint8]
+BGR = tuple[int, int, int]
+
+# Sub-pixel bits of the vertices handed to cv2.fillPoly (1/16 px).
+_SHIFT = 4
+# How far polygons are inset before cv2.fillPoly's anti-aliased fill, which
+# reaches beyond their edges: by 0.49 to 0.79 px (0.68 on average) for large
+# polygons over edge angles and sub-pixel offsets, less for polygons of a few
+# pixels, whose anti-aliased outlines overlap. 0.5 px keeps far cones within
+# 0.5 px of their projection and large faces within 0.2 px.
+_AA_DILATION_PX = 0.5
+# Solids whose bounding box in the image has between MIN and MAX pixels are
+# drawn supersampled (see _fill_supersampled): 4 x 4 up to 128 x 128 px (edges
+# within 0.13 px), 2 x 2 beyond (0.26 px, a small part of a solid that
+# large), keeping the cost of a near solid down. Halving is OpenCV's fast
+# INTER_AREA case, so 4 x 4 is averaged down in two halvings.
+_SUPERSAMPLE_FINE_MAX_PX = 128 * 128
+_SUPERSAMPLE_MIN_PX = 12 * 12
+_SUPERSAMPLE_MAX_PX = 256 * 256
+# Longest projected chord (px) of a face edge drawn straight: a straight edge
+# bends under the lens distortion, and a 24 px chord of the tightest bend of
+# the shipped lenses is off the curve by < 0.1 px.
+_MAX_CHORD_PX = 24.0
+_MAX_EDGE_PIECES = 64
+# Near clipping plane, as a fraction of the camera height above the floor
+# (every solid starts on the floor, so nothing nearer than this is in view
+# but what touches the lens).
+_NEAR_FRACTION = 0.02
+# The clip frustum reaches this much beyond the image's undistorted extent.
+_FRUSTUM_MARGIN = 1.03
+# Floor atlas: texels per level side (a 4 mm texel: 2 m around the car at the
+# finest level), padding between levels, and atlases kept for recent poses.
+_ATLAS_SIZE_PX = 512
+_ATLAS_PAD_PX = 2
+_ATLAS_CACHE = 8
+# Noise bank margin (px): each frame reads the bank at a random offset.
+_NOISE_PAD_PX = 32
+_BLACK_LEVEL_DN = 4.0
+
+
+# --- appearance -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class FloorStyle:
+    """The floor texture: colours BGR 0..255, lengths m."""
+
+    texel_m: float
+    base_bgr: BGR
+    mottle_amplitude: float  # relative brightness variation over patches of mottle_size_m
+    mottle_size_m: float
+    grain_amplitude: float  # relative per-texel noise
+    tile_m: float  # square tiles (0: none)
+    tile_amplitude: float  # relative brightness spread between tiles
+    seam_width_m: float
+    seam_bgr: BGR
+    line_offsets_m: tuple[float, ...]  # lines along the route, + left of it
+    line_width_m: float
+    line_bgr: BGR
+    margin_m: float  # texture beyond everything in the scenario
+    max_texels: int = 24_000_000  # the texel grows beyond this many (memory: 3 bytes each, x4/3 for mip levels)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SceneStyle:
+    """How the world looks: the sizes a scenario leaves out (heights, cone shape), colours, light.
+
+    Lengths in m, colours BGR 0..255. ``light_dir`` points towards the light
+    (map frame); a face's colour is ``base x (ambient + diffuse x (1 + n . light) / 2)``.
+    """
+
+    floor: FloorStyle
+    cone_base_m: float
+    cone_top_m: float
+    cone_height_m: float
+    cone_band: tuple[float, float]  # white band between these fractions of the height
+    cone_bgr: BGR
+    cone_band_bgr: BGR
+    obstacle_height_m: float
+    obstacle_bgr: tuple[BGR, ...]  # by obstacle index, cycled
+    obstacle_window: tuple[float, float] | None  # dark band on the sides (car windows), fractions of the height
+    window_bgr: BGR
+    wall_height_m: float
+    wall_bgr: BGR
+    max_range_m: float  # floor and solids drawn up to this distance
+    horizon_bgr: BGR
+    zenith_bgr: BGR
+    light_dir: tuple[float, float, float] = (0.35, 0.25, 1.0)
+    ambient: float = 0.62
+    diffuse: float = 0.42
+
+
+@dataclass(frozen=True, kw_only=True)
+class SensorStyle:
+    """The sensor's side of the image; all zero is an ideal camera (``IDEAL_SENSOR``)."""
+
+    exposure_sigma: float = 0.06  # std of the per-frame log gain (auto exposure wander)
+    white_balance_sigma: float = 0.005  # std of the per-frame log gain per channel
+    unit_white_balance_sigma: float = 0.01  # std of each eye's fixed log gain per channel
+    noise_std_dn: float = 2.0  # read noise, digital numbers of 255
+    black_level_dn: float = _BLACK_LEVEL_DN
+    motion_blur_subframes: int = 0  # sub-frames averaged over the exposure (0 or 1: no blur)
+
+
+IDEAL_SENSOR = SensorStyle(
+    exposure_sigma=0.0,
+    white_balance_sigma=0.0,
+    unit_white_balance_sigma=0.0,
+    noise_std_dn=0.0,
+    black_level_dn=0.0,
+)
+
+# The 1:10 courses: a lab floor of light concrete tiles (0.6 m, as 600 mm
+# floor tiles), black electrical tape (19 mm) 0.30 m either side of the route
+# (the cone rows of the cone track stand on it); the study's NBR 15071 cones
+# at 1:10 (50 mm square base, 70 mm high; the 12 mm top and the band at
+# 40-65 % of the height follow full-size road cones); boxes 0.15 m high
+# (cardboard), walls 0.30 m (boards). Beyond 12 m the floor fades into a far wall.
+R2G_STYLE = SceneStyle(
+    floor=FloorStyle(
+        texel_m=0.004,
+        base_bgr=(168, 174, 180),
+        mottle_amplitude=0.06,
+        mottle_size_m=0.25,
+        grain_amplitude=0.04,
+        tile_m=0.6,
+        tile_amplitude=0.03,
+        seam_width_m=0.003,
+        seam_bgr=(120, 124, 128),
+        line_offsets_m=(0.30, -0.30),
+        line_width_m=0.019,
+        line_bgr=(38, 38, 42),
+        margin_m=1.5,
+    ),
+    cone_base_m=0.05,
+    cone_top_m=0.012,
+    cone_height_m=0.07,
+    cone_band=(0.40, 0.65),
+    cone_bgr=(20, 95, 245),
+    cone_band_bgr=(232, 234, 236),
+    obstacle_height_m=0.15,
+    obstacle_bgr=((90, 140, 175), (80, 125, 160)),
+    obstacle_window=None,
+    window_bgr=(40, 40, 40),
+    wall_height_m=0.30,
+    wall_bgr=(120, 160, 195),
+    max_range_m=12.0,
+    horizon_bgr=(175, 180, 182),
+    zenith_bgr=(205, 206, 204),
+)
+
+# Town02 for the Model 3: asphalt, white lane lines (0.12 m) 1.75 m either
+# side of the lane centre (a 3.5 m lane), parked cars 1.45 m high (a Model 3
+# is 1.44 m) in car colours with dark windows in the upper 35 %, building
+# fronts 6 m high; sky beyond 120 m.
+MODEL3_STYLE = SceneStyle(
+    floor=FloorStyle(
+        texel_m=0.03,
+        base_bgr=(92, 94, 96),
+        mottle_amplitude=0.08,
+        mottle_size_m=3.0,
+        grain_amplitude=0.08,
+        tile_m=0.0,
+        tile_amplitude=0.0,
+        seam_width_m=0.0,
+        seam_bgr=(70, 70, 72),
+        line_offsets_m=(1.75, -1.75),
+        line_width_m=0.12,
+        line_bgr=(215, 218, 220),
+        margin_m=15.0,
+    ),
+    cone_base_m=0.5,
+    cone_top_m=0.12,
+    cone_height_m=0.7,
+    cone_band=(0.40, 0.65),
+    cone_bgr=(20, 95, 245),
+    cone_band_bgr=(232, 234, 236),
+    obstacle_height_m=1.45,
+    obstacle_bgr=((40, 40, 190), (150, 90, 30), (190, 190, 190), (35, 35, 35), (225, 225, 225), (60, 110, 40)),
+    obstacle_window=(0.62, 0.95),
+    window_bgr=(45, 40, 38),
+    wall_height_m=6.0,
+    wall_bgr=(150, 175, 200),
+    max_range_m=120.0,
+    horizon_bgr=(225, 215, 200),
+    zenith_bgr=(200, 150, 100),
+)
+
+STYLES: dict[str, SceneStyle] = {"r2g": R2G_STYLE, "model3": MODEL3_STYLE}
+
+
+def style_for(scenario: Scenario) -> SceneStyle:
+    """The shipped style of the scenario's vehicle (the 1:10 one for unknown vehicles)."""
+    return STYLES.get(scenario.vehicle, R2G_STYLE)
+
+
+# --- floor texture -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class FloorTexture:
+    """Mip levels of the floor texture: level l texel (col, row) centre is at map
+    ``origin + (2^l (col, row) + 0.5) * texel_m``."""
+
+    levels: tuple[Image, ...]
+    origin_xy_m: tuple[float, float]
+    texel_m: float
+    mean_bgr: tuple[float, float, float]
+
+    def affine(self, pose: Pose2D, level: int) -> FloatArray:
+        """2x3 map from base_link (x, y) on the floor at ``pose`` to (col, row) of ``levels[level]``."""
+        c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+        t = self.texel_m
+        x0, y0 = self.origin_xy_m
+        out = np.array([[c, -s, pose.x_m - x0 - 0.5 * t], [s, c, pose.y_m - y0 - 0.5 * t]], dtype=np.float64) / (
+            t * 2.0**level
+        )
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class FloorAtlas:
+    """The floor around the car, resampled once per pose for every eye.
+
+    Level k is a square of ``size_px`` texels of ``texel_m * 2^k`` centred on
+    base_link's origin and aligned with its axes (texel (col, row) centre at
+    base_link ``-half + (col - pad + 0.5, row - pad + 0.5) * texel``); the
+    levels sit side by side in one image, ``pad`` texels apart, so that each
+    eye samples its floor with one ``cv2.remap`` through a fixed per-pixel
+    map that picks, pixel by pixel, the level matching its footprint. One
+    ``cv2.warpAffine`` per level and pose moves the texture under the car.
+    """
+
+    levels: int
+    size_px: int
+    pad_px: int
+    texel_m: float
+
+    @staticmethod
+    def covering(texture: FloorTexture, range_m: float, size_px: int = _ATLAS_SIZE_PX) -> FloorAtlas:
+        """Enough levels (at most the texture's) for the coarsest to reach ``range_m``."""
+        levels = 1
+        while levels < len(texture.levels) and (size_px / 2 - 1) * texture.texel_m * 2 ** (levels - 1) < range_m:
+            levels += 1
+        return FloorAtlas(levels, size_px, _ATLAS_PAD_PX, texture.texel_m)
+
+    def half_size_m(self, level: int) -> float:
+        """Largest |x| and |y| (m) that level ``level`` holds with a texel to spare."""
+        return (self.size_px / 2.0 - 1.0) * self.texel_m * 2.0**level
+
+    def _origin_col(self, level: int) -> int:
+        return level * (self.size_px + 2 * self.pad_px) + self.pad_px
+
+    def lookup(self, floor_xy: FloatArray, level: npt.NDArray[np.int64]) -> FloatArray:
+        """Atlas (col, row) of base_link floor points (..., 2) at their levels (...)."""
+        texel = self.texel_m * np.exp2(level.astype(np.float64))
+        half = self.size_px / 2.0
+        col = floor_xy[..., 0] / texel + half - 0.5 + (level * (self.size_px + 2 * self.pad_px) + self.pad_px)
+        row = floor_xy[..., 1] / texel + half - 0.5 + self.pad_px
+        out: FloatArray = np.stack([col, row], axis=-1)
+        return out
+
+    def build(self, texture: FloorTexture, pose: Pose2D) -> Image:
+        """The atlas image of the floor under the car at ``pose``."""
+        tile = self.size_px + 2 * self.pad_px
+        image = np.empty((tile, tile * self.levels, 3), dtype=np.uint8)
+        for k in range(self.levels):
+            t = self.texel_m * 2.0**k
+            half = self.size_px / 2.0 * t
+            # Atlas texel (c, r) -> base_link (x, y) -> texture level k (col, row).
+            to_base = np.array([[t, 0.0, -half - (self.pad_px - 0.5) * t], [0.0, t, -half - (self.pad_px - 0.5) * t]])
+            affine = texture.affine(pose, k)
+            matrix = affine[:, :2] @ to_base
+            matrix[:, 2] += affine[:, 2]
+            cv2.warpAffine(
+                texture.levels[k],
+                matrix,
+                (tile, tile),
+                dst=image[:, k * tile : (k + 1) * tile],
+                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=texture.mean_bgr,
+            )
+        return image
+
+
+def _scenario_extent(scenario: Scenario, style: SceneStyle) -> tuple[float, float, float, float]:
+    parts = [np.asarray(scenario.route_xy).reshape(-1, 2), np.asarray(scenario.cones_xy).reshape(-1, 2)]
+    parts += [box.corners_xy() for box in scenario.obstacles]
+    parts += [np.array([[w.x1_m, w.y1_m], [w.x2_m, w.y2_m]]) for w in scenario.walls]
+    xy = np.vstack([p for p in parts if len(p)])
+    pad = style.floor.margin_m + max((abs(o) for o in style.floor.line_offsets_m), default=0.0)
+    return (
+        float(xy[:, 0].min() - pad),
+        float(xy[:, 1].min() - pad),
+        float(xy[:, 0].max() + pad),
+        float(xy[:, 1].max() + pad),
+    )
+
+
+def _value_noise(rng: np.random.Generator, shape: tuple[int, int], cell_px: float) -> npt.NDArray[np.float32]:
+    """Smooth noise in [-1, 1] with features of about ``cell_px`` texels."""
+    gh = max(2, math.ceil(shape[0] / cell_px) + 1)
+    gw = max(2, math.ceil(shape[1] / cell_px) + 1)
+    grid = (rng.random((gh, gw), dtype=np.float32) * 2.0 - 1.0).astype(np.float32)
+    out = cv2.resize(grid, (shape[1], shape[0]), interpolation=cv2.INTER_CUBIC)
+    return np.asarray(out, dtype=np.float32)
+
+
+def _offset_polyline(route_xy: FloatArray, offset_m: float) -> FloatArray:
+    """The route shifted ``offset_m`` to its left (vertex normals averaged over the two segments)."""
+    d = np.diff(route_xy, axis=0)
+    d /= np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
+    tangent = np.vstack([d[:1], d[:-1] + d[1:], d[-1:]])
+    tangent /= np.maximum(np.hypot(tangent[:, 0], tangent[:, 1]), 1e-12)[:, None]
+    normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
+    out: FloatArray = route_xy + offset_m * normal
+    return out
+
+
+def make_floor_texture(
+    scenario: Scenario, style: FloorStyle, extent: tuple[float, float, float, float], seed: int
+) -> FloorTexture:
+    """The floor of ``scenario`` in ``extent`` (x0, y0, x1, y1), deterministic for ``seed``."""
+    rng = np.random.default_rng([seed, 0x7E47])
+    x0, y0, x1, y1 = extent
+    texel = style.texel_m
+    if (x1 - x0) * (y1 - y0) / texel**2 > style.max_texels:
+        texel = math.sqrt((x1 - x0) * (y1 - y0) / style.max_texels)
+    width = math.ceil((x1 - x0) / texel)
+    height = math.ceil((y1 - y0) / texel)
+
+    shade = np.ones((height, width), dtype=np.float32)
+    if style.mottle_amplitude > 0.0:
+        cell = style.mottle_size_m / texel
+        shade += np.float32(0.6 * style.mottle_amplitude) * _value_noise(rng, (height, width), cell)
+        shade += np.float32(0.4 * style.mottle_amplitude) * _value_noise(rng, (height, width), cell / 4.0)
+    if style.grain_amplitude > 0.0:
+        shade += np.float32(style.grain_amplitude) * rng.standard_normal((height, width), dtype=np.float32)
+    if style.tile_m > 0.0 and style.tile_amplitude > 0.0:
+        tiles_x = math.ceil((x1 - x0) / style.tile_m) + 2
+        tiles_y = math.ceil((y1 - y0) / style.tile_m) + 2
+        per_tile = (rng.standard_normal((tiles_y, tiles_x)) * style.tile_amplitude).astype(np.float32)
+        # Tiles are aligned with the map's metre grid, not with the texture.
+        cols = np.floor((x0 + (np.arange(width) + 0.5) * texel) / style.tile_m).astype(np.int64)
+        rows = np.floor((y0 + (np.arange(height) + 0.5) * texel) / style.tile_m).astype(np.int64)
+        shade += per_tile[(rows - rows.min())[:, None], (cols - cols.min())[None, :]]
+    image: Image = np.asarray(
+        cv2.merge([cv2.convertScaleAbs(shade, alpha=float(v)) for v in style.base_bgr]), dtype=np.uint8
+    )
+
+    def to_texels(xy: FloatArray) -> npt.NDArray[np.int32]:
+        px = np.column_stack([(xy[:, 0] - x0) / texel - 0.5, (xy[:, 1] - y0) / texel - 0.5])
+        return np.round(px * (1 << _SHIFT)).astype(np.int32)
+
+    if style.tile_m > 0.0 and style.seam_width_m > 0.0:
+        thickness = max(1, round(style.seam_width_m / texel))
+        for gx in np.arange(math.ceil(x0 / style.tile_m), math.floor(x1 / style.tile_m) + 1) * style.tile_m:
+            pts = to_texels(np.array([[gx, y0], [gx, y1]]))
+            cv2.line(image, tuple(pts[0]), tuple(pts[1]), style.seam_bgr, thickness, cv2.LINE_AA, _SHIFT)
+        for gy in np.arange(math.ceil(y0 / style.tile_m), math.floor(y1 / style.tile_m) + 1) * style.tile_m:
+            pts = to_texels(np.array([[x0, gy], [x1, gy]]))
+            cv2.line(image, tuple(pts[0]), tuple(pts[1]), style.seam_bgr, thickness, cv2.LINE_AA, _SHIFT)
+
+    route = np.asarray(scenario.route_xy, dtype=np.float64).reshape(-1, 2)
+    if len(route) >= 2:
+        half = style.line_width_m / 2.0
+        for offset in style.line_offsets_m:
+            outer = _offset_polyline(route, offset + half)
+            inner = _offset_polyline(route, offset - half)
+            strip = to_texels(np.vstack([outer, inner[::-1]]))
+            cv2.fillPoly(image, [strip.reshape(-1, 1, 2)], style.line_bgr, cv2.LINE_AA, _SHIFT)
+
+    # Fade the outer margin into the mean colour, which is also the colour
+    # beyond the texture (remap's constant border): no edge where it ends.
+    mean = image.reshape(-1, 3).mean(axis=0)
+    fade_px = max(2.0, 0.5 * style.margin_m / texel)
+    wx = np.clip(np.minimum(np.arange(width) + 0.5, width - 0.5 - np.arange(width)) / fade_px, 0.0, 1.0)
+    wy = np.clip(np.minimum(np.arange(height) + 0.5, height - 0.5 - np.arange(height)) / fade_px, 0.0, 1.0)
+    weight = np.minimum(wy[:, None], wx[None, :]).astype(np.float32)
+    edge = weight < 1.0
+    keep = weight[edge][:, None]
+    faded = image[edge].astype(np.float32) * keep + mean.astype(np.float32) * (1.0 - keep)
+    image[edge] = np.rint(faded).astype(np.uint8)
+
+    levels: list[Image] = [image]
+    while min(levels[-1].shape[:2]) > 32:
+        levels.append(np.asarray(cv2.pyrDown(levels[-1]), dtype=np.uint8))
+    for level in levels:
+        level.setflags(write=False)
+    mean_bgr = (float(mean[0]), float(mean[1]), float(mean[2]))
+    return FloorTexture(tuple(levels), (x0, y0), texel, mean_bgr)
+
+
+# --- solids ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Solids:
+    """Every solid of the scene as prisms or frusta on quadrilateral footprints.
+
+    ``footprints`` (N, 4, 2) counter-clockwise in the map frame; ``heights``
+    (N,); ``faces`` (F, 4, 3) planar quads in the map frame with outward
+    ``normals`` (F, 3), ``centres`` (F, 3) and shaded ``colors`` (F, 3);
+    ``face_start`` (N + 1,) the faces of solid i are ``face_start[i]:face_start[i + 1]``,
+    drawn in that order (a base face before the bands painted over it).
+    ``kinds``: "cone", "obstacle" or "wall" per solid.
+    """
+
+    footprints: FloatArray
+    heights: FloatArray
+    faces: FloatArray
+    normals: FloatArray
+    centres: FloatArray
+    colors: FloatArray
+    face_start: npt.NDArray[np.int64]
+    kinds: tuple[str, ...]
+
+    @property
+    def count(self) -> int:
+        return len(self.heights)
+
+
+def _rect(cx: float, cy: float, half_l: float, half_w: float, yaw: float) -> FloatArray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    local = np.array([[half_l, half_w], [-half_l, half_w], [-half_l, -half_w], [half_l, -half_w]])
+    # Counter-clockwise seen from above: (+,+), (-,+), (-,-), (+,-).
+    out: FloatArray = local @ np.array([[c, s], [-s, c]]) + np.array([cx, cy])
+    return out
+
+
+class _SolidsBuilder:
+    def __init__(self, style: SceneStyle) -> None:
+        light = np.array(style.light_dir, dtype=np.float64)
+        self.light = light / np.linalg.norm(light)
+        self.style = style
+        self.footprints: list[FloatArray] = []
+        self.heights: list[float] = []
+        self.faces: list[FloatArray] = []
+        self.colors: list[FloatArray] = []
+        self.kinds: list[str] = []
+        self.face_start = [0]
+
+    def _shade(self, normal: FloatArray, bgr: BGR) -> FloatArray:
+        # Half-Lambert (wrapped) diffuse term: indoor light comes from all sides.
+        k = self.style.ambient + self.style.diffuse * 0.5 * (1.0 + float(normal @ self.light))
+        return np.clip(np.array(bgr, dtype=np.float64) * k, 0.0, 255.0)
+
+    def _face(self, quad: FloatArray, bgr: BGR) -> None:
+        normal = np.cross(quad[1] - quad[0], quad[3] - quad[0])
+        normal /= np.linalg.norm(normal)
+        self.faces.append(quad)
+        self.colors.append(self._shade(normal, bgr))
+
+    def add(
+        self,
+        kind: str,
+        base: FloatArray,
+        top: FloatArray,
+        height_m: float,
+        side_bands: list[tuple[float, float, BGR]],
+        top_bgr: BGR,
+    ) -> None:
+        """A frustum from the ``base`` quad on the floor to the ``top`` quad at ``height_m``.
+
+        ``side_bands``: (from, to, colour) fractions of the height painted on
+        every side, in drawing order (the first covers 0..1).
+        """
+        self.footprints.append(base)
+        self.heights.append(height_m)
+        self.kinds.append(kind)
+        for i in range(4):
+            j = (i + 1) % 4
+            for lo, hi, bgr in side_bands:
+                a0 = base[i] + (top[i] - base[i]) * lo
+                b0 = base[j] + (top[j] - base[j]) * lo
+                a1 = base[i] + (top[i] - base[i]) * hi
+                b1 = base[j] + (top[j] - base[j]) * hi
+                # Counter-clockwise seen from outside (footprints are counter-clockwise
+                # from above), so (q1 - q0) x (q3 - q0) points outwards.
+                quad = np.array(
+                    [
+                        [a0[0], a0[1], lo * height_m],
+                        [b0[0], b0[1], lo * height_m],
+                        [b1[0], b1[1], hi * height_m],
+                        [a1[0], a1[1], hi * height_m],
+                    ]
+                )
+                self._face(quad, bgr)
+        self._face(np.column_stack([top, np.full(4, height_m)]), top_bgr)
+        self.face_start.append(len(self.faces))
+
+    def build(self) -> Solids:
+        faces = np.array(self.faces, dtype=np.float64).reshape(-1, 4, 3)
+        normals = np.cross(faces[:, 1] - faces[:, 0], faces[:, 3] - faces[:, 0])
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+        return Solids(
+            footprints=np.array(self.footprints, dtype=np.float64).reshape(-1, 4, 2),
+            heights=np.array(self.heights, dtype=np.float64),
+            faces=faces,
+            normals=normals,
+            centres=faces.mean(axis=1),
+            colors=np.array(self.colors, dtype=np.float64).reshape(-1, 3),
+            face_start=np.array(self.face_start, dtype=np.int64),
+            kinds=tuple(self.kinds),
+        )
+
+
+def make_solids(scenario: Scenario, style: SceneStyle) -> Solids:
+    """Cones, obstacle boxes and walls of the scenario as drawable solids."""
+    builder = _SolidsBuilder(style)
+    half_base, half_top = style.cone_base_m / 2.0, style.cone_top_m / 2.0
+    lo, hi = style.cone_band
+    cone_bands = [(0.0, 1.0, style.cone_bgr), (lo, hi, style.cone_band_bgr)]
+    for x, y in np.asarray(scenario.cones_xy, dtype=np.float64).reshape(-1, 2):
+        # Axis-aligned, as the simulator's collision squares (avapp.sim.world).
+        builder.add(
+            "cone",
+            _rect(float(x), float(y), half_base, half_base, 0.0),
+            _rect(float(x), float(y), half_top, half_top, 0.0),
+            style.cone_height_m,
+            cone_bands,
+            style.cone_bgr,
+        )
+    for i, box in enumerate(scenario.obstacles):
+        bgr = style.obstacle_bgr[i % len(style.obstacle_bgr)]
+        rect = box.corners_xy()
+        bands = [(0.0, 1.0, bgr)]
+        if style.obstacle_window is not None:
+            bands.append((style.obstacle_window[0], style.obstacle_window[1], style.window_bgr))
+        builder.add("obstacle", rect, rect, style.obstacle_height_m, bands, bgr)
+    for wall in scenario.walls:
+        dx, dy = wall.x2_m - wall.x1_m, wall.y2_m - wall.y1_m
+        length = math.hypot(dx, dy)
+        # Capsule ends (the physics shape) drawn square: flush at the corners of a block.
+        rect = _rect(
+            (wall.x1_m + wall.x2_m) / 2.0,
+            (wall.y1_m + wall.y2_m) / 2.0,
+            length / 2.0 + wall.thickness_m / 2.0,
+            wall.thickness_m / 2.0,
+            math.atan2(dy, dx),
+        )
+        builder.add("wall", rect, rect, style.wall_height_m, [(0.0, 1.0, style.wall_bgr)], style.wall_bgr)
+    return builder.build()
+
+
+def _wrap(angle: FloatArray) -> FloatArray:
+    out: FloatArray = (angle + math.pi) % (2.0 * math.pi) - math.pi
+    return out
+
+
+def visibility_order(footprints: FloatArray, viewpoint_xy: FloatArray) -> list[int]:
+    """Indices of disjoint convex footprints (N, 4, 2), farthest first in the order a viewer at
+    ``viewpoint_xy`` sees them: whenever one hides part of another, it comes later.
+
+    Exact for disjoint convex footprints seen from outside them (no cycles
+    exist then); a cycle (touching footprints, rounding) is broken by distance.
+    """
+    n = len(footprints)
+    if n == 0:
+        return []
+    rel = footprints - viewpoint_xy[None, None, :]
+    centre = rel.mean(axis=1)
+    distance = np.hypot(centre[:, 0], centre[:, 1])
+    if n == 1:
+        return [0]
+    theta = np.arctan2(centre[:, 1], centre[:, 0])
+    delta = _wrap(np.arctan2(rel[:, :, 1], rel[:, :, 0]) - theta[:, None])
+    lo, hi = delta.min(axis=1), delta.max(axis=1)
+    gap = _wrap(theta[None, :] - theta[:, None])  # j's centre direction seen from i's
+    over_lo = np.maximum(lo[:, None], gap + lo[None, :])
+    over_hi = np.minimum(hi[:, None], gap + hi[None, :])
+    overlap = np.triu(over_hi > over_lo, k=1)
+    ii, jj = np.nonzero(overlap)
+    before: list[list[int]] = [[] for _ in range(n)]  # before[a]: solids drawn after a
+    indegree = [0] * n
+    if len(ii):
+        psi = theta[ii] + 0.5 * (over_lo[ii, jj] + over_hi[ii, jj])
+        ray = np.column_stack([np.cos(psi), np.sin(psi)])
+        entry_i = _ray_entry(rel[ii], ray)
+        entry_j = _ray_entry(rel[jj], ray)
+        for a, b, ea, eb in zip(ii.tolist(), jj.tolist(), entry_i.tolist(), entry_j.tolist(), strict=True):
+            far, near = (a, b) if ea > eb else (b, a)
+            before[far].append(near)
+            indegree[near] += 1
+    # Kahn's algorithm, farthest first among the free ones (deterministic).
+    heap = [(-distance[i], i) for i in range(n) if indegree[i] == 0]
+    heapq.heapify(heap)
+    order: list[int] = []
+    done = [False] * n
+    while len(order) < n:
+        if not heap:  # a cycle: release the farthest remaining
+            rest = max((i for i in range(n) if not done[i]), key=lambda i: distance[i])
+            indegree[rest] = 0
+            heap.append((-distance[rest], rest))
+        _, i = heapq.heappop(heap)
+        if done[i]:
+            continue
+        done[i] = True
+        order.append(i)
+        for k in before[i]:
+            indegree[k] -= 1
+            if indegree[k] == 0 and not done[k]:
+                heapq.heappush(heap, (-distance[k], k))
+    return order
+
+
+def _ray_entry(quads: FloatArray, ray: FloatArray) -> FloatArray:
+    """Distance along unit rays from the origin to where each ray enters its quad (M, 4, 2)."""
+    a = quads
+    b = np.roll(quads, -1, axis=1)
+    e = b - a
+    denom = ray[:, None, 0] * e[:, :, 1] - ray[:, None, 1] * e[:, :, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (a[:, :, 0] * e[:, :, 1] - a[:, :, 1] * e[:, :, 0]) / denom
+        s = (a[:, :, 0] * ray[:, None, 1] - a[:, :, 1] * ray[:, None, 0]) / denom
+    valid = (np.abs(denom) > 1e-15) & (s >= -1e-9) & (s <= 1.0 + 1e-9) & (t >= 0.0)
+    t = np.where(valid, t, np.inf)
+    entry: FloatArray = t.min(axis=1)
+    # A ray that misses (rounding at a grazing overlap) ranks by the nearest corner.
+    miss = ~np.isfinite(entry)
+    if np.any(miss):
+        entry[miss] = np.hypot(quads[miss, :, 0], quads[miss, :, 1]).min(axis=1)
+    return entry
+
+
+# --- per-eye precomputation --------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class EyeView:
+    """One eye's precomputed floor lookup, background and sensor state (see ``SceneRenderer.eye``)."""
+
+    model: CameraModel
+    key: int
+    floor_map: tuple[npt.NDArray[np.int16], npt.NDArray[np.uint16]]  # atlas (col, row) of every pixel, fixed point
+    background_mask: Image  # (H, W) 255 where no floor within range is seen
+    background: Image  # (H, W, 3)
+    planes: FloatArray  # (5, 4) clip planes n . p + d >= 0 in the optical frame
+    unit_gains: FloatArray  # (3,) fixed white balance of this eye
+    noise_bank: Image | None  # (H + pad, W + pad, 3) noise + 128
+
+
+def _frustum_planes(model: CameraModel, near_m: float) -> FloatArray:
+    """Clip planes (n, d) with n . p + d >= 0 inside: near, and |x| <= a z, |y| <= b z.
+
+    ``a``, ``b`` bound the undistorted image border with a margin, and stay
+    within the lens model's valid field (where its radial polynomial grows).
+    """
+    w, h = model.width_px, model.height_px
+    border = np.vstack(
+        [
+            np.column_stack([np.linspace(-0.5, w - 0.5, 65), np.full(65, -0.5)]),
+            np.column_stack([np.linspace(-0.5, w - 0.5, 65), np.full(65, h - 0.5)]),
+            np.column_stack([np.full(37, -0.5), np.linspace(-0.5, h - 0.5, 37)]),
+            np.column_stack([np.full(37, w - 0.5), np.linspace(-0.5, h - 0.5, 37)]),
+        ]
+    )
+    xy = model.undistort_pixels(border)
+    a = float(np.abs(xy[:, 0]).max()) * _FRUSTUM_MARGIN
+    b = float(np.abs(xy[:, 1]).max()) * _FRUSTUM_MARGIN
+    limit = model.max_field_radius
+    if math.hypot(a, b) >= limit:
+        # Keep the frustum's corner rays inside the valid field (shrinks only the margin
+        # for the shipped lenses; a lens folding inside its image fails in pixel_rays).
+        scale = 0.999 * limit / math.hypot(a, b)
+        a, b = a * scale, b * scale
+    return np.array(
+        [
+            [0.0, 0.0, 1.0, -near_m],
+            [-1.0, 0.0, a, 0.0],
+            [1.0, 0.0, a, 0.0],
+            [0.0, -1.0, b, 0.0],
+            [0.0, 1.0, b, 0.0],
+        ]
+    )
+
+
+def _clip_polygon(poly: FloatArray, planes: FloatArray) -> FloatArray:
+    """Sutherland-Hodgman clip of a planar polygon (K, 3) to n . p + d >= 0 for every plane."""
+    for plane in planes:
+        if len(poly) == 0:
+            break
+        dist = poly @ plane[:3] + plane[3]
+        inside = dist >= 0.0
+        if inside.all():
+            continue
+        out: list[FloatArray] = []
+        k = len(poly)
+        for i in range(k):
+            j = (i + 1) % k
+            if inside[i]:
+                out.append(poly[i])
+            if inside[i] != inside[j]:
+                t = dist[i] / (dist[i] - dist[j])
+                out.append(poly[i] + t * (poly[j] - poly[i]))
+        poly = np.array(out).reshape(-1, 3)
+    return poly
+
+
+# --- the renderer ---------------------------------------------------------------------------
+
+
+class SceneRenderer:
+    """Renders eyes of a camera rig in one scenario (see the module docstring)."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        seed: int = 0,
+        style: SceneStyle | None = None,
+        sensor: SensorStyle | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.seed = int(seed)
+        self.style = style if style is not None else style_for(scenario)
+        self.sensor = sensor if sensor is not None else SensorStyle()
+        extent = _scenario_extent(scenario, self.style)
+        self.texture = make_floor_texture(scenario, self.style.floor, extent, self.seed)
+        self.solids = make_solids(scenario, self.style)
+        self.atlas = FloorAtlas.covering(self.texture, self.style.max_range_m)
+        self._atlas_lock = threading.Lock()
+        self._atlas_cache: dict[tuple[float, float, float], Image] = {}
+        footprints = self.solids.footprints
+        self._solid_centres: FloatArray = footprints.mean(axis=1)
+        spread = footprints - self._solid_centres[:, None, :]
+        self._solid_radius: FloatArray = np.hypot(spread[:, :, 0], spread[:, :, 1]).max(axis=1, initial=0.0)
+        self._solid_sphere: FloatArray = np.hypot(self._solid_radius, self.solids.heights / 2.0)
+        self._face_colors = [tuple(float(v) for v in c) for c in self.solids.colors]
+
+    # ---- per eye ----
+
+    def eye(self, model: CameraModel) -> EyeView:
+        """Precompute what rendering ``model`` needs (its rays meet the floor once, here)."""
+        rays_cam = model.pixel_rays()
+        rot = model.base_from_camera[:3, :3]
+        centre = model.position_m
+        if not centre[2] > 0.0:
+            raise ValueError(f"camera {model.name!r} is not above the floor (z = {centre[2]:g} m)")
+        rays = rays_cam @ rot.T  # (H, W, 3) in base_link
+        down = rays[:, :, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(down < -1e-9, -centre[2] / down, np.inf)
+        hit = rays[:, :, :2] * t[:, :, None] + centre[None, None, :2]
+        ground_range = t * np.hypot(rays[:, :, 0], rays[:, :, 1])
+        floor = np.isfinite(t) & (ground_range <= self.style.max_range_m)
+        floor_xy = np.where(floor[:, :, None], hit, 0.0)
+
+        # Mip level of every pixel from its floor footprint (geometric mean of
+        # the two pixel axes: sharp across, a little aliasing along the depth),
+        # then the finest atlas level whose square holds the point.
+        du = np.gradient(floor_xy, axis=1)
+        dv = np.gradient(floor_xy, axis=0)
+        footprint = np.sqrt(np.hypot(du[:, :, 0], du[:, :, 1]) * np.hypot(dv[:, :, 0], dv[:, :, 1]))
+        atlas = self.atlas
+        with np.errstate(divide="ignore"):
+            level = np.floor(np.log2(np.maximum(footprint, 1e-12) / self.texture.texel_m))
+        level = np.clip(level, 0, atlas.levels - 1).astype(np.int64)
+        reach = np.maximum(np.abs(floor_xy[:, :, 0]), np.abs(floor_xy[:, :, 1]))
+        needed = np.full(level.shape, atlas.levels - 1, dtype=np.int64)
+        for k in range(atlas.levels - 2, -1, -1):
+            needed = np.where(reach <= atlas.half_size_m(k), k, needed)
+        floor &= reach <= atlas.half_size_m(atlas.levels - 1)
+        level = np.maximum(level, needed)
+        # Fixed-point maps (1/32 texel): a third faster than float maps in cv2.remap.
+        no_map2 = np.empty((0, 0), dtype=np.float32)
+        map1, map2 = cv2.convertMaps(atlas.lookup(floor_xy, level).astype(np.float32), no_map2, cv2.CV_16SC2)
+        floor_map = (np.asarray(map1, dtype=np.int16), np.asarray(map2, dtype=np.uint16))
+
+        background = self._background(rays)
+        background_mask = np.where(floor, 0, 255).astype(np.uint8)
+        key = zlib.crc32(model.name.encode())
+        rng = np.random.default_rng([self.seed, key, 0x5E75])
+        unit_gains = np.exp(rng.standard_normal(3) * self.sensor.unit_white_balance_sigma)
+        bank: Image | None = None
+        if self.sensor.noise_std_dn > 0.0:
+            noise = rng.standard_normal(
+                (model.height_px + _NOISE_PAD_PX, model.width_px + _NOISE_PAD_PX, 3), dtype=np.float32
+            )
+            bank = np.clip(np.rint(noise * self.sensor.noise_std_dn + 128.0), 0, 255).astype(np.uint8)
+        near = max(1e-4, _NEAR_FRACTION * centre[2])
+        return EyeView(
+            model=model,
+            key=key,
+            floor_map=floor_map,
+            background_mask=background_mask,
+            background=background,
+            planes=_frustum_planes(model, near),
+            unit_gains=unit_gains,
+            noise_bank=bank,
+        )
+
+    def _background(self, rays_base: FloatArray) -> Image:
+        """Far wall or sky by elevation; below the horizon the floor's mean colour."""
+        style = self.style
+        elevation = np.arcsin(np.clip(rays_base[:, :, 2], -1.0, 1.0)).astype(np.float32)
+        up = np.clip(elevation * np.float32(3.0 / math.pi), 0.0, 1.0)[:, :, None]
+        horizon = np.array(style.horizon_bgr, dtype=np.float32)
+        zenith = np.array(style.zenith_bgr, dtype=np.float32)
+        ground = np.array(self.texture.mean_bgr, dtype=np.float32)
+        # Up to a degree below the horizon the far floor blends into it (haze).
+        below = np.clip(-elevation * np.float32(180.0 / math.pi), 0.0, 1.0)[:, :, None]
+        out = np.where(
+            elevation[:, :, None] >= 0.0, horizon + (zenith - horizon) * up, horizon + (ground - horizon) * below
+        )
+        result: Image = np.rint(out).astype(np.uint8)
+        return result
+
+    # ---- per frame ----
+
+    def render(
+        self,
+        view: EyeView,
+        pose: Pose2D,
+        *,
+        sequence: int = 0,
+        blur_from: Pose2D | None = None,
+    ) -> Image:
+        """The image (H, W, 3) BGR uint8 of ``view``'s eye with the car at ``pose`` (map frame).
+
+        ``sequence`` (the frame number) draws the frame's exposure, white
+        balance and noise; ``blur_from`` is the pose at the start of the
+        exposure (motion blur with ``SensorStyle.motion_blur_subframes`` > 1).
+        """
+        subframes = self.sensor.motion_blur_subframes
+        if blur_from is None or subframes <= 1:
+            image = self._render_scene(view, pose)
+        else:
+            total = np.zeros((view.model.height_px, view.model.width_px, 3), dtype=np.float32)
+            for k in range(subframes):
+                f = k / (subframes - 1)
+                dyaw = math.remainder(pose.yaw_rad - blur_from.yaw_rad, 2.0 * math.pi)
+                sub = Pose2D(
+                    blur_from.x_m + f * (pose.x_m - blur_from.x_m),
+                    blur_from.y_m + f * (pose.y_m - blur_from.y_m),
+                    blur_from.yaw_rad + f * dyaw,
+                )
+                cv2.accumulate(self._render_scene(view, sub), total)
+            image = np.clip(np.rint(total / subframes), 0, 255).astype(np.uint8)
+        return self._sensor(view, image, sequence)
+
+    def _render_scene(self, view: EyeView, pose: Pose2D) -> Image:
+        model = view.model
+        image = np.empty((model.height_px, model.width_px, 3), dtype=np.uint8)
+        cv2.remap(
+            self.floor_atlas(pose),
+            view.floor_map[0],
+            view.floor_map[1],
+            cv2.INTER_LINEAR,
+            dst=image,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=self.texture.mean_bgr,
+        )
+        cv2.copyTo(view.background, view.background_mask, image)
+        if self.solids.count:
+            self._draw_solids(view, pose, image)
+        return image
+
+    def floor_atlas(self, pose: Pose2D) -> Image:
+        """The floor around the car at ``pose`` (see ``FloorAtlas``), built once per pose.
+
+        Safe from several threads: a new pose builds a new array, so an eye
+        being rendered from an older one keeps reading it unchanged.
+        """
+        key = (pose.x_m, pose.y_m, pose.yaw_rad)
+        with self._atlas_lock:
+            cached = self._atlas_cache.get(key)
+            if cached is not None:
+                return cached
+        image = self.atlas.build(self.texture, pose)
+        with self._atlas_lock:
+            self._atlas_cache[key] = image
+            while len(self._atlas_cache) > _ATLAS_CACHE:
+                self._atlas_cache.pop(next(iter(self._atlas_cache)))
+        return image
+
+    def _camera_in_map(self, view: EyeView, pose: Pose2D) -> tuple[FloatArray, FloatArray]:
+        """Rotation camera_from_map (3, 3) and the camera position in the map (3,)."""
+        c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+        map_from_base = np.array([[c, -s, 0.0, pose.x_m], [s, c, 0.0, pose.y_m], [0.0, 0.0, 1.0, 0.0], [0, 0, 0, 1.0]])
+        map_from_camera = map_from_base @ view.model.base_from_camera
+        rot = map_from_camera[:3, :3]
+        return rot.T, map_from_camera[:3, 3]
+
+    def _draw_solids(self, view: EyeView, pose: Pose2D, image: Image) -> None:
+        solids = self.solids
+        camera_from_map, position = self._camera_in_map(view, pose)
+        planes = view.planes
+        # Cull by range and by the bounding sphere against the clip frustum.
+        rel = self._solid_centres - position[None, :2]
+        near_enough = np.hypot(rel[:, 0], rel[:, 1]) <= self.style.max_range_m + self._solid_radius
+        centres = np.column_stack([self._solid_centres, solids.heights / 2.0])
+        cam = (centres - position) @ camera_from_map.T
+        signed = (cam @ planes[:, :3].T + planes[:, 3]) / np.linalg.norm(planes[:, :3], axis=1)
+        keep = np.flatnonzero(near_enough & np.all(signed >= -self._solid_sphere[:, None], axis=1))
+        if len(keep) == 0:
+            return
+        order = keep[visibility_order(solids.footprints[keep], position[:2])]
+        starts, ends = solids.face_start[order], solids.face_start[order + 1]
+        face_ids = np.concatenate([np.arange(a, b) for a, b in zip(starts.tolist(), ends.tolist(), strict=True)])
+        # Back faces off (convex solids: the rest do not overlap one another).
+        facing = np.einsum("ij,ij->i", solids.normals[face_ids], position[None, :] - solids.centres[face_ids]) > 0.0
+        face_ids = face_ids[facing]
+        if len(face_ids) == 0:
+            return
+        verts = (solids.faces[face_ids] - position) @ camera_from_map.T  # (F, 4, 3) optical frame
+        dist = verts @ planes[:, :3].T + planes[:, 3]  # (F, 4, 5)
+        outside_one = np.any(np.all(dist < 0.0, axis=1), axis=1)
+        inside_all = np.all(dist >= 0.0, axis=(1, 2))
+        outlines: list[FloatArray | None] = [None] * len(face_ids)
+        whole = np.flatnonzero(inside_all)
+        if len(whole):
+            for k, outline in zip(whole.tolist(), _outlines(view.model, verts[whole]), strict=True):
+                outlines[k] = outline
+        for k in np.flatnonzero(~inside_all & ~outside_one).tolist():
+            clipped = _clip_polygon(verts[k], planes)
+            if len(clipped) >= 3:
+                outlines[k] = _outlines(view.model, clipped[None])[0]
+        drawn = [k for k, o in enumerate(outlines) if o is not None]
+        polys = [o for o in outlines if o is not None]
+        if not polys:
+            return
+        colors = [self._face_colors[face_ids[k]] for k in drawn]
+        # Faces of one solid are consecutive (drawn back to front, solid by solid).
+        owner = np.searchsorted(solids.face_start, face_ids[drawn], side="right")
+        breaks = np.flatnonzero(np.diff(owner)) + 1
+        solid_first = np.concatenate([[0], breaks]).tolist()
+        solid_last = np.concatenate([breaks, [len(drawn)]]).tolist()
+        # Bounding boxes of every face, then of every solid, at once.
+        sizes = np.array([len(p) for p in polys])
+        points = np.concatenate(polys)
+        offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        low = np.minimum.reduceat(np.minimum.reduceat(points, offsets, axis=0), solid_first, axis=0)
+        high = np.maximum.reduceat(np.maximum.reduceat(points, offsets, axis=0), solid_first, axis=0)
+        box_px = np.prod(np.clip(high - low, 0.0, None) + 3.0, axis=1)
+        sampled = ((box_px >= _SUPERSAMPLE_MIN_PX) & (box_px <= _SUPERSAMPLE_MAX_PX)).tolist()
+        direct = [
+            k
+            for i, (a, b) in enumerate(zip(solid_first, solid_last, strict=True))
+            if not sampled[i]
+            for k in range(a, b)
+        ]
+        fixed = dict(zip(direct, _inset_fixed([polys[k] for k in direct]), strict=True))
+        for i, (a, b) in enumerate(zip(solid_first, solid_last, strict=True)):
+            if sampled[i]:
+                _fill_supersampled(image, polys[a:b], colors[a:b], low[i], high[i])
+            else:
+                for k in range(a, b):
+                    cv2.fillPoly(image, [fixed[k]], colors[k], cv2.LINE_AA, _SHIFT)
+
+    def _sensor(self, view: EyeView, image: Image, sequence: int) -> Image:
+        sensor = self.sensor
+        rng = np.random.default_rng([self.seed, view.key, int(sequence) & 0xFFFFFFFF, int(sequence) >> 32])
+        exposure = math.exp(float(rng.standard_normal()) * sensor.exposure_sigma)
+        wander = np.exp(rng.standard_normal(3) * sensor.white_balance_sigma)
+        gains = view.unit_gains * wander * exposure
+        offset = rng.integers(0, _NOISE_PAD_PX, size=2)
+        if np.allclose(gains, 1.0) and sensor.black_level_dn == 0.0:
+            out = image
+        else:
+            # The black level lifts the darks; the gains scale the rest of the range.
+            black = sensor.black_level_dn
+            matrix = np.zeros((3, 4), dtype=np.float64)
+            matrix[[0, 1, 2], [0, 1, 2]] = gains * (255.0 - black) / 255.0
+            matrix[:, 3] = black
+            out = np.asarray(cv2.transform(image, matrix), dtype=np.uint8)
+        if view.noise_bank is not None:
+            h, w = out.shape[:2]
+            dy, dx = int(offset[0]), int(offset[1])
+            cv2.addWeighted(out, 1.0, view.noise_bank[dy : dy + h, dx : dx + w], 1.0, -128.0, dst=out)
+        return out
+
+
+def _outlines(model: CameraModel, polygons: FloatArray) -> list[FloatArray]:
+    """Pixel outlines (K', 2) of (F, K, 3) optical-frame polygons (in front of the camera).
+
+    Each face's edges are cut into as many equal pieces as its longest
+    projected edge needs for chords of at most ``_MAX_CHORD_PX``, so that the
+    lens's bending of straight edges is drawn.
+    """
+    count, corners = polygons.shape[0], polygons.shape[1]
+    corner_px = _project(model, polygons.reshape(-1, 3)).reshape(count, corners, 2)
+    edge = corner_px - np.roll(corner_px, -1, axis=1)
+    longest = np.sqrt((edge**2).sum(axis=2).max(axis=1))
+    pieces = np.clip(np.ceil(longest / _MAX_CHORD_PX), 1, _MAX_EDGE_PIECES).astype(np.int64)
+    out: list[FloatArray] = [corner_px[k] for k in range(count)]
+    for m in np.unique(pieces[pieces > 1]).tolist():
+        group = np.flatnonzero(pieces == m)
+        poly = polygons[group]
+        nxt = np.roll(poly, -1, axis=1)
+        f = (np.arange(m) / m)[None, None, :, None]
+        pts = poly[:, :, None, :] * (1.0 - f) + nxt[:, :, None, :] * f  # (G, K, m, 3)
+        px = _project(model, pts.reshape(-1, 3)).reshape(len(group), corners * m, 2)
+        for k, outline in zip(group.tolist(), px, strict=True):
+            out[k] = outline
+    return out
+
+
+def _inset_fixed(polys: list[FloatArray]) -> list[npt.NDArray[np.int32]]:
+    """Fixed-point outlines for ``cv2.fillPoly(..., LINE_AA)``: inset by its dilation (see ``_inset``)."""
+    scale = float(1 << _SHIFT)
+    out: list[npt.NDArray[np.int32]] = [np.empty((0, 2), np.int32)] * len(polys)
+    by_size: dict[int, list[int]] = {}
+    for k, p in enumerate(polys):
+        by_size.setdefault(len(p), []).append(k)
+    for group in by_size.values():
+        fixed = np.rint(_inset(np.stack([polys[k] for k in group]), _AA_DILATION_PX) * scale).astype(np.int32)
+        for k, outline in zip(group, fixed, strict=True):
+            out[k] = outline
+    return out
+
+
+def _fill_supersampled(
+    image: Image,
+    polys: list[FloatArray],
+    colors: list[tuple[float, ...]],
+    low: FloatArray,
+    high: FloatArray,
+) -> None:
+    """Draw one solid's faces (pixel outlines within ``low``..``high``, in order) over ``image``.
+
+    The faces are filled 4 (2 for large solids) times finer without anti-aliasing,
+    averaged down (``INTER_AREA``) and blended by their coverage: edges land
+    within about 0.1 px of the projected ones and faces of one solid meet
+    without seams. (OpenCV's anti-aliased fill, used for solids smaller than
+    ``_SUPERSAMPLE_MIN_PX`` (far cones) or larger than ``_SUPERSAMPLE_MAX_PX``
+    (walls, near boxes), quantizes horizontal edges to whole rows, up to
+    0.5 px off.)
+    """
+    height, width = image.shape[:2]
+    x0 = max(0, math.floor(low[0]) - 1)
+    y0 = max(0, math.floor(low[1]) - 1)
+    x1 = min(width, math.ceil(high[0]) + 2)
+    y1 = min(height, math.ceil(high[1]) + 2)
+    if x1 <= x0 or y1 <= y0:
+        return
+    w, h = x1 - x0, y1 - y0
+    n = 4 if w * h <= _SUPERSAMPLE_FINE_MAX_PX else 2
+    # Pixel centres map to supersample centres: X = (x + 0.5) n - 0.5.
+    fine = np.rint(((np.concatenate(polys) - (x0, y0)) * n + (0.5 * n - 0.5)) * float(1 << _SHIFT)).astype(np.int32)
+    patch = np.zeros((h * n, w * n, 4), dtype=np.uint8)
+    start = 0
+    for outline, color in zip(polys, colors, strict=True):
+        stop = start + len(outline)
+        cv2.fillPoly(patch, [fine[start:stop]], (*color[:3], 255.0), cv2.LINE_8, _SHIFT)
+        start = stop
+    while n > 1:
+        n //= 2
+        patch = cv2.resize(patch, (w * n, h * n), interpolation=cv2.INTER_AREA)
+    small = patch
+    roi = image[y0:y1, x0:x1]
+    keep = cv2.cvtColor(255 - small[:, :, 3], cv2.COLOR_GRAY2BGR)
+    cv2.add(cv2.multiply(roi, keep, scale=1.0 / 255.0), small[:, :, :3], dst=roi)
+
+
+def _rolled(a: FloatArray, shift: int) -> FloatArray:
+    """``np.roll(a, -shift, axis=1)`` for shift 1 or -1, without its overhead."""
+    if shift == 1:
+        return np.concatenate([a[:, 1:], a[:, :1]], axis=1)
+    return np.concatenate([a[:, -1:], a[:, :-1]], axis=1)
+
+
+def _signed_area(px: FloatArray) -> FloatArray:
+    """Shoelace area of (G, K, 2) polygons, sign by orientation."""
+    nxt = _rolled(px, 1)
+    out: FloatArray = 0.5 * (px[:, :, 0] * nxt[:, :, 1] - nxt[:, :, 0] * px[:, :, 1]).sum(axis=1)
+    return out
+
+
+def _inset(px: FloatArray, delta_px: float) -> FloatArray:
+    """(G, K, 2) polygons with every edge moved ``delta_px`` inwards (mitred corners).
+
+    ``cv2.fillPoly`` with ``LINE_AA`` covers 0.5 to 0.8 px beyond each edge
+    (its anti-aliased outline is centred on the edge and the fill reaches the
+    edge); insetting by about that much puts the drawn edge where the
+    projected one is. A face too thin to inset shrinks to its centroid (a dot of about
+    the coverage it has).
+    """
+    area = _signed_area(px)
+    orient = np.where(area >= 0.0, 1.0, -1.0)[:, None, None]
+    edge = _rolled(px, 1) - px
+    length = np.maximum(np.hypot(edge[:, :, 0], edge[:, :, 1]), 1e-9)[:, :, None]
+    # Inward normal of edge i (from vertex i to i + 1): left of it for a positive area (y down).
+    normal = orient * np.stack([-edge[:, :, 1], edge[:, :, 0]], axis=2) / length
+    before = _rolled(normal, -1)  # edge ending at vertex i
+    cosine = (before * normal).sum(axis=2, keepdims=True)
+    miter = (before + normal) / np.maximum(1.0 + cosine, 0.25)
+    out: FloatArray = px + delta_px * miter
+    flipped = _signed_area(out) * area <= 0.25 * np.abs(area)
+    if np.any(flipped):
+        centre = px[flipped].mean(axis=1, keepdims=True)
+        out[flipped] = centre + 0.01 * (px[flipped] - centre)
+    return out
+
+
+def _project(model: CameraModel, points_camera: FloatArray) -> FloatArray:
+    """cv2.projectPoints of optical-frame points (all in front: clipped already)."""
+    px, _ = cv2.projectPoints(
+        np.ascontiguousarray(points_camera).reshape(-1, 1, 3),
+        np.zeros(3),
+        np.zeros(3),
+        model.camera_matrix,
+        model.dist_coeffs,
+    )
+    return np.asarray(px, dtype=np.float64).reshape(-1, 2)
+
+
+def with_plain_floor(style: SceneStyle, bgr: BGR = (0, 0, 0)) -> SceneStyle:
+    """``style`` with a flat uniform floor and no lines (for measuring what is drawn on it)."""
+    floor = replace(
+        style.floor,
+        base_bgr=bgr,
+        mottle_amplitude=0.0,
+        grain_amplitude=0.0,
+        tile_amplitude=0.0,
+        seam_width_m=0.0,
+        line_offsets_m=(),
+    )
+    return replace(style, floor=floor)
+
+
+def render_eye(renderer: SceneRenderer, model: CameraModel, pose: Pose2D, **kwargs: Any) -> Image:
+    """One-off render of ``model`` (precomputes its view each call: use ``eye`` + ``render`` in loops)."""
+    return renderer.render(renderer.eye(model), pose, **kwargs)

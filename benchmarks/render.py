@@ -1,0 +1,158 @@
+"""Frame rate of the rendered stereo images: all eight eyes of a rig along a scenario's route.
+
+For each render size (the rig's calibrated 1280 x 720 and smaller ones, the
+camera matrices scaled) it prints the time per eye image and the rate of
+full rig frames (all eight eyes), rendered one eye after another and with
+the eyes spread over a thread pool (numpy and OpenCV release the GIL), and
+where the time goes (the floor atlas once per pose; per eye the floor
+lookup, the solids, the sensor). The process's CPU time per rig frame, spread
+over the machine's cores, gives the rate the renderer would reach with the
+cores to itself ("cpu bnd"): the wall-clock rates fall below it whenever
+other processes share the machine. The goal is all eight eyes
+at >= 30 frames per second, i.e. <= 4.2 ms per eye image on two cores.
+The car drives the route: each frame is rendered at the next route pose.
+
+    python -m benchmarks.render [--scenario cone-track] [--rig r2g] [--frames 40]
+                                [--sizes 1280x720,960x540,640x360] [--threads 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import cv2
+import numpy as np
+
+from avapp.camera import load_rig
+from avapp.sim.cameras import RigRenderer, render_rig
+from avapp.sim.render import SceneRenderer
+from avapp.sim.scenario import Pose2D, Scenario, load_scenario
+
+GOAL_RIG_FPS = 30.0
+
+
+def route_poses(scenario: Scenario, count: int) -> list[Pose2D]:
+    """``count`` poses spread along the route, heading along it."""
+    route = np.asarray(scenario.route_xy)
+    idx = np.linspace(0, len(route) - 2, count).astype(int)
+    poses = []
+    for i in idx:
+        dx, dy = route[i + 1] - route[i]
+        poses.append(Pose2D(float(route[i, 0]), float(route[i, 1]), math.atan2(dy, dx)))
+    return poses
+
+
+def parse_sizes(text: str) -> list[tuple[int, int]]:
+    sizes = []
+    for item in text.split(","):
+        w, h = item.lower().split("x")
+        sizes.append((int(w), int(h)))
+    return sizes
+
+
+def breakdown_ms(rig_renderer: RigRenderer, poses: list[Pose2D]) -> tuple[float, float, float, float]:
+    """Mean ms spent on the floor atlas (per pose, shared by the eyes), and per eye on the floor
+    lookup with the background, on the solids, and on the sensor."""
+    renderer = rig_renderer.renderer
+    atlas = floor = solids = sensor = 0.0
+    n = 0
+    for k, pose in enumerate(poses):
+        t0 = time.perf_counter()
+        atlas_image = renderer.atlas.build(renderer.texture, pose)
+        atlas += time.perf_counter() - t0
+        for view in rig_renderer.views.values():
+            t0 = time.perf_counter()
+            image = np.empty((view.model.height_px, view.model.width_px, 3), dtype=np.uint8)
+            cv2.remap(
+                atlas_image,
+                view.floor_map[0],
+                view.floor_map[1],
+                cv2.INTER_LINEAR,
+                dst=image,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=renderer.texture.mean_bgr,
+            )
+            cv2.copyTo(view.background, view.background_mask, image)
+            t1 = time.perf_counter()
+            renderer._draw_solids(view, pose, image)
+            t2 = time.perf_counter()
+            renderer._sensor(view, image, k)
+            t3 = time.perf_counter()
+            floor += t1 - t0
+            solids += t2 - t1
+            sensor += t3 - t2
+            n += 1
+    return atlas / len(poses) * 1e3, floor / n * 1e3, solids / n * 1e3, sensor / n * 1e3
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="cone-track")
+    parser.add_argument("--rig", default="r2g")
+    parser.add_argument("--frames", type=int, default=40, help="rig frames per measurement")
+    parser.add_argument("--sizes", default="1280x720,960x540,640x360", help="render sizes, WxH,...")
+    parser.add_argument("--threads", type=int, default=2, help="thread pool size for the threaded run")
+    args = parser.parse_args(argv)
+
+    scenario = load_scenario(args.scenario)
+    rig = load_rig(args.rig)
+    t0 = time.perf_counter()
+    renderer = SceneRenderer(scenario, seed=0)
+    build_s = time.perf_counter() - t0
+    poses = route_poses(scenario, args.frames)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"{cores} cores, load average {load:.2f} before the run (other processes slow the wall-clock figures)")
+    print(
+        f"{args.scenario}, rig {args.rig} ({len(rig.eyes)} eyes, calibrated "
+        f"{rig.eyes[0].width_px}x{rig.eyes[0].height_px}), {args.frames} frames along the route; "
+        f"OpenCV threads {cv2.getNumThreads()}; scene built in {build_s:.2f} s"
+    )
+    print(
+        f"{'size':>10} {'prep s':>7} {'ms/eye':>7} {'rig fps':>8} {'rig fps':>8} {'cpu ms':>7} {'rig fps':>8} "
+        f"{'atlas':>6} {'floor':>6} {'solids':>6} {'sensor':>6}  goal {GOAL_RIG_FPS:g} rig fps"
+    )
+    print(
+        f"{'':>10} {'':>7} {'':>7} {'1 thread':>8} {f'{args.threads} thr':>8} {'per eye':>7} {'cpu bnd':>8} "
+        f"{'ms/pos':>6} {'ms/eye':>6} {'ms/eye':>6} {'ms/eye':>6}"
+    )
+    eyes = len(rig.eyes)
+
+    for size in parse_sizes(args.sizes):
+        t0 = time.perf_counter()
+        rig_renderer = RigRenderer(renderer, rig, render_size=size)
+        prep_s = time.perf_counter() - t0
+        render_rig(rig_renderer, poses[0])  # warm up
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        for k, pose in enumerate(poses):
+            render_rig(rig_renderer, pose, sequence=k)
+        sequential_s = (time.perf_counter() - t0) / len(poses)
+        cpu_s = (time.process_time() - c0) / len(poses)
+        with ThreadPoolExecutor(max_workers=args.threads) as pool:
+            render_rig(rig_renderer, poses[0], executor=pool)
+            t0 = time.perf_counter()
+            for k, pose in enumerate(poses):
+                render_rig(rig_renderer, pose, sequence=k, executor=pool)
+            threaded_s = (time.perf_counter() - t0) / len(poses)
+        atlas_ms, floor_ms, solids_ms, sensor_ms = breakdown_ms(rig_renderer, poses[: max(4, len(poses) // 4)])
+        best_fps = 1.0 / min(sequential_s, threaded_s)
+        # What the cores could do if the renderer had them to itself: CPU time spread over them.
+        cpu_bound_fps = cores / cpu_s
+        verdict = "meets" if best_fps >= GOAL_RIG_FPS else "below"
+        if verdict == "below" and cpu_bound_fps >= GOAL_RIG_FPS:
+            verdict = "below (CPU time would meet it)"
+        print(
+            f"{size[0]:>5}x{size[1]:<4} {prep_s:7.2f} {sequential_s / eyes * 1e3:7.2f} {1.0 / sequential_s:8.1f} "
+            f"{1.0 / threaded_s:8.1f} {cpu_s / eyes * 1e3:7.2f} {cpu_bound_fps:8.1f} "
+            f"{atlas_ms:6.2f} {floor_ms:6.2f} {solids_ms:6.2f} {sensor_ms:6.2f}  {verdict}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
