@@ -90,6 +90,8 @@ class App:
         self.vehicle, self.control = config.vehicle_profile(platform.vehicle_name)
         self.vehicle.validate()
         self.mission: Mission = platform.mission()
+        # Made here, not in run(): the simulator's devices keep its world in step with it.
+        self.clock: Clock = LockstepClock() if options.fast else RealClock()
         self.ctx = BuildContext(
             config=config,
             vehicle=self.vehicle,
@@ -97,6 +99,7 @@ class App:
             mission=self.mission,
             controller=options.controller,
             seed=options.seed,
+            clock=self.clock,
         )
         self.out_dir = options.out_dir or FsPath(config.logging.run_dir) / time.strftime(
             f"{self.mission.name}-%Y%m%d-%H%M%S", time.gmtime()
@@ -111,8 +114,7 @@ class App:
         )
         estimator = self.parts.estimator or ESTIMATORS["odometry"](self.ctx)
         timeout_s = config.drivers.lockstep_read_timeout_s if options.fast else config.drivers.read_timeout_s
-        self._nodes: list[Node] = [
-            *self.parts.nodes,
+        own: list[Node] = [
             MotorTelemetryNode(self.devices.motor, timeout_s=timeout_s),
             estimator,
             make_controller(self.ctx),
@@ -120,7 +122,9 @@ class App:
             ActuationNode(self.devices.motor, self.devices.servo, self.vehicle),
         ]
         if options.status_line:
-            self._nodes.append(StatusLine(self.mission.name, config.logging.status_line_hz))
+            own.append(StatusLine(self.mission.name, config.logging.status_line_hz))
+        wrap = self.parts.wrap_node
+        self._nodes: list[Node] = [*self.parts.nodes, *(wrap(node) if wrap else node for node in own)]
         self._topics: list[TopicSpec[Any]] = [*ALL_TOPICS, *self.parts.topics]
         self.control_stats = PeriodStats("controller", CONTROL_COMMAND.period_s)
         self.exit_reason = "running"
@@ -208,7 +212,7 @@ class App:
 
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
-        clock: Clock = LockstepClock() if self.options.fast else RealClock()
+        clock = self.clock
         bus = Bus(self._topics)
         nodes = self.nodes
         check_wiring(nodes, bus)

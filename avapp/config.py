@@ -123,6 +123,20 @@ class DriversConfig(Settings):
         max=60.0,
         help="of wall time, the same bound in --fast runs (a hung call holds virtual time)",
     )
+    vesc_timeout_s: float = setting(
+        1.0,
+        unit="s",
+        min=0.0,
+        max=10.0,
+        help="the VESC firmware's command timeout (timeout_msec) as set on the car; the sim VESC applies it; 0 = off",
+    )
+    vesc_timeout_brake_current_a: float = setting(
+        0.0,
+        unit="A",
+        min=0.0,
+        max=100.0,
+        help="the brake current the VESC applies on that timeout (timeout_brake_current; 0 A = coast)",
+    )
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -87,7 +87,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override one config key (repeatable)"
     )
+    parser.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="NAME[@T_S[+DUR_S]]",
+        help="inject a fault in the simulator from T_S for DUR_S seconds (repeatable; see --list-faults)",
+    )
     parser.add_argument("--list-scenarios", action="store_true", help="list the simulator scenarios")
+    parser.add_argument("--list-faults", action="store_true", help="list the faults the simulator can inject")
     parser.add_argument("--version", action="version", version=f"avapp {__version__}")
     return parser
 
@@ -139,6 +147,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             for name, description in platform_class("sim").list_scenarios():
                 print(f"{name:14s} {description}")
             return 0
+        if args.list_faults:
+            for name, target, description in platform_class("sim").list_faults():
+                print(f"{name:20s} {target:17s} {description}")
+            return 0
         config = load_config(args.config, args.set)
         log.configure(config.logging.level)
         options = RunOptions(
@@ -151,6 +163,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             status_line=sys.stdout.isatty(),
             top_speed_mps=args.top_speed,
             start=args.start,
+            faults=tuple(args.fault),
         )
         if options.out_dir is not None:
             from avapp.app import check_out_dir

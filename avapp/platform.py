@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 from typing import Any
@@ -45,6 +46,7 @@ class RunOptions:
     status_line: bool = False
     top_speed_mps: float | None = None  # None: the scenario's, else the config's
     start: Pose2D | None = None  # sim only: None = the scenario's start pose
+    faults: tuple[str, ...] = ()  # sim only: --fault NAME[@T_S[+DUR_S]] texts
 
 
 @dataclass
@@ -59,6 +61,8 @@ class Parts:
     estimator: Node | None = None  # None: the pipeline's, by name
     # The largest CTE the course allows, for the summary's success (None: none given).
     course_margin_m: float | None = None
+    # Applied by the app to each of its own nodes (the simulator injects faults this way).
+    wrap_node: Callable[[Node], Node] | None = None
 
 
 class Platform(ABC):
@@ -73,6 +77,11 @@ class Platform(ABC):
     @classmethod
     def list_scenarios(cls) -> list[tuple[str, str]]:
         """(name, description) of the scenarios this platform can run (none on the car)."""
+        return []
+
+    @classmethod
+    def list_faults(cls) -> list[tuple[str, str, str]]:
+        """(name, target, description) of the faults this platform can inject (none on the car)."""
         return []
 
     @property

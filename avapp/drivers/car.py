@@ -30,8 +30,8 @@ class CarPlatform(Platform):
 
     def __init__(self, config: Config, options: RunOptions) -> None:
         super().__init__(config, options)
-        if options.scenario is not None or options.start is not None:
-            raise ConfigError("--scenario and --start are for the simulator: add --sim")
+        if options.scenario is not None or options.start is not None or options.faults:
+            raise ConfigError("--scenario, --start and --fault are for the simulator: add --sim")
         # Resolve the drivers first: a missing one is the first thing to say.
         self._factories = {kind: driver_factory(kind, getattr(config.drivers, kind)) for kind in ("motor", "servo")}
 

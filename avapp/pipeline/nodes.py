@@ -12,6 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
+from avapp.clock import Clock
 from avapp.config import Config, ControlProfile
 from avapp.messages import ControlCommand, GateState
 from avapp.pipeline.estimation import OdometryEstimator
@@ -47,6 +48,7 @@ class BuildContext:
     mission: Mission
     controller: str
     seed: int
+    clock: Clock  # the run's clock (the simulator syncs its world to it)
 
 
 class OdometryNode(Node):

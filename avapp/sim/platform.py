@@ -28,21 +28,24 @@ from avapp.platform import Parts, Platform, RunOptions
 from avapp.report import Completion
 from avapp.runtime import Inputs, Node, Outputs, Rate, StopRun
 from avapp.sim.drivers import SimResources, sim_motor, sim_servo
+from avapp.sim.faults import FAULTS, FaultEvents, FaultPlan, FaultWindow, check_window, parse_fault
 from avapp.sim.scenario import Scenario, load_scenario, start_conflicts
 from avapp.sim.topics import SIM_SCENE, SIM_TRUTH, Polygon, SimScene, SimTruth
 from avapp.sim.truth import TruthConeSource, TruthStateEstimator
 from avapp.sim.world import SimWorld
 from avapp.topics import CONES, VEHICLE_STATE
 
-# Longest real-time gap the plant integrates in one go (a stalled loop must
-# not teleport the car).
-MAX_PLANT_STEP_S = 0.05
 # After the route end is reached the run waits for the car to stop, at most this long.
 SETTLE_AFTER_DONE_S = 3.0
 
 
 class PlantNode(Node):
-    """Moves the world to ``now_s`` and publishes the truth."""
+    """Moves the world to ``now_s`` and publishes the truth.
+
+    It integrates the whole interval since its last tick, however long: after
+    a stalled event loop the car has moved on as a real one would (the VESC's
+    command timeout, modelled in the world, stops its motor meanwhile).
+    """
 
     name = "plant"
     outputs = (SIM_TRUTH,)
@@ -52,12 +55,22 @@ class PlantNode(Node):
         self.world = world
         self._last_s: float | None = None
 
+    def advance_to(self, now_s: float) -> None:
+        """Integrate the world up to ``now_s`` under the commands it holds.
+
+        The simulated devices call this before every command and reading, so
+        that a command takes effect at the time it is sent, not at the next
+        plant tick (after a stall the gate may step before the plant does).
+        """
+        dt_s = 0.0 if self._last_s is None else now_s - self._last_s
+        if self._last_s is None or dt_s > 0.0:
+            self._last_s = now_s
+        if dt_s > 0.0:
+            self.world.step(dt_s)
+
     def step(self, inputs: Inputs, now_s: float) -> Outputs:
         del inputs
-        dt_s = 0.0 if self._last_s is None else now_s - self._last_s
-        self._last_s = now_s
-        if dt_s > 0.0:
-            self.world.step(min(dt_s, MAX_PLANT_STEP_S))
+        self.advance_to(now_s)
         car = self.world.state
         truth = SimTruth(
             stamp_s=now_s,
@@ -151,6 +164,11 @@ class SimPlatform(Platform):
             start = options.start
             scenario = dataclasses.replace(scenario, start=ScenarioPose(start.x_m, start.y_m, start.yaw_rad))
         self.scenario: Scenario = scenario
+        windows = [
+            check_window(FaultWindow(*fault), f"scenario {scenario.name!r}: faults") for fault in scenario.faults
+        ]
+        windows += [parse_fault(text) for text in options.faults]
+        self.faults = FaultPlan(windows, real_time=not options.fast)
         self.world: SimWorld | None = None  # made by build()
 
     @classmethod
@@ -158,6 +176,10 @@ class SimPlatform(Platform):
         from avapp.sim.scenario import list_scenarios
 
         return list_scenarios()
+
+    @classmethod
+    def list_faults(cls) -> list[tuple[str, str, str]]:
+        return [(f.name, f.target, f.description) for f in FAULTS.values()]
 
     @property
     def vehicle_name(self) -> str:
@@ -180,8 +202,22 @@ class SimPlatform(Platform):
         s = self.scenario
         config = self.config
         self._check_start(ctx)
-        world = self.world = SimWorld(s, ctx.vehicle, substep_s=config.sim.physics_substep_s)
-        shared = SimResources(world=world, vehicle=ctx.vehicle, max_duty=config.safety.max_duty)
+        world = self.world = SimWorld(
+            s,
+            ctx.vehicle,
+            substep_s=config.sim.physics_substep_s,
+            command_timeout_s=config.drivers.vesc_timeout_s,
+            timeout_brake_current_a=config.drivers.vesc_timeout_brake_current_a,
+        )
+        plant = PlantNode(world)
+        clock = ctx.clock
+        shared = SimResources(
+            world=world,
+            vehicle=ctx.vehicle,
+            max_duty=config.safety.max_duty,
+            faults=self.faults,
+            sync=lambda: plant.advance_to(clock.now()),
+        )
         devices = Devices(motor=sim_motor(config.drivers, shared), servo=sim_servo(config.drivers, shared))
         perception_seed, estimator_seed = np.random.SeedSequence(ctx.seed).spawn(2)
         perception = TruthConeSource(s.cones_xy, config.sim.truth_perception, np.random.default_rng(perception_seed))
@@ -204,13 +240,17 @@ class SimPlatform(Platform):
             obstacles=tuple(_polygon(box.corners_xy()) for box in s.obstacles),
             walls=tuple(Polygon((w.x1_m, w.x2_m), (w.y1_m, w.y2_m)) for w in s.walls),
         )
+        nodes: list[Node] = [plant, self.faults.wrap_node(TruthPerceptionNode(perception)), referee]
+        if self.faults:
+            nodes.append(FaultEvents(self.faults))
         return Parts(
             devices=devices,
-            nodes=[PlantNode(world), TruthPerceptionNode(perception), referee],
+            nodes=nodes,
             topics=[SIM_TRUTH, SIM_SCENE],
             once=[(SIM_SCENE, scene)],
             estimator=estimator,
             course_margin_m=s.margin_m,
+            wrap_node=self.faults.wrap_node if self.faults else None,
         )
 
     def _check_start(self, ctx: BuildContext) -> None:

@@ -52,6 +52,11 @@ File format (keys not listed here are errors)::
     width_m = 1.8
     yaw_deg = 0.0                     # optional, default 0
 
+    [[faults]]                        # optional, injected in every run (avapp --list-faults)
+    name = "vesc_disconnect"
+    at_s = 3.0                        # s of the run's clock (default 0)
+    duration_s = 0.5                  # s (default: to the end)
+
     [[walls]]                         # static segments
     x1_m = 0.0
     y1_m = 0.0
@@ -196,6 +201,8 @@ class Scenario:
     goal_tolerance_m: float
     route_spacing_m: float
     margin_m: float | None = None
+    # (name, at_s, duration_s or None): faults injected in every run (avapp.sim.faults)
+    faults: tuple[tuple[str, float, float | None], ...] = ()
 
     @property
     def route_length_m(self) -> float:
@@ -587,6 +594,13 @@ def _load(path: Path) -> Scenario:
             raise w.fail("x2_m", "wall has zero length")
         w.check_unknown()
         walls.append(wall)
+    faults = []
+    for f in top.tables("faults"):
+        duration_s = (
+            f.number("duration_s", positive=True, magnitude=MAX_DURATION_S, unit="s") if f.has("duration_s") else None
+        )
+        faults.append((f.string("name"), f.number("at_s", 0.0, magnitude=MAX_DURATION_S, unit="s"), duration_s))
+        f.check_unknown()
     top.check_unknown()
 
     for array in (route_xy, cones_xy):
@@ -605,6 +619,7 @@ def _load(path: Path) -> Scenario:
         goal_tolerance_m=goal_tolerance_m,
         route_spacing_m=spacing_m,
         margin_m=margin_m,
+        faults=tuple(faults),
     )
     conflict = start_conflicts(scenario, body.body_length_m, body.body_width_m)
     if conflict is not None and top.has("start"):

@@ -69,7 +69,18 @@ class CarState:
 class SimWorld:
     """The simulated car and its static surroundings, stepped with fixed substeps."""
 
-    def __init__(self, scenario: Scenario, params: VehicleParams, *, substep_s: float = 0.0025) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        params: VehicleParams,
+        *,
+        substep_s: float = 0.0025,
+        command_timeout_s: float = 0.0,
+        timeout_brake_current_a: float = 0.0,
+    ) -> None:
+        """``command_timeout_s`` > 0 models the VESC firmware's command timeout: with no motor
+        command for that long, the motor switches to brake current ``timeout_brake_current_a``
+        (0 A: it coasts) until the next command."""
         if not (math.isfinite(substep_s) and substep_s > 0.0):
             raise ValueError(f"substep_s must be > 0, got {substep_s}")
         params.validate()
@@ -81,6 +92,10 @@ class SimWorld:
         self.collision_events: list[tuple[float, str, int]] = []
         self.cones_xy: npt.NDArray[np.float64] = np.array(scenario.cones_xy, dtype=np.float64).reshape(-1, 2)
 
+        self._command_timeout_s = command_timeout_s
+        self._timeout_brake_current_a = timeout_brake_current_a
+        self._last_motor_cmd_s = 0.0
+        self.motor_timed_out = False
         self._steer_cmd_rad = 0.0
         self._motor_mode = MotorMode.DUTY
         self._motor_value = 0.0
@@ -166,6 +181,8 @@ class SimWorld:
             self._motor_mode, self._motor_value = mode, float(value)
         else:
             self._motor_mode, self._motor_value = MotorMode.DUTY, 0.0
+        self._last_motor_cmd_s = self.time_s
+        self.motor_timed_out = False
         self._state_cache = None
 
     @property
@@ -187,6 +204,14 @@ class SimWorld:
         self._state_cache = None
 
     def _substep(self, h_s: float) -> None:
+        if (
+            self._command_timeout_s > 0.0
+            and not self.motor_timed_out
+            and self.time_s - self._last_motor_cmd_s >= self._command_timeout_s
+        ):
+            # The VESC's timeout thread: no command came in time, brake (or coast).
+            self._motor_mode, self._motor_value = MotorMode.BRAKE, self._timeout_brake_current_a
+            self.motor_timed_out = True
         params = self._params
         body = self._body
         angle = body.angle
