@@ -94,6 +94,8 @@ _FRUSTUM_MARGIN = 1.03
 _ATLAS_SIZE_PX = 512
 _ATLAS_PAD_PX = 2
 _ATLAS_CACHE = 8
+# Most solids in one view ordered pair by pair (n^2 work and memory).
+_MAX_ORDERED_SOLIDS = 1500
 # Noise bank margin (px): each frame reads the bank at a random offset.
 _NOISE_PAD_PX = 32
 _BLACK_LEVEL_DN = 4.0
@@ -616,6 +618,7 @@ def visibility_order(footprints: FloatArray, viewpoint_xy: FloatArray) -> list[i
 
     Exact for disjoint convex footprints seen from outside them (no cycles
     exist then); a cycle (touching footprints, rounding) is broken by distance.
+    Beyond ``_MAX_ORDERED_SOLIDS`` solids, plain distance order (farthest first).
     """
     n = len(footprints)
     if n == 0:
@@ -625,6 +628,10 @@ def visibility_order(footprints: FloatArray, viewpoint_xy: FloatArray) -> list[i
     distance = np.hypot(centre[:, 0], centre[:, 1])
     if n == 1:
         return [0]
+    if n > _MAX_ORDERED_SOLIDS:
+        # The pairwise test needs n^2 memory; so many solids in view are cones
+        # far apart relative to their size, for which distance order is right.
+        return [int(i) for i in np.argsort(-distance, kind="stable")]
     theta = np.arctan2(centre[:, 1], centre[:, 0])
     delta = _wrap(np.arctan2(rel[:, :, 1], rel[:, :, 0]) - theta[:, None])
     lo, hi = delta.min(axis=1), delta.max(axis=1)
