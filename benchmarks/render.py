@@ -13,7 +13,7 @@ at >= 30 frames per second, i.e. <= 4.2 ms per eye image on two cores.
 The car drives the route: each frame is rendered at the next route pose.
 
     python -m benchmarks.render [--scenario cone-track] [--rig r2g] [--frames 40]
-                                [--sizes 1280x720,960x540,640x360] [--threads 2]
+                                [--sizes 1280x720,960x540,640x360] [--threads 2] [--opencv-threads N]
 """
 
 from __future__ import annotations
@@ -96,7 +96,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=40, help="rig frames per measurement")
     parser.add_argument("--sizes", default="1280x720,960x540,640x360", help="render sizes, WxH,...")
     parser.add_argument("--threads", type=int, default=2, help="thread pool size for the threaded run")
+    parser.add_argument("--opencv-threads", type=int, default=None, help="cv2.setNumThreads (default: OpenCV's)")
     args = parser.parse_args(argv)
+    if args.opencv_threads is not None:
+        cv2.setNumThreads(args.opencv_threads)
 
     scenario = load_scenario(args.scenario)
     rig = load_rig(args.rig)
