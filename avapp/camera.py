@@ -70,6 +70,21 @@ _RAY_TOLERANCE_PX = 1e-3
 _BODY_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
+def _undistort(px: FloatArray, camera_matrix: FloatArray, dist_coeffs: FloatArray) -> FloatArray:
+    """``cv2.undistortPoints`` iterated to convergence.
+
+    OpenCV 5 takes the termination criteria as a keyword of undistortPoints;
+    OpenCV 4 (the Jetson's pins) exports that overload as undistortPointsIter.
+    """
+    iterate: Any = getattr(cv2, "undistortPointsIter", None)
+    if iterate is not None:
+        out = iterate(px, camera_matrix, dist_coeffs, None, None, _UNDISTORT_CRITERIA)
+    else:
+        undistort: Any = cv2.undistortPoints
+        out = undistort(px, camera_matrix, dist_coeffs, criteria=_UNDISTORT_CRITERIA)
+    return np.asarray(out, dtype=np.float64)
+
+
 def mount_pose(
     *, x_m: float, y_m: float, z_m: float, yaw_rad: float, pitch_down_rad: float = 0.0, roll_rad: float = 0.0
 ) -> FloatArray:
@@ -202,8 +217,7 @@ class CameraModel:
     def undistort_pixels(self, pixels: npt.ArrayLike) -> FloatArray:
         """Normalized undistorted coordinates (N, 2) = (X/Z, Y/Z) of (N, 2) pixels (``cv2.undistortPoints``)."""
         px = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
-        out = cv2.undistortPoints(px, self.camera_matrix, self.dist_coeffs, criteria=_UNDISTORT_CRITERIA)
-        return np.asarray(out, dtype=np.float64).reshape(-1, 2)
+        return _undistort(px, self.camera_matrix, self.dist_coeffs).reshape(-1, 2)
 
     def pixel_rays(self) -> FloatArray:
         """Unit viewing rays (H, W, 3) in the optical frame through every pixel centre.

@@ -414,7 +414,8 @@ def make_floor_texture(
 
     def to_texels(xy: FloatArray) -> npt.NDArray[np.int32]:
         px = np.column_stack([(xy[:, 0] - x0) / texel - 0.5, (xy[:, 1] - y0) / texel - 0.5])
-        return np.round(px * (1 << _SHIFT)).astype(np.int32)
+        out: npt.NDArray[np.int32] = np.round(px * (1 << _SHIFT)).astype(np.int32)
+        return out
 
     if style.tile_m > 0.0 and style.seam_width_m > 0.0:
         thickness = max(1, round(style.seam_width_m / texel))
@@ -1115,7 +1116,7 @@ def _fill_supersampled(
         start = stop
     while n > 1:
         n //= 2
-        patch = cv2.resize(patch, (w * n, h * n), interpolation=cv2.INTER_AREA)
+        patch = np.asarray(cv2.resize(patch, (w * n, h * n), interpolation=cv2.INTER_AREA), dtype=np.uint8)
     small = patch
     roi = image[y0:y1, x0:x1]
     keep = cv2.cvtColor(255 - small[:, :, 3], cv2.COLOR_GRAY2BGR)
