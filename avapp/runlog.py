@@ -16,10 +16,13 @@ An MCAP file (the log format of ROS 2 and Foxglove), profile ``""``, library
   ``round(log_time_s * 1e9)``; its publish time the same unless given; its
   sequence counts the messages of its topic.
 
-Messages are grouped in zstd-compressed chunks, each followed by its message
-indexes. ``close()`` writes the summary (schemas, channels, statistics, chunk
-and metadata indexes) and the footer, so a finished file opens indexed; a
-file cut short by a crash has neither, and is still read (below).
+Schemas and channels are written when their topic is added, in the data
+section ahead of every message that needs them. Messages are grouped in
+zstd-compressed chunks (with the CRC of their records), each followed by one
+message index per topic in it. ``close()`` writes the summary (schemas,
+channels, statistics, chunk and metadata indexes, summary offsets) and the
+footer, so a finished file opens indexed; a file cut short by a crash has
+neither, and is still read (below).
 
 Encoding
 --------
@@ -50,8 +53,20 @@ anyway when it reaches 1 MiB. A process killed with ``kill -9`` loses at most
 the messages written since the last flush, about a second's worth by
 default; nothing is flushed while nothing is written (``flush()`` forces it).
 Memory holds at most one chunk of messages; what grows with the run is the
-index that the summary will need, about 0.5 KB per chunk (2 MB for an hour
-of flushes every second).
+index that the summary will need, about 200 bytes per chunk (under 1 MB for
+an hour of flushes every second).
+
+Cost
+----
+The app writes about five messages per 10 ms tick, so ``write()`` is on the
+simulator's hot path. A message's JSON text comes from one ``%`` template per
+class, compiled when its topic is added (Python's shortest round-trip float
+formatting is most of what is left); its record goes straight into the open
+chunk, one ``struct`` pack, with its log time and offset appended to the
+topic's message index. A chunk is compressed when it closes, with zstd level 1
+(faster than zstd's default, and smaller on these records).
+``benchmarks/runlog_write.py`` measures the cost per message, alone and in the
+app.
 
 Reading
 -------
@@ -95,6 +110,7 @@ import importlib
 import io
 import json
 import keyword
+import math
 import numbers
 import operator
 import os
@@ -102,6 +118,7 @@ import struct
 import time
 import types
 import typing
+import zlib
 from collections.abc import Callable, Collection, Iterable, Iterator, Mapping
 from json.encoder import encode_basestring
 from pathlib import Path
@@ -110,7 +127,6 @@ from typing import Any, BinaryIO, TypeAlias
 import zstandard
 from mcap.opcode import Opcode
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, IndexType, Writer
 
 from avapp import __version__
 from avapp.errors import AvappError
@@ -122,6 +138,11 @@ CHUNK_SIZE_BYTES = 1 << 20
 _MAGIC = b"\x89MCAP0\r\n"
 _RECORD_HEAD = struct.Struct("<BQ")
 _MESSAGE_HEAD = struct.Struct("<HIQQ")
+_pack_message = struct.Struct("<BQHIQQ").pack  # a Message record: opcode, length, then _MESSAGE_HEAD
+_MESSAGE_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel id, length of the pairs
+_CHUNK_HEAD_RECORD = struct.Struct("<BQQQQII4sQ")  # opcode, length, _CHUNK_HEAD, "zstd", records length
+_ZSTD_LEVEL = 1  # faster than zstd's default (3), and smaller on these JSON records
+_MESSAGE = int(Opcode.MESSAGE)
 _CHUNK_HEAD = struct.Struct("<QQQII")
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
@@ -159,7 +180,8 @@ class _MessageCodec:
     schema: dict[str, Any]
     to_json: Callable[[Any], dict[str, Any]]
     from_json: Callable[[dict[str, Any]], Any]
-    to_bytes: Callable[[Any], bytes]  # the message's JSON text, UTF-8
+    to_text: Callable[[Any], str]  # the message's JSON text
+    to_bytes: Callable[[Any], bytes]  # the same, UTF-8
 
 
 _DATACLASS_CODECS: dict[type, _MessageCodec] = {}
@@ -319,6 +341,93 @@ def _optional_codec(inner: _Codec) -> _Codec:
     return _Codec(inner.schema, to_json, from_json)
 
 
+def _int_text(x: Any) -> str:
+    return repr(_int_slow(x))
+
+
+def _bytes_text(x: bytes) -> str:
+    return f'"{_encode_bytes(x)}"'
+
+
+_TEXT_NAMESPACE: dict[str, Any] = {
+    "_float": float,
+    "_int": int,
+    "_repr": repr,
+    "_isfinite": math.isfinite,
+    "_float_text": _float_text_slow,
+    "_int_slow": _int_slow,
+    "_int_text": _int_text,
+    "_bytes_text": _bytes_text,
+    "_bool_text": _BOOL_TEXT,
+    "_str_text": encode_basestring,
+    "_dumps": _json_dumps,
+}
+
+
+def _text_of(tp: Any, expr: str, namespace: dict[str, Any], depth: int, *, as_str: bool) -> str:
+    """Source of an expression that ``%s`` formats as the JSON text of ``expr``, a value of type ``tp``.
+
+    With ``as_str`` the expression is that text (a ``str``), as the items of an array need: a float
+    or an int is otherwise left for ``%`` to format. Names bound inside end in ``depth``, which
+    grows with nesting, so that an inner value never rebinds the name of an outer one in use.
+    """
+    supertype = getattr(tp, "__supertype__", None)  # typing.NewType
+    if supertype is not None:
+        return _text_of(supertype, expr, namespace, depth, as_str=as_str)
+    v = f"v{depth}"
+    if tp is float:  # the hot path: one class test and one finiteness test, no call
+        fast = f"_repr({v})" if as_str else v
+        return f"({fast} if ({v} := {expr}).__class__ is _float and _isfinite({v}) else _float_text({v}))"
+    if tp is int:
+        if as_str:
+            return f"(_repr({v}) if ({v} := {expr}).__class__ is _int else _int_text({v}))"
+        return f"({v} if ({v} := {expr}).__class__ is _int else _int_slow({v}))"
+    if tp is bool:
+        return f"_bool_text[{expr}]"
+    if tp is str:
+        return f"_str_text({expr})"
+    if tp is bytes:
+        return f"_bytes_text({expr})"
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        table = f"_enum{len(namespace)}"
+        namespace[table] = {member: _json_dumps(member.value) for member in tp}
+        return f"{table}[{expr}]"
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        function = f"_object{len(namespace)}"
+        namespace[function] = _message_codec(tp).to_text  # compiled (and checked) with the outer class
+        return f"{function}({expr})"
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin is tuple:
+        item, item_name = args[0], f"i{depth}"
+        if isinstance(item, type) and dataclasses.is_dataclass(item):
+            text = _object_text(item, item_name, namespace, depth + 1)  # inline: no call per item
+        else:
+            text = _text_of(item, item_name, namespace, depth + 1, as_str=True)
+        return f"('[' + ','.join([{text} for {item_name} in {expr}]) + ']')"
+    # X | None (the only union that _codec lets through)
+    (inner,) = [arg for arg in args if arg is not type(None)]
+    o = f"o{depth}"
+    if isinstance(inner, type) and dataclasses.is_dataclass(inner):
+        text = _object_text(inner, o, namespace, depth + 1)
+    else:
+        text = _text_of(inner, o, namespace, depth + 1, as_str=as_str)
+    return f"('null' if ({o} := {expr}) is None else {text})"
+
+
+def _object_text(cls: type, var: str, namespace: dict[str, Any], depth: int) -> str:
+    """Source of a ``str`` expression, the JSON object of the dataclass instance named ``var``."""
+    hints = typing.get_type_hints(cls)
+    keys: list[str] = []
+    texts: list[str] = []
+    for field in dataclasses.fields(cls):
+        keys.append(json.dumps(field.name, ensure_ascii=False).replace("%", "%%") + ":%s")
+        texts.append(_text_of(hints[field.name], f"{var}.{field.name}", namespace, depth, as_str=False))
+    template = f"_template{len(namespace)}"
+    namespace[template] = "{" + ",".join(keys) + "}"
+    return f"({template} % ({''.join(text + ', ' for text in texts)}))"
+
+
 def _message_codec(cls: type, stack: tuple[type, ...] = ()) -> _MessageCodec:
     """Compile (once per class) the JSON encoder, decoder and JSON schema of a dataclass."""
     cached = _DATACLASS_CODECS.get(cls)
@@ -331,20 +440,8 @@ def _message_codec(cls: type, stack: tuple[type, ...] = ()) -> _MessageCodec:
         hints = typing.get_type_hints(cls)
     except Exception as exc:  # NameError, TypeError, ...: whatever evaluating the annotations raised
         raise TypeError(f"{name}: cannot resolve the field types: {exc}") from exc
-    namespace: dict[str, Any] = {
-        "_cls": cls,
-        "_float": float,
-        "_int": int,
-        "_float_slow": _float_slow,
-        "_float_text": _float_text_slow,
-        "_int_slow": _int_slow,
-        "_bool_text": _BOOL_TEXT,
-        "_str_text": encode_basestring,
-        "_dumps": _json_dumps,
-    }
+    namespace: dict[str, Any] = {**_TEXT_NAMESPACE, "_cls": cls, "_float_slow": _float_slow}
     items: list[str] = []  # to_json: the field's JSON value
-    texts: list[str] = []  # to_bytes: the field's JSON text, or a float or int that formats as it
-    template: list[str] = []
     arguments: list[str] = []
     properties: dict[str, Any] = {}
     for i, field in enumerate(dataclasses.fields(cls)):
@@ -367,20 +464,6 @@ def _message_codec(cls: type, stack: tuple[type, ...] = ()) -> _MessageCodec:
             namespace[f"_e{i}"] = codec.encode
             value = f"_e{i}(m.{fname})"
         items.append(f"{key}: {value}")
-        template.append(json.dumps(fname, ensure_ascii=False).replace("%", "%%") + ":%s")
-        if tp is float:
-            texts.append(f"(v if (v := m.{fname}).__class__ is _float and v - v == 0.0 else _float_text(v))")
-        elif tp is int:
-            texts.append(value)
-        elif tp is bool:
-            texts.append(f"_bool_text[m.{fname}]")
-        elif tp is str:
-            texts.append(f"_str_text(m.{fname})")
-        elif isinstance(tp, type) and issubclass(tp, enum.Enum):
-            namespace[f"_t{i}"] = {member: _json_dumps(member.value) for member in tp}
-            texts.append(f"_t{i}[m.{fname}]")
-        else:
-            texts.append(f"_dumps({value})")
         if not field.init:
             continue
         if codec.decode is None:
@@ -396,15 +479,17 @@ def _message_codec(cls: type, stack: tuple[type, ...] = ()) -> _MessageCodec:
             namespace[f"_factory{i}"] = field.default_factory
             argument = f"({argument} if {key} in d else _factory{i}())"
         arguments.append(f"{fname}={argument}")
+    text = _object_text(cls, "m", namespace, 0)  # validated above: every field type has a codec
     source = (
         "def to_json(m):\n"
         f"    return {{{', '.join(items)}}}\n"
         "def from_json(d):\n"
         f"    return _cls({', '.join(arguments)})\n"
+        "def to_text(m):\n"
+        f"    return {text}\n"
         "def to_bytes(m):\n"
-        f"    return (_template % ({''.join(text + ', ' for text in texts)})).encode()\n"
+        f"    return {text}.encode()\n"
     )
-    namespace["_template"] = "{" + ",".join(template) + "}"
     exec(compile(source, f"<run log codec of {name}>", "exec"), namespace)
     schema = {
         "type": "object",
@@ -412,7 +497,9 @@ def _message_codec(cls: type, stack: tuple[type, ...] = ()) -> _MessageCodec:
         "properties": properties,
         "required": list(properties),
     }
-    compiled = _MessageCodec(name, cls, schema, namespace["to_json"], namespace["from_json"], namespace["to_bytes"])
+    compiled = _MessageCodec(
+        name, cls, schema, namespace["to_json"], namespace["from_json"], namespace["to_text"], namespace["to_bytes"]
+    )
     _DATACLASS_CODECS[cls] = compiled
     return compiled
 
@@ -429,6 +516,25 @@ def json_schema(msg_type: type) -> dict[str, Any]:
 
 
 # --- writing ----------------------------------------------------------------------------------
+#
+# The writer lays out every record itself, in MCAP's little-endian fields: each message straight
+# into the open chunk (one struct pack, two appends to its topic's message index); the others,
+# rare, from the same few helpers. The tests read every record back with mcap's own reader.
+
+
+def _string(value: str) -> bytes:
+    data = value.encode()
+    return _U32.pack(len(data)) + data
+
+
+def _record(opcode: int, *fields: bytes | bytearray) -> bytes:
+    body = b"".join(fields)
+    return _RECORD_HEAD.pack(opcode, len(body)) + body
+
+
+def _string_map(mapping: Mapping[str, str]) -> bytes:
+    entries = b"".join(_string(key) + _string(value) for key, value in mapping.items())
+    return _U32.pack(len(entries)) + entries
 
 
 @dataclasses.dataclass(slots=True)
@@ -436,7 +542,8 @@ class _Topic:
     channel_id: int
     cls: type
     to_bytes: Callable[[Any], bytes]
-    sequence: int = 0
+    count: int = 0  # messages written; the sequence of the last one is this modulo 2**32
+    index: list[int] = dataclasses.field(default_factory=list)  # open chunk: log time, offset, log time, ...
 
 
 def _time_ns(seconds: float, what: str) -> int:
@@ -447,6 +554,13 @@ def _time_ns(seconds: float, what: str) -> int:
     if not 0 <= ns <= _MAX_NS:
         raise ValueError(f"{what} must be a finite time in seconds >= 0, got {seconds!r}")
     return ns
+
+
+def _message_index(channel_id: int, pairs: list[int]) -> bytes:
+    """A MessageIndex record: the log time and chunk offset of each of a channel's messages."""
+    return _MESSAGE_INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 6 + 8 * len(pairs), channel_id, 8 * len(pairs)) + struct.pack(
+        f"<{len(pairs)}Q", *pairs
+    )
 
 
 class RunLogWriter:
@@ -465,26 +579,39 @@ class RunLogWriter:
             self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 (closed by close())
         except OSError as exc:
             raise RunLogError(f"{self.path}: cannot write the run log: {exc.strerror or exc}") from exc
-        self._writer = Writer(
-            self._file,
-            chunk_size=CHUNK_SIZE_BYTES,
-            compression=CompressionType.ZSTD,
-            index_types=IndexType.ALL,
-        )
-        self._writer.start(profile="", library=LIBRARY)
-        if metadata is not None:
-            self._writer.add_metadata(METADATA_NAME, dict(metadata))
-        self._file.flush()
         self._topics: dict[str, _Topic] = {}
         self._schema_ids: dict[type, int] = {}
-        self._count = 0
         self._closed = False
+        self._position = 0  # bytes handed to self._file
+        self._chunk = bytearray()  # the open chunk's records, uncompressed
+        self._compressor = zstandard.ZstdCompressor(level=_ZSTD_LEVEL)
+        # What the summary repeats or indexes:
+        self._schemas: list[bytes] = []
+        self._channels: list[bytes] = []
+        self._chunk_indexes = bytearray()
+        self._metadata_indexes = bytearray()
+        self._chunk_count = 0
+        self._start_ns = _MAX_NS
+        self._end_ns = 0
+        try:
+            self._emit(_MAGIC + _record(Opcode.HEADER, _string(""), _string(LIBRARY)))
+            if metadata is not None:
+                offset = self._position
+                record = _record(Opcode.METADATA, _string(METADATA_NAME), _string_map(metadata))
+                self._emit(record)
+                self._metadata_indexes += _record(
+                    Opcode.METADATA_INDEX, _U64.pack(offset), _U64.pack(len(record)), _string(METADATA_NAME)
+                )
+            self._file.flush()
+        except BaseException:
+            self._file.close()
+            raise
         self._next_flush = _monotonic() + self._flush_interval_s
 
     @property
     def message_count(self) -> int:
         """Messages written so far."""
-        return self._count
+        return sum(entry.count for entry in self._topics.values())
 
     def add_topic(self, topic: str, msg_type: type) -> None:
         """Register ``topic`` carrying ``msg_type``; again with the same type is a no-op."""
@@ -500,10 +627,34 @@ class RunLogWriter:
         codec = _message_codec(msg_type)
         schema_id = self._schema_ids.get(msg_type)
         if schema_id is None:
+            schema_id = len(self._schema_ids) + 1
+            if schema_id > 0xFFFF:
+                raise ValueError(f"{self.path}: a run log holds at most {0xFFFF} message types")
             data = json.dumps(schema, separators=(",", ":")).encode()
-            schema_id = self._writer.register_schema(codec.name, SchemaEncoding.JSONSchema, data)
+            record = _record(
+                Opcode.SCHEMA,
+                _U16.pack(schema_id),
+                _string(codec.name),
+                _string(SchemaEncoding.JSONSchema),
+                _U32.pack(len(data)),
+                data,
+            )
+            self._emit(record)  # in the data section, ahead of every message that needs it
+            self._schemas.append(record)
             self._schema_ids[msg_type] = schema_id
-        channel_id = self._writer.register_channel(topic, MessageEncoding.JSON, schema_id)
+        channel_id = len(self._topics) + 1
+        if channel_id > 0xFFFF:
+            raise ValueError(f"{self.path}: a run log holds at most {0xFFFF} topics")
+        record = _record(
+            Opcode.CHANNEL,
+            _U16.pack(channel_id),
+            _U16.pack(schema_id),
+            _string(topic),
+            _string(MessageEncoding.JSON),
+            _string_map({}),
+        )
+        self._emit(record)
+        self._channels.append(record)
         self._topics[topic] = _Topic(channel_id, msg_type, codec.to_bytes)
 
     def write(self, topic: str, message: object, *, log_time_s: float, publish_time_s: float | None = None) -> None:
@@ -522,21 +673,30 @@ class RunLogWriter:
             data = entry.to_bytes(message)
         except (TypeError, ValueError, AttributeError, OverflowError, KeyError) as exc:
             raise TypeError(f"run log topic {topic!r}: cannot encode a {type(message).__qualname__}: {exc}") from exc
-        if log_time_s.__class__ is float and 0.0 <= log_time_s < 1e10:
+        count = entry.count + 1
+        try:  # the record's head; struct checks the range of the times
             log_ns = round(log_time_s * 1e9)
-        else:
+            publish_ns = log_ns if publish_time_s is None else round(publish_time_s * 1e9)
+            head = _pack_message(_MESSAGE, 22 + len(data), entry.channel_id, count & 0xFFFFFFFF, log_ns, publish_ns)
+        except (ValueError, OverflowError, TypeError, struct.error):  # NaN, infinite, negative, not a number
             log_ns = _time_ns(log_time_s, "log_time_s")
-        publish_ns = log_ns if publish_time_s is None else _time_ns(publish_time_s, "publish_time_s")
-        entry.sequence = (entry.sequence + 1) & 0xFFFFFFFF
-        self._writer.add_message(entry.channel_id, log_ns, data, publish_ns, entry.sequence)
-        self._count += 1
-        if _monotonic() >= self._next_flush:
+            publish_ns = log_ns if publish_time_s is None else _time_ns(publish_time_s, "publish_time_s")
+            head = _pack_message(_MESSAGE, 22 + len(data), entry.channel_id, count & 0xFFFFFFFF, log_ns, publish_ns)
+        entry.count = count
+        chunk = self._chunk
+        index = entry.index
+        index.append(log_ns)
+        index.append(len(chunk))
+        chunk += head
+        chunk += data
+        if len(chunk) >= CHUNK_SIZE_BYTES or _monotonic() >= self._next_flush:
             self.flush()
 
     def flush(self) -> None:
         """Put everything written so far into the file (the chunk in progress is closed)."""
         self._check_open()
-        self._writer.flush()  # type: ignore[no-untyped-call]  # mcap leaves it unannotated
+        self._close_chunk()
+        self._file.flush()
         self._next_flush = _monotonic() + self._flush_interval_s
 
     def close(self) -> None:
@@ -545,9 +705,107 @@ class RunLogWriter:
             return
         self._closed = True
         try:
-            self._writer.finish()  # type: ignore[no-untyped-call]
+            self._close_chunk()
+            self._emit(_record(Opcode.DATA_END, _U32.pack(0)))  # 0: no data section CRC
+            self._write_summary()
         finally:
             self._file.close()
+
+    def _emit(self, data: bytes | bytearray | memoryview) -> None:
+        self._file.write(data)
+        self._position += len(data)
+
+    def _close_chunk(self) -> None:
+        """The open chunk into the file: the Chunk record, then a MessageIndex record per topic in it.
+
+        Its ChunkIndex record is kept for the summary.
+        """
+        records = self._chunk
+        if not records:
+            return
+        self._chunk = bytearray()
+        indexed = [entry for entry in self._topics.values() if entry.index]
+        start_ns = min(min(entry.index[0::2]) for entry in indexed)
+        end_ns = max(max(entry.index[0::2]) for entry in indexed)
+        indexes = [(entry.channel_id, _message_index(entry.channel_id, entry.index)) for entry in indexed]
+        for entry in indexed:
+            entry.index = []
+        compressed = self._compressor.compress(records)
+        chunk_start = self._position
+        self._emit(
+            _CHUNK_HEAD_RECORD.pack(
+                Opcode.CHUNK,
+                _CHUNK_HEAD_RECORD.size - 9 + len(compressed),
+                start_ns,
+                end_ns,
+                len(records),
+                zlib.crc32(records),
+                4,
+                b"zstd",
+                len(compressed),
+            )
+        )
+        self._emit(compressed)
+        index_start = self._position
+        offsets = bytearray()
+        for channel_id, record in indexes:
+            offsets += _U16.pack(channel_id) + _U64.pack(self._position)
+            self._emit(record)
+        self._chunk_indexes += _record(
+            Opcode.CHUNK_INDEX,
+            struct.pack("<QQQQ", start_ns, end_ns, chunk_start, index_start - chunk_start),
+            _U32.pack(len(offsets)),
+            offsets,
+            _U64.pack(self._position - index_start),
+            _string("zstd"),
+            _U64.pack(len(compressed)),
+            _U64.pack(len(records)),
+        )
+        self._chunk_count += 1
+        self._start_ns = min(self._start_ns, start_ns)
+        self._end_ns = max(self._end_ns, end_ns)
+
+    def _write_summary(self) -> None:
+        """The summary section (schemas, channels, statistics, chunk and metadata indexes) and the footer."""
+        summary_start = self._position
+        counts = b"".join(_U16.pack(e.channel_id) + _U64.pack(e.count) for e in self._topics.values() if e.count)
+        statistics = _record(
+            Opcode.STATISTICS,
+            struct.pack(
+                "<QHIIII",
+                self.message_count,
+                len(self._schemas),
+                len(self._channels),
+                0,  # attachments
+                1 if self._metadata_indexes else 0,
+                self._chunk_count,
+            ),
+            struct.pack("<QQ", self._start_ns if self._chunk_count else 0, self._end_ns),
+            _U32.pack(len(counts)),
+            counts,
+        )
+        groups = [
+            (Opcode.SCHEMA, b"".join(self._schemas)),
+            (Opcode.CHANNEL, b"".join(self._channels)),
+            (Opcode.STATISTICS, statistics),
+            (Opcode.CHUNK_INDEX, bytes(self._chunk_indexes)),
+            (Opcode.METADATA_INDEX, bytes(self._metadata_indexes)),
+        ]
+        summary = bytearray()
+        offsets = bytearray()
+        for opcode, group in groups:
+            if group:
+                offsets += _record(
+                    Opcode.SUMMARY_OFFSET,
+                    struct.pack("<BQQ", opcode, summary_start + len(summary), len(group)),
+                )
+                summary += group
+        summary_offset_start = summary_start + len(summary)
+        summary += offsets
+        footer_fields = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start)
+        crc = zlib.crc32(footer_fields, zlib.crc32(summary))
+        self._emit(summary)
+        self._emit(footer_fields + _U32.pack(crc) + _MAGIC)
 
     def _check_open(self) -> None:
         if self._closed:

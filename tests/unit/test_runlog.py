@@ -10,16 +10,24 @@ import math
 import os
 import select
 import signal
+import struct
 import subprocess
 import sys
 import types
 import typing
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NewType
 
 import pytest
+import zstandard
+from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
+from mcap.records import Channel as McapChannel
+from mcap.records import Chunk, MessageIndex
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 import avapp
@@ -81,6 +89,35 @@ class Everything:
     blobs: bytes = b""
     names: tuple[str, ...] = ()
     optional_text: typing.Optional[str] = None  # noqa: UP045 (the typing spelling is supported too)
+
+
+@dataclass(frozen=True, slots=True)
+class Leaf:
+    xs: tuple[float, ...]
+    maybe: Cone | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Branch:
+    leaves: tuple[Leaf, ...]
+    first: Leaf | None
+    pair: tuple[float, float]
+    direct: Cone
+
+
+@dataclass(frozen=True, slots=True)
+class Tree:
+    """Arrays of objects that hold arrays and optional objects, three levels deep."""
+
+    stamp_s: float
+    branches: tuple[Branch, ...]
+    maybe_branch: Branch | None
+    labels: tuple[str, ...]
+    levels: tuple[Level, ...]
+    counts: tuple[int, ...]
+    flags: tuple[bool, ...]
+    maybe_cones: tuple[Cone | None, ...]
+    maybe_count: int | None = None
 
 
 @dataclass(frozen=True)
@@ -301,6 +338,57 @@ def test_other_supported_field_shapes_round_trip(tmp_path: Path) -> None:
     assert schema["maybe_cone"]["type"] == "object"
 
 
+def test_nested_arrays_and_objects_round_trip(tmp_path: Path) -> None:
+    written = [instance(Tree, seed) for seed in range(16)]
+    assert any(len(branch.leaves) > 1 for tree in written for branch in tree.branches)
+    path = tmp_path / "log.mcap"
+    with RunLogWriter(path) as log:
+        log.add_topic("tree", Tree)
+        for k, message in enumerate(written):
+            log.write("tree", message, log_time_s=float(k))
+    got = [m.message for m in read_messages(path, types=[Tree])]
+    assert all(same(a, b) for a, b in zip(got, written, strict=True))
+
+
+@pytest.mark.parametrize("cls", [*message_types(), Image, Everything, Tree], ids=lambda cls: cls.__qualname__)
+def test_the_message_text_is_what_the_json_encoder_makes_of_to_json(cls: type) -> None:
+    """The compiled text encoder and the JSON module, on the same values, write the same bytes."""
+    codec = runlog._message_codec(cls)
+    for seed in range(16):
+        message = instance(cls, seed)
+        expected = json.dumps(codec.to_json(message), ensure_ascii=False, separators=(",", ":"), allow_nan=False)
+        assert codec.to_bytes(message) == expected.encode(), message
+        assert codec.to_text(message) == expected
+
+
+def test_float_like_values_inside_arrays_and_objects_are_written_as_floats() -> None:
+    class Real(float):
+        pass
+
+    codec = runlog._message_codec(Tree)
+    leaf = Leaf((Real(0.5), 2, math.nan), Cone(Real(1.5), 1, -math.inf))
+    tree = Tree(
+        Real(3.0),
+        (Branch((leaf,), leaf, (1, Real(-0.0)), Cone(0, 0)),),
+        None,
+        ("é",),
+        (Level.LOW,),
+        (7,),
+        (True,),
+        (None,),
+    )
+    text = json.loads(codec.to_bytes(tree))
+    assert text["stamp_s"] == 3.0 and isinstance(text["stamp_s"], float)
+    branch = text["branches"][0]
+    assert branch["leaves"][0] == {"xs": [0.5, 2.0, "nan"], "maybe": {"x_m": 1.5, "y_m": 1.0, "confidence": "-inf"}}
+    assert branch["pair"] == [1.0, -0.0] and math.copysign(1.0, branch["pair"][1]) == -1.0
+    assert (text["maybe_branch"], text["maybe_cones"], text["maybe_count"]) == (None, [None], None)
+    with pytest.raises(TypeError, match="float"):
+        codec.to_bytes(dataclasses.replace(tree, branches=(Branch((Leaf((True,)),), None, (0, 0), Cone(0, 0)),)))
+    with pytest.raises(TypeError, match="int"):
+        codec.to_bytes(dataclasses.replace(tree, counts=(1.5,)))  # type: ignore[arg-type]
+
+
 def test_numpy_like_scalars_and_ints_in_float_fields_are_written_as_floats(tmp_path: Path) -> None:
     class Real(float):
         """A float subclass, as numpy.float64 is; written as a plain float."""
@@ -438,6 +526,206 @@ def test_a_closed_log_is_valid_indexed_mcap(tmp_path: Path) -> None:
         assert (metadata.name, metadata.metadata) == ("avapp.run", options)
     assert read_metadata(path) == options
     assert topic_counts(path) == {"vehicle_state": 300, "cones": 43, "unused": 0}
+
+
+def write_many_chunks(path: Path, monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, int]]:
+    """A log of 3 topics in about 60 chunks, one topic added after messages; (topic, log ns) written."""
+    monkeypatch.setattr(runlog, "CHUNK_SIZE_BYTES", 8192)
+    written: list[tuple[str, int]] = []
+    with RunLogWriter(path, flush_interval_s=math.inf, metadata={"scenario": "slalom"}) as log:
+        log.add_topic("vehicle_state", VehicleState)
+        log.add_topic("unused", MotorTelemetry)
+        for k in range(2000):
+            t = k * 0.01
+            log.write("vehicle_state", VehicleState(t, math.cos(t), math.sin(t), 0, 1, 0, 0), log_time_s=t)
+            written.append(("vehicle_state", round(t * 1e9)))
+            if k == 700:
+                log.add_topic("cones", ConeDetections)
+            if k > 700 and k % 3 == 0:
+                log.write("cones", ConeDetections(t, (Cone(1, 2),) * (k % 5), "truth"), log_time_s=t, publish_time_s=t)
+                written.append(("cones", round(t * 1e9)))
+            if k == 1500:
+                log.flush()
+    return written
+
+
+def chunk_messages(f: typing.BinaryIO, chunk_index: Any) -> dict[int, tuple[int, int]]:
+    """The Message records of a chunk: offset in its records to (channel id, log time)."""
+    f.seek(chunk_index.chunk_start_offset)
+    head = f.read(9)
+    assert head[0] == 0x06  # a Chunk record
+    assert 9 + int.from_bytes(head[1:], "little") == chunk_index.chunk_length
+    chunk = Chunk.read(ReadDataStream(f))
+    assert (chunk.compression, len(chunk.data), chunk.uncompressed_size) == (
+        chunk_index.compression,
+        chunk_index.compressed_size,
+        chunk_index.uncompressed_size,
+    )
+    data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    assert zlib.crc32(data) == chunk.uncompressed_crc
+    messages: dict[int, tuple[int, int]] = {}
+    offset = 0
+    while offset < len(data):
+        opcode, length = struct.unpack_from("<BQ", data, offset)
+        assert opcode == 0x05  # only messages in chunks
+        channel_id, _sequence, log_time, _publish_time = struct.unpack_from("<HIQQ", data, offset + 9)
+        messages[offset] = (channel_id, log_time)
+        offset += 9 + length
+    assert offset == len(data)
+    times = [log_time for _, log_time in messages.values()]
+    assert (chunk.message_start_time, chunk.message_end_time) == (min(times), max(times))
+    assert (chunk_index.message_start_time, chunk_index.message_end_time) == (min(times), max(times))
+    return messages
+
+
+def test_message_indexes_and_chunk_indexes_point_at_every_message(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "log.mcap"
+    written = write_many_chunks(path, monkeypatch)
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+        assert summary is not None
+        assert len(summary.chunk_indexes) > 50
+        ids = {channel.topic: channel_id for channel_id, channel in summary.channels.items()}
+        found: list[tuple[int, int]] = []
+        end_of_last = None
+        for chunk_index in summary.chunk_indexes:
+            assert end_of_last is None or chunk_index.chunk_start_offset >= end_of_last
+            messages = chunk_messages(f, chunk_index)
+            found += messages.values()
+            # the message indexes follow the chunk, one per channel in it
+            first_index = position = chunk_index.chunk_start_offset + chunk_index.chunk_length
+            assert set(chunk_index.message_index_offsets) == {channel_id for channel_id, _ in messages.values()}
+            indexed: dict[int, tuple[int, int]] = {}
+            for channel_id, offset in chunk_index.message_index_offsets.items():
+                assert offset == position
+                f.seek(offset)
+                head = f.read(9)
+                assert head[0] == 0x07  # a MessageIndex record
+                index = MessageIndex.read(ReadDataStream(f))
+                assert index.channel_id == channel_id
+                for log_time, message_offset in index.records:
+                    assert messages[message_offset] == (channel_id, log_time)
+                    indexed[message_offset] = (channel_id, log_time)
+                position += 9 + int.from_bytes(head[1:], "little")
+            assert indexed == messages  # every message of the chunk, once
+            assert chunk_index.message_index_length == position - first_index
+            end_of_last = position
+    assert found == [(ids[topic], log_time) for topic, log_time in written]
+
+
+def test_statistics_count_the_messages_chunks_and_records(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "log.mcap"
+    written = write_many_chunks(path, monkeypatch)
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    statistics = summary.statistics
+    ids = {channel.topic: channel_id for channel_id, channel in summary.channels.items()}
+    assert statistics.message_count == len(written)
+    assert statistics.channel_message_counts == {
+        ids["vehicle_state"]: sum(1 for topic, _ in written if topic == "vehicle_state"),
+        ids["cones"]: sum(1 for topic, _ in written if topic == "cones"),
+    }  # a channel without messages is left out, as mcap's own writer does
+    assert statistics.chunk_count == len(summary.chunk_indexes)
+    assert (statistics.schema_count, statistics.channel_count) == (3, 3)
+    assert (statistics.metadata_count, statistics.attachment_count) == (1, 0)
+    times = [log_time for _, log_time in written]
+    assert (statistics.message_start_time, statistics.message_end_time) == (min(times), max(times))
+    assert topic_counts(path) == {"vehicle_state": 2000, "unused": 0, "cones": statistics.channel_message_counts[3]}
+
+
+def test_mcap_reader_reads_many_chunks_in_order_reversed_by_topic_and_by_time(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "log.mcap"
+    written = write_many_chunks(path, monkeypatch)
+    by_time = sorted(written, key=lambda w: w[1])  # stable: file order within one time
+    with path.open("rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+
+        def read(**options: Any) -> list[tuple[str, int]]:
+            return [(channel.topic, message.log_time) for _, channel, message in reader.iter_messages(**options)]
+
+        assert read(log_time_order=False) == written
+        assert read() == by_time
+        assert read(reverse=True) == by_time[::-1]
+        assert read(topics=["cones"]) == [w for w in by_time if w[0] == "cones"]
+        start, end = 5 * 10**9, 12 * 10**9
+        assert read(starting_at=start, ending_before=end) == [w for w in by_time if start <= w[1] < end]
+        sequences = [m.sequence for _, c, m in reader.iter_messages(log_time_order=False) if c.topic == "cones"]
+        assert sequences == list(range(1, len(sequences) + 1))
+    with path.open("rb") as f:  # read straight through, without the summary
+        records = list(StreamReader(f, validate_crcs=True).records)
+    kinds = [type(record).__name__ for record in records]
+    assert kinds.count("Message") == len(written)
+    assert kinds[:2] == ["Header", "Metadata"]
+    # every schema and channel is in the data section before the first message that needs it
+    assert kinds.index("Channel") < kinds.index("Message")
+    first_cone = next(i for i, r in enumerate(records) if isinstance(r, McapMessage) and r.channel_id == 3)
+    assert any(isinstance(r, McapChannel) and r.topic == "cones" for r in records[:first_cone])
+    assert next(iter(read_messages(path, topics={"cones"}))).publish_time_s == 7.02
+
+
+def test_the_summary_is_indexed_by_summary_offsets_and_its_crc_checks(tmp_path: Path) -> None:
+    path = tmp_path / "log.mcap"
+    with RunLogWriter(path, metadata={"a": "b"}) as log:
+        log.add_topic("vehicle_state", VehicleState)
+        log.write("vehicle_state", VehicleState(0, 0, 0, 0, 0, 0, 0), log_time_s=0.5)
+    data = path.read_bytes()
+    assert data.endswith(b"\x89MCAP0\r\n") and data[-37] == 0x02  # the footer
+    summary_start, summary_offset_start, crc = struct.unpack_from("<QQI", data, len(data) - 8 - 20)
+    assert zlib.crc32(data[summary_start : len(data) - 8 - 4]) == crc
+    groups: dict[int, tuple[int, int]] = {}
+    offset = summary_offset_start
+    while offset < len(data) - 8 - 29:
+        opcode, length, group_opcode, start, size = struct.unpack_from("<BQBQQ", data, offset)
+        assert (opcode, length) == (0x0E, 17)
+        groups[group_opcode] = (start, size)
+        offset += 9 + length
+    assert sorted(groups) == [0x03, 0x04, 0x08, 0x0B, 0x0D]  # schemas, channels, chunk indexes, statistics, metadata
+    for group_opcode, (start, size) in groups.items():
+        position = start
+        while position < start + size:
+            opcode, length = struct.unpack_from("<BQ", data, position)
+            assert opcode == group_opcode
+            position += 9 + length
+        assert position == start + size
+    assert summary_start == min(start for start, _ in groups.values())
+
+
+def test_the_sequence_counts_each_topic_and_wraps_at_32_bits(tmp_path: Path) -> None:
+    path = tmp_path / "log.mcap"
+    state = VehicleState(0, 0, 0, 0, 0, 0, 0)
+    with RunLogWriter(path) as log:
+        log.add_topic("a", VehicleState)
+        log.add_topic("b", VehicleState)
+        log.write("a", state, log_time_s=0.0)
+        log.write("b", state, log_time_s=0.0)
+        log._topics["a"].count = 2**32 - 2  # as after four billion messages
+        log.write("a", state, log_time_s=0.0)
+        log.write("a", state, log_time_s=0.0)
+        log.write("b", state, log_time_s=0.0)
+    with path.open("rb") as f:
+        got = [(c.topic, m.sequence) for _, c, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert got == [("a", 1), ("b", 1), ("a", 2**32 - 1), ("a", 0), ("b", 2)]
+
+
+def test_times_other_than_floats_are_exact_nanoseconds(tmp_path: Path) -> None:
+    import numpy as np
+
+    path = tmp_path / "log.mcap"
+    state = VehicleState(0, 0, 0, 0, 0, 0, 0)
+    numpy_times: list[Any] = [np.float64(2.5), np.float32(0.25)]
+    with RunLogWriter(path) as log:
+        log.add_topic("a", VehicleState)
+        log.write("a", state, log_time_s=3, publish_time_s=numpy_times[0])
+        log.write("a", state, log_time_s=numpy_times[1], publish_time_s=0)
+        log.write("a", state, log_time_s=1.5e10)  # beyond 1e10 s: still in range of the u64 nanoseconds
+    with path.open("rb") as f:
+        got = [(m.log_time, m.publish_time) for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert got == [(3 * 10**9, 2_500_000_000), (250_000_000, 0), (15 * 10**18, 15 * 10**18)]
 
 
 def test_metadata_is_empty_when_none_was_given(tmp_path: Path) -> None:
