@@ -176,6 +176,9 @@ class LockstepClock(Clock):
         heapq.heappush(self._waiting, (max(deadline_s, self._now_s), handle.order, future))
         self._advance_if_all_wait()
         try:
+            if future.done():
+                # Woken at once (it was the only one due): still let the loop run.
+                await asyncio.sleep(0)
             await future
         except asyncio.CancelledError:
             self._waiting = [w for w in self._waiting if w[2] is not future]
