@@ -174,7 +174,7 @@ class App:
             course_margin_m=self.parts.course_margin_m,
         )
 
-    def _open_log(self, bus: Bus, clock: Clock) -> Any:
+    def _open_log(self, bus: Bus) -> Any:
         from avapp.runlog import RunLogWriter
 
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -193,10 +193,19 @@ class App:
         for spec in bus.specs:
             writer.add_topic(spec.name, spec.msg_type)
         wall_start_s = time.monotonic()
+        failed = False
 
         def to_log(spec: TopicSpec[Any], message: Any, now_s: float) -> None:
-            # log time: the app's clock; publish time: wall time since start.
-            writer.write(spec.name, message, log_time_s=now_s, publish_time_s=time.monotonic() - wall_start_s)
+            nonlocal failed
+            if failed:
+                return
+            try:
+                # log time: the app's clock; publish time: wall time since start.
+                writer.write(spec.name, message, log_time_s=now_s, publish_time_s=time.monotonic() - wall_start_s)
+            except OSError as error:
+                # A full or vanished disk must not stop the car: drive on without the log.
+                failed = True
+                logger.error("run log write failed; the run goes on unlogged", error=f"{error.strerror or error}")
 
         bus.add_hook(to_log)
         return writer
@@ -216,7 +225,7 @@ class App:
         bus = Bus(self._topics)
         nodes = self.nodes
         check_wiring(nodes, bus)
-        writer = self._open_log(bus, clock)
+        writer = self._open_log(bus)
         bus.add_hook(self._log_event)
         supervisor = self._supervisor = Supervisor()
         for signum in STOP_SIGNALS:
@@ -265,7 +274,10 @@ class App:
             self.safe_stop(bus, clock)
             bus.publish(EVENTS, AppEvent(clock.now(), "stop", "app", self.exit_reason), clock.now())
             outputs_start_s = time.perf_counter()
-            writer.close()
+            try:
+                writer.close()
+            except OSError as error:
+                logger.error("run log not closed", error=f"{error.strerror or error}")
             self._write_outputs()
             self.outputs_wall_s = time.perf_counter() - outputs_start_s
             for signum in STOP_SIGNALS:

@@ -382,3 +382,29 @@ def test_bad_files_exit_2_with_one_line(
 def _write(path: Path, data: bytes) -> Path:
     path.write_bytes(data)
     return path
+
+
+def test_a_failing_run_log_does_not_stop_the_car(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A full disk mid-run: one error line, the run drives on to its end."""
+    import avapp.runlog
+
+    log.configure("info", json=True)
+    app = sim_app(tmp_path, duration_s=2.0)
+    real_write = avapp.runlog.RunLogWriter.write
+    calls = 0
+
+    def full_disk(self: avapp.runlog.RunLogWriter, *args: Any, **kwargs: Any) -> None:
+        nonlocal calls
+        calls += 1
+        if calls > 100:
+            raise OSError(28, "No space left on device")
+        real_write(self, *args, **kwargs)
+
+    avapp.runlog.RunLogWriter.write = full_disk  # type: ignore[method-assign]
+    try:
+        assert asyncio.run(app.run()) == 0
+    finally:
+        avapp.runlog.RunLogWriter.write = real_write  # type: ignore[method-assign]
+    errors = [e for e in _json_logs(capsys.readouterr().err) if e["event"].startswith("run log write failed")]
+    assert len(errors) == 1 and "No space left" in errors[0]["error"]
+    assert app.exit_reason == "duration"
