@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import numpy.typing as npt
 
 from avapp.config import Config
 from avapp.drivers.nodes import Devices
@@ -261,5 +262,5 @@ class SimPlatform(Platform):
             raise ScenarioError(f"scenario {self.scenario.name!r}: start: {conflict}")
 
 
-def _polygon(corners: np.ndarray) -> Polygon:
+def _polygon(corners: npt.NDArray[np.float64]) -> Polygon:
     return Polygon(tuple(float(x) for x in corners[:, 0]), tuple(float(y) for y in corners[:, 1]))
