@@ -29,7 +29,7 @@ from typing import Any
 from avapp import __version__, log
 from avapp.clock import Clock, LockstepClock, PeriodStats, RealClock
 from avapp.config import Config
-from avapp.drivers.nodes import ActuationNode, Devices, MotorTelemetryNode
+from avapp.drivers.nodes import ActuationNode, CameraNode, Devices, MotorTelemetryNode
 from avapp.errors import ConfigError
 from avapp.messages import AppEvent, Route, RunInfo
 from avapp.pipeline.nodes import ESTIMATORS, BuildContext, Mission, make_controller
@@ -121,11 +121,21 @@ class App:
             self.gate,
             ActuationNode(self.devices.motor, self.devices.servo, self.vehicle),
         ]
+        cameras = [
+            CameraNode(
+                camera,
+                rate_hz=config.drivers.camera_rate_hz,
+                timeout_s=timeout_s,
+                jpeg_quality=config.drivers.camera_jpeg_quality,
+            )
+            for camera in self.devices.cameras.values()
+        ]
+        own.extend(cameras)
         if options.status_line:
             own.append(StatusLine(self.mission.name, config.logging.status_line_hz))
         wrap = self.parts.wrap_node
         self._nodes: list[Node] = [*self.parts.nodes, *(wrap(node) if wrap else node for node in own)]
-        self._topics: list[TopicSpec[Any]] = [*ALL_TOPICS, *self.parts.topics]
+        self._topics: list[TopicSpec[Any]] = [*ALL_TOPICS, *self.parts.topics, *(c.topic for c in cameras)]
         self.control_stats = PeriodStats("controller", CONTROL_COMMAND.period_s)
         self.exit_reason = "running"
         self.summary: dict[str, Any] | None = None

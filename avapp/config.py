@@ -68,6 +68,13 @@ class TruthEstimatorConfig(Settings):
 
 
 @dataclass(frozen=True, kw_only=True)
+class SimCamerasConfig(Settings):
+    enabled: bool = setting(False, help="render the rig's stereo cameras (costly: off unless the run needs images)")
+    render_width_px: int = setting(640, unit="px", min=16, max=4096, help="width each eye is rendered at (K scaled)")
+    render_height_px: int = setting(360, unit="px", min=16, max=4096, help="height each eye is rendered at")
+
+
+@dataclass(frozen=True, kw_only=True)
 class SimConfig(Settings):
     scenario: str = setting(
         "cone-track", help="scenario run by --sim without --scenario (python -m avapp --list-scenarios)"
@@ -99,6 +106,10 @@ class SimConfig(Settings):
         default_factory=TruthEstimatorConfig,
         metadata=section('the "truth" state source: the noise on the ground truth'),
     )
+    cameras: SimCamerasConfig = field(
+        default_factory=SimCamerasConfig,
+        metadata=section("the rig's stereo cameras rendered from the world (avapp/sim/render.py)"),
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -123,6 +134,8 @@ class DriversConfig(Settings):
         max=60.0,
         help="of wall time, the same bound in --fast runs (a hung call holds virtual time)",
     )
+    camera_rate_hz: float = setting(10.0, unit="Hz", above=0.0, max=60.0, help="frames read from each stereo camera")
+    camera_jpeg_quality: int = setting(80, unit="1", min=1, max=100, help="JPEG quality of the frames in the run log")
     vesc_timeout_s: float = setting(
         1.0,
         unit="s",

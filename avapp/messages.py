@@ -191,3 +191,17 @@ class Route:
     goal_tolerance_m: float
     top_speed_mps: float
     frame_id: str = FRAME_MAP
+
+
+@dataclass(frozen=True, slots=True)
+class CompressedImage:
+    """One camera frame, JPEG-encoded: a stereo camera's two eyes side by side (left eye left).
+
+    ``stamp_s`` is the capture time; ``frame_id`` the camera's frame.
+    """
+
+    stamp_s: float
+    frame_id: str
+    format: str
+    data: bytes
+    sequence: int

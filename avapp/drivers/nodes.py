@@ -17,10 +17,12 @@ from collections.abc import Awaitable
 from dataclasses import dataclass, field, replace
 from typing import Any, TypeVar
 
+import cv2
+
 from avapp import log
 from avapp.drivers.base import Camera, Gamepad, MotorController, SteeringServo
 from avapp.errors import DriverOperationError, DriverTimeoutError
-from avapp.messages import ActuatorCommand, AppEvent
+from avapp.messages import ActuatorCommand, AppEvent, CompressedImage, camera_frame
 from avapp.runtime import Inputs, Node, OnMessage, Outputs, Rate
 from avapp.topics import ACTUATOR_COMMAND, EVENTS, MOTOR_TELEMETRY, TopicSpec
 from avapp.vehicle import VehicleParams
@@ -148,3 +150,44 @@ class ActuationNode(Node):
         except (DriverOperationError, DriverTimeoutError) as error:
             events.append(self.health.update("motor_command", error, now_s))
         return events
+
+
+def camera_topic(name: str, rate_hz: float) -> TopicSpec[CompressedImage]:
+    """The topic of camera ``name``'s frames (``camera_<name>``)."""
+    return TopicSpec(f"camera_{name}", CompressedImage, rate_hz, f"camera_{name}", f"frames of camera {name}, JPEG")
+
+
+class CameraNode(Node):
+    """Reads one camera at a rate and publishes its frames, JPEG-encoded off the event loop."""
+
+    def __init__(self, camera: Camera, *, rate_hz: float, timeout_s: float, jpeg_quality: int) -> None:
+        self.camera = camera
+        self.name = f"camera_{camera.name}"
+        self.topic = camera_topic(camera.name, rate_hz)
+        self.outputs = (self.topic, EVENTS)
+        self.trigger = Rate(rate_hz)
+        self.timeout_s = timeout_s
+        self.jpeg_quality = jpeg_quality
+        self.health = DeviceHealth(self.name)
+
+    async def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        del inputs
+        try:
+            frame = await bounded(self.camera.read(), self.timeout_s, f"camera {self.camera.name}")
+        except (DriverOperationError, DriverTimeoutError) as error:
+            event = self.health.update(self.camera.name, error, now_s)
+            return {EVENTS: event} if event else {}
+        quality = self.jpeg_quality
+
+        def encode() -> bytes:
+            ok, data = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, quality])
+            if not ok:
+                raise DriverOperationError(f"camera {self.camera.name}: frame {frame.sequence} does not encode")
+            return bytes(data)
+
+        data = await asyncio.get_running_loop().run_in_executor(None, encode)
+        image = CompressedImage(frame.stamp_s, camera_frame(self.camera.name), "jpeg", data, frame.sequence)
+        out: dict[TopicSpec[Any], Any] = {self.topic: image}
+        if (event := self.health.update(self.camera.name, None, now_s)) is not None:
+            out[EVENTS] = event
+        return out

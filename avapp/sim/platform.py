@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from avapp.config import Config
+from avapp.drivers.base import Camera
 from avapp.drivers.nodes import Devices
 from avapp.errors import ScenarioError
 from avapp.messages import VehicleState
@@ -219,7 +220,11 @@ class SimPlatform(Platform):
             faults=self.faults,
             sync=lambda: plant.advance_to(clock.now()),
         )
-        devices = Devices(motor=sim_motor(config.drivers, shared), servo=sim_servo(config.drivers, shared))
+        devices = Devices(
+            motor=sim_motor(config.drivers, shared),
+            servo=sim_servo(config.drivers, shared),
+            cameras=self._cameras(ctx, world) if config.sim.cameras.enabled else {},
+        )
         perception_seed, estimator_seed = np.random.SeedSequence(ctx.seed).spawn(2)
         perception = TruthConeSource(s.cones_xy, config.sim.truth_perception, np.random.default_rng(perception_seed))
         if config.sim.estimator == "truth":
@@ -253,6 +258,27 @@ class SimPlatform(Platform):
             course_margin_m=s.margin_m,
             wrap_node=self.faults.wrap_node if self.faults else None,
         )
+
+    def _cameras(self, ctx: BuildContext, world: SimWorld) -> dict[str, Camera]:
+        """The rig's stereo cameras, rendered from the true pose at the clock's time."""
+        from avapp.camera import load_rig
+        from avapp.sim.cameras import RigRenderer, make_sim_cameras
+        from avapp.sim.render import SceneRenderer
+        from avapp.sim.scenario import Pose2D as ScenarioPose
+
+        c = self.config.sim.cameras
+        renderer = RigRenderer(
+            SceneRenderer(self.scenario, seed=ctx.seed),
+            load_rig(ctx.vehicle.name),
+            render_size=(c.render_width_px, c.render_height_px),
+        )
+        clock = ctx.clock
+
+        def pose_source() -> tuple[ScenarioPose, float]:
+            car = world.state
+            return ScenarioPose(car.x_m, car.y_m, car.yaw_rad), clock.now()
+
+        return make_sim_cameras(renderer, pose_source)
 
     def _check_start(self, ctx: BuildContext) -> None:
         # The scenario loader checks the start with the profile's default body;
