@@ -8,13 +8,14 @@ and returns the node.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
 from avapp.clock import Clock
 from avapp.config import Config, ControlProfile
-from avapp.messages import ControlCommand, GateState
+from avapp.messages import ControlCommand, GateState, VehicleState
 from avapp.pipeline.estimation import OdometryEstimator
 from avapp.pipeline.follower import PathFollower
 from avapp.pipeline.lateral import LATERAL_CONTROLLERS, make_lateral_controller
@@ -98,6 +99,11 @@ class ControllerNode(Node):
         state = inputs.fresh(VEHICLE_STATE)
         if state is None:
             return {}  # nothing to act on; the gate sees the command go stale
+        if not _finite_state(state):
+            # A non-finite estimate must not reach the follower: its filters and
+            # its place on the route would keep the NaN after the estimate
+            # recovers. The command says so, and the gate stops the car on it.
+            return {CONTROL_COMMAND: _non_finite_command(now_s, self.controller)}
         sent = inputs.latest(ACTUATOR_COMMAND)
         if sent is not None and sent.gate_state is not GateState.ENGAGED:
             self.follower.speed.reset()
@@ -115,6 +121,27 @@ class ControllerNode(Node):
                 controller=self.controller,
             )
         }
+
+
+def _finite_state(state: VehicleState) -> bool:
+    return all(
+        math.isfinite(v)
+        for v in (state.x_m, state.y_m, state.yaw_rad, state.vx_mps, state.vy_mps, state.yaw_rate_radps)
+    )
+
+
+def _non_finite_command(now_s: float, controller: str) -> ControlCommand:
+    return ControlCommand(
+        stamp_s=now_s,
+        steer_angle_rad=math.nan,
+        duty=math.nan,
+        target_speed_mps=0.0,
+        cross_track_error_m=math.nan,
+        path_progress_m=math.nan,
+        steer_saturated=False,
+        route_done=False,
+        controller=controller,
+    )
 
 
 def make_controller(ctx: BuildContext) -> Node:

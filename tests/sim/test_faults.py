@@ -199,3 +199,14 @@ def test_a_scenario_file_can_carry_faults(tmp_path: Path) -> None:
     assert main(["--sim", "--fast", "--scenario", str(path), "--duration", "2", "--out", str(out)]) == 0
     faults = [m.message for m in read_messages(out / "log.mcap", topics=["events"]) if m.message.kind == "fault"]
     assert [e.source for e in faults] == ["vesc_garbage", "vesc_garbage"]
+
+
+def test_a_nan_estimate_stops_the_car_at_once_and_the_run_recovers(tmp_path: Path) -> None:
+    """The controller keeps NaN out of its filters: once the estimate is back, the car drives on."""
+    app = sim_app(tmp_path, faults=(f"estimator_nan@{START_S}+{DURATION_S}",))
+    assert asyncio.run(app.run()) == 0
+    log = list(read_messages(tmp_path / "log.mcap", topics=["events"]))
+    stops = [m.message for m in log if m.message.kind == "gate" and "non_finite_command" in m.message.detail]
+    assert stops and stops[0].stamp_s == START_S  # the brake is commanded in the fault's first tick
+    assert app.summary is not None
+    assert app.summary["route_completed"] and app.summary["collisions"] == 0
