@@ -40,6 +40,7 @@ class Reason(Enum):
     STATE_STALE = "state_stale"
     TELEMETRY_STALE = "telemetry_stale"
     NON_FINITE_COMMAND = "non_finite_command"
+    NON_FINITE_TELEMETRY = "non_finite_telemetry"
     MOTOR_FAULT = "motor_fault"
     SHUTDOWN = "shutdown"
     STEER_LIMITED = "steer_limited"
@@ -51,6 +52,8 @@ SEVERITY: dict[Reason, Severity] = {
     Reason.STATE_STALE: Severity.SOFT_STOP,
     Reason.TELEMETRY_STALE: Severity.SOFT_STOP,
     Reason.NON_FINITE_COMMAND: Severity.IMMEDIATE_STOP,
+    # The gate's own speed comes from the ERPM: without it, it cannot tell a stopped car.
+    Reason.NON_FINITE_TELEMETRY: Severity.IMMEDIATE_STOP,
     Reason.MOTOR_FAULT: Severity.IMMEDIATE_STOP,
     Reason.SHUTDOWN: Severity.IMMEDIATE_STOP,
     Reason.STEER_LIMITED: Severity.INFO,
@@ -169,6 +172,8 @@ class SafetyGate(Node):
             events.add(Reason.TELEMETRY_STALE)
         elif telemetry.fault_code != 0:
             events.add(Reason.MOTOR_FAULT)
+        elif not (math.isfinite(telemetry.erpm) and math.isfinite(telemetry.duty)):
+            events.add(Reason.NON_FINITE_TELEMETRY)
         self.latched |= events & LATCHED
         events |= self.latched
 

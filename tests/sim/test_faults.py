@@ -210,3 +210,12 @@ def test_a_nan_estimate_stops_the_car_at_once_and_the_run_recovers(tmp_path: Pat
     assert stops and stops[0].stamp_s == START_S  # the brake is commanded in the fault's first tick
     assert app.summary is not None
     assert app.summary["route_completed"] and app.summary["collisions"] == 0
+
+
+def test_nan_telemetry_stops_the_car_and_the_run_recovers(tmp_path: Path) -> None:
+    app = sim_app(tmp_path, faults=(f"telemetry_nan@{START_S}+{DURATION_S}",))
+    assert asyncio.run(app.run()) == 0
+    events = [m.message for m in read_messages(tmp_path / "log.mcap", topics=["events"])]
+    stops = [e for e in events if e.kind == "gate" and "non_finite_telemetry" in e.detail]
+    assert stops and stops[0].stamp_s == START_S
+    assert app.summary is not None and app.summary["route_completed"] and app.summary["collisions"] == 0

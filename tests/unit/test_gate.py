@@ -59,6 +59,7 @@ TRIGGERS: dict[Reason, Callable[[SafetyGate, float], dict[str, Any]]] = {
     Reason.TELEMETRY_STALE: lambda g, t: {"telemetry": None},
     Reason.NON_FINITE_COMMAND: lambda g, t: {"command": _command(t, steer=math.nan)},
     Reason.MOTOR_FAULT: lambda g, t: {"telemetry": _telemetry(t, fault=4)},
+    Reason.NON_FINITE_TELEMETRY: lambda g, t: {"telemetry": MotorTelemetry(t, math.nan, math.nan, 0.0, 11.1, 0)},
     Reason.SHUTDOWN: lambda g, t: _shutdown(g),
     Reason.STEER_LIMITED: lambda g, t: {"command": _command(t, steer=1.0)},
     Reason.DUTY_LIMITED: lambda g, t: {"command": _command(t, duty=0.95)},
