@@ -32,7 +32,7 @@ from collections.abc import Awaitable, Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from avapp.clock import Clock, PeriodStats
+from avapp.clock import Clock, PeriodStats, run_periodic
 from avapp.topics import Bus, TopicSpec
 
 T = TypeVar("T")
@@ -175,11 +175,15 @@ async def run_node(
     on_stop: Callable[[str], None],
     stats: PeriodStats | None = None,
 ) -> None:
-    """Step ``node`` on its trigger until cancelled; publish what it returns."""
+    """Step ``node`` on its trigger until cancelled; publish what it returns.
+
+    A ``Rate`` node runs on ``clock.run_periodic`` (absolute schedule, missed
+    slots skipped); an ``OnMessage`` node parks until its topic publishes.
+    """
     inputs = Inputs(bus, node)
     outputs = {spec.name for spec in node.outputs}
-    handle = clock.participant(node.name)
-    # A coroutine-function step is awaited; a plain one returns its outputs.
+    # A coroutine-function step is awaited; a plain one runs inline, with no
+    # coroutine per tick (this is the hot loop of a lock-step run).
     is_async = inspect.iscoroutinefunction(node.step)
 
     def publish(result: Outputs | None, now_s: float) -> None:
@@ -192,71 +196,51 @@ async def run_node(
     def stop(reason: str) -> None:
         clock.at_end_of_instant(lambda: on_stop(reason))
 
-    async def once(now_s: float) -> None:
-        # Only for steps that return an awaitable; plain steps run inline below
-        # (no coroutine per tick: this is the hot loop of a lock-step run).
+    async def step_async(now_s: float) -> None:
         try:
             publish(await node.step(inputs, now_s), now_s)  # type: ignore[misc]
         except StopRun as error:
             stop(error.reason)
 
+    def step_at(now_s: float) -> Awaitable[None] | None:
+        inputs.now_s = now_s
+        if is_async:
+            return step_async(now_s)
+        try:
+            publish(node.step(inputs, now_s), now_s)  # type: ignore[arg-type]
+        except StopRun as error:
+            stop(error.reason)
+        return None
+
+    trigger = node.trigger
+    if not isinstance(trigger, OnMessage):
+        await run_periodic(clock, node.name, trigger.hz, step_at, stats=stats)
+        return
+    handle = clock.participant(node.name)
     try:
-        trigger = node.trigger
-        if isinstance(trigger, OnMessage):
-            # The publisher marks us busy synchronously, so that a lock-step
-            # clock cannot move on before this node has seen the message.
-            pending = 0
-            wake = asyncio.Event()
+        # The publisher marks us busy synchronously, so that a lock-step
+        # clock cannot move on before this node has seen the message.
+        pending = 0
+        wake = asyncio.Event()
 
-            def notify() -> None:
-                nonlocal pending
-                pending += 1
-                handle.unpark()
-                wake.set()
+        def notify() -> None:
+            nonlocal pending
+            pending += 1
+            handle.unpark()
+            wake.set()
 
-            bus[trigger.topic].on_publish(notify)
-            while True:
-                if not pending:
-                    handle.park()
-                    wake.clear()
-                    await wake.wait()
-                pending -= 1
-                now_s = clock.now()
-                if stats is not None:
-                    stats.record(now_s)
-                inputs.now_s = now_s
-                if is_async:
-                    await once(now_s)
-                else:
-                    try:
-                        publish(node.step(inputs, now_s), now_s)  # type: ignore[arg-type]
-                    except StopRun as error:
-                        stop(error.reason)
-        else:
-            period_s = 1.0 / trigger.hz
-            start_s = clock.now()
-            tick = 0
-            while True:
-                # Rounded so that nodes at different rates agree on shared instants.
-                await handle.sleep_until(round(start_s + tick * period_s, 9))
-                now_s = clock.now()
-                if stats is not None:
-                    stats.record(now_s)
-                inputs.now_s = now_s
-                if is_async:
-                    await once(now_s)
-                else:
-                    try:
-                        publish(node.step(inputs, now_s), now_s)  # type: ignore[arg-type]
-                    except StopRun as error:
-                        stop(error.reason)
-                tick += 1
-                missed = math.floor((clock.now() - start_s) / period_s) - tick
-                if missed > 0:
-                    # Skip ticks whose slot has fully passed instead of bursting.
-                    tick += missed
-                    if stats is not None:
-                        stats.overruns += missed
+        bus[trigger.topic].on_publish(notify)
+        while True:
+            if not pending:
+                handle.park()
+                wake.clear()
+                await wake.wait()
+            pending -= 1
+            now_s = clock.now()
+            if stats is not None:
+                stats.record(now_s)
+            if (work := step_at(now_s)) is not None:
+                await work
     finally:
         handle.close()
 

@@ -72,12 +72,11 @@ class DeviceHealth:
 
     def update(self, device: str, error: Exception | None, now_s: float) -> AppEvent | None:
         text = None if error is None else f"{device}: {type(error).__name__}: {error}"
-        if text == self._faults.get(device, None):
-            return None
-        known = device in self._faults
+        if text == self._faults.get(device):
+            return None  # unchanged (a device never faulted counts as healthy)
         self._faults[device] = text
         if text is None:
-            return AppEvent(now_s, "device_recovered", self.source, device) if known else None
+            return AppEvent(now_s, "device_recovered", self.source, device)
         return AppEvent(now_s, "device_fault", self.source, text)
 
 
