@@ -1,4 +1,4 @@
-"""Command line: ``avapp [--sim] ...`` runs the car's software; ``avapp report RUN`` redoes a run's outputs.
+"""Command line: ``avapp [--sim] ...`` runs the car's software; ``avapp COMMAND ...`` runs a tool (``SUBCOMMANDS``).
 
 Without ``--sim`` the app runs on the car's devices (the ``car`` platform),
 with it on the simulator; everything above the devices is the same. This
@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import importlib
 import sys
-from collections.abc import Coroutine, Sequence
+from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import replace
 from pathlib import Path as FsPath
-from typing import Any, NoReturn
+from typing import Any, NoReturn, cast
 
 from avapp import __version__, log
 from avapp.config import load_config
@@ -136,10 +137,23 @@ def report_main(argv: Sequence[str]) -> int:
     return 0
 
 
+# Subcommands: name -> "module:function", imported only when used, so a tool's
+# dependencies (OpenCV's calibration, a serial port) never load for a drive.
+# The function takes the remaining arguments and returns the exit code.
+SUBCOMMANDS: dict[str, str] = {
+    "report": "avapp.main:report_main",
+}
+
+
+def _subcommand(name: str) -> Callable[[Sequence[str]], int]:
+    module_name, _, function = SUBCOMMANDS[name].partition(":")
+    return cast("Callable[[Sequence[str]], int]", getattr(importlib.import_module(module_name), function))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ["report"]:
-        return report_main(argv[1:])
+    if argv[:1] and argv[0] in SUBCOMMANDS:
+        return _subcommand(argv[0])(argv[1:])
     log.configure("info")
     try:
         args = parse_args(argv)
