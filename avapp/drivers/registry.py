@@ -21,6 +21,11 @@ from avapp.errors import ConfigError
 DRIVERS: dict[str, dict[str, str]] = {
     "motor": {},
     "servo": {},
+    "camera": {
+        "v4l2": "avapp.drivers.cameras:v4l2_camera",
+        "csi": "avapp.drivers.cameras:csi_camera",
+        "file": "avapp.drivers.cameras:file_camera",
+    },
 }
 
 
