@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from avapp.messages import AppEvent
-from avapp.runtime import Inputs
+from avapp.runtime import Inputs, Rate
 from avapp.service import Notifier, ServiceNode, watchdog_s
 from avapp.topics import EVENTS, Bus, TopicSpec
 
@@ -78,7 +78,7 @@ def test_ready_when_every_device_is_up_and_watchdog_only_while_the_loop_lives(
 ) -> None:
     path, server = systemd
     node = ServiceNode(Notifier(path), devices=(CAMERA,), critical=(LOOP,), watchdog_s=2.0)
-    assert node.trigger.hz == 2.0  # four pings per WatchdogSec
+    assert node.trigger == Rate(2.0)  # four pings per WatchdogSec
     bus = Bus((LOOP, CAMERA, EVENTS))
     inputs = Inputs(bus, node)
 
