@@ -16,6 +16,7 @@ from pathlib import Path
 
 from avapp.configload import Settings, apply_overrides, build, invalid, read_toml, render_toml, section, setting
 from avapp.errors import ConfigError
+from avapp.pipeline.prediction import PredictionConfig
 from avapp.profiles import CONTROL_PROFILES, PROFILES, SECTION_NOTES
 from avapp.profiles import ControlProfile as ControlProfile  # re-exported: the type of Config.control
 from avapp.safety.gate import SafetyConfig
@@ -74,6 +75,51 @@ class SimCamerasConfig(Settings):
     render_height_px: int = setting(360, unit="px", min=16, max=4096, help="height each eye is rendered at")
 
 
+TIMING_PROFILES = ("realistic", "ideal")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimTimingConfig(Settings):
+    profile: str = setting(
+        "realistic",
+        choices=TIMING_PROFILES,
+        help='"realistic": the latencies and quantisation below; "ideal": every sensor delivers at once, exactly',
+    )
+    state_latency_s: float = setting(
+        0.06,
+        unit="s",
+        min=0.0,
+        max=1.0,
+        help="the truth estimator's state, capture to delivery: the camera's latency (a pose from the cones)",
+    )
+    cones_latency_s: float = setting(
+        0.08,
+        unit="s",
+        min=0.0,
+        max=1.0,
+        help="truth perception's cones, capture to delivery: camera (60 ms) plus detection",
+    )
+    telemetry_latency_s: float = setting(
+        0.004,
+        unit="s",
+        min=0.0,
+        max=0.1,
+        help="VESC telemetry, sample to reply: the serial round trip of COMM_GET_VALUES",
+    )
+    quantise_telemetry: bool = setting(
+        True,
+        help="report ERPM, duty and currents in the VESC's integer units (ERPM 1, duty 1/1000, current 1/100 A)",
+    )
+
+    def latency_s(self, name: str) -> float:
+        """A latency by its field name, zero in the ideal profile."""
+        return 0.0 if self.profile == "ideal" else float(getattr(self, name))
+
+    @property
+    def quantised(self) -> bool:
+        return self.profile != "ideal" and self.quantise_telemetry
+
+
 @dataclass(frozen=True, kw_only=True)
 class SimConfig(Settings):
     scenario: str = setting(
@@ -109,6 +155,10 @@ class SimConfig(Settings):
     cameras: SimCamerasConfig = field(
         default_factory=SimCamerasConfig,
         metadata=section("the rig's stereo cameras rendered from the world (avapp/sim/render.py)"),
+    )
+    timing: SimTimingConfig = field(
+        default_factory=SimTimingConfig,
+        metadata=section("sensor timing: each source samples the truth at capture, delivers after its latency"),
     )
 
 
@@ -182,6 +232,10 @@ class Config(Settings):
     )
     safety: SafetyConfig = field(
         default_factory=SafetyConfig, metadata=section("the safety gate between the controller and the actuators")
+    )
+    prediction: PredictionConfig = field(
+        default_factory=PredictionConfig,
+        metadata=section("latency compensation: the controller steers the state predicted to when its command acts"),
     )
     logging: LoggingConfig = field(default_factory=LoggingConfig, metadata=section("logs and run outputs"))
     vehicle: dict[str, VehicleParams] = field(default_factory=lambda: dict(PROFILES), metadata=section(_VEHICLE_HELP))

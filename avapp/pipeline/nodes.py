@@ -22,6 +22,7 @@ from avapp.pipeline.lateral import LATERAL_CONTROLLERS, make_lateral_controller
 from avapp.pipeline.longitudinal import SpeedPid
 from avapp.pipeline.odometry import Pose2D
 from avapp.pipeline.path import Path
+from avapp.pipeline.prediction import StatePredictor
 from avapp.runtime import Inputs, Node, Outputs, Rate
 from avapp.topics import ACTUATOR_COMMAND, CONTROL_COMMAND, MOTOR_TELEMETRY, VEHICLE_STATE
 from avapp.vehicle import VehicleParams
@@ -91,9 +92,10 @@ class ControllerNode(Node):
     trigger = Rate(CONTROL_COMMAND.rate_hz)
     timed = True
 
-    def __init__(self, follower: PathFollower, controller: str) -> None:
+    def __init__(self, follower: PathFollower, controller: str, predictor: StatePredictor | None = None) -> None:
         self.follower = follower
         self.controller = controller
+        self.predictor = predictor
 
     def step(self, inputs: Inputs, now_s: float) -> Outputs:
         state = inputs.fresh(VEHICLE_STATE)
@@ -107,6 +109,10 @@ class ControllerNode(Node):
         sent = inputs.latest(ACTUATOR_COMMAND)
         if sent is not None and sent.gate_state is not GateState.ENGAGED:
             self.follower.speed.reset()
+        if self.predictor is not None:
+            if sent is not None:
+                self.predictor.record_command(sent.stamp_s, sent.steer_angle_rad)
+            state = self.predictor.predict(state, now_s)
         out = self.follower.step(state, now_s)
         return {
             CONTROL_COMMAND: ControlCommand(
@@ -160,4 +166,6 @@ def make_controller(ctx: BuildContext) -> Node:
     follower = PathFollower(
         Path(ctx.mission.route_xy), lateral, SpeedPid(speed), speed, goal_tolerance_m=ctx.mission.goal_tolerance_m
     )
-    return ControllerNode(follower, ctx.controller)
+    prediction = ctx.config.prediction
+    predictor = StatePredictor(ctx.vehicle, prediction) if prediction.enabled else None
+    return ControllerNode(follower, ctx.controller, predictor)

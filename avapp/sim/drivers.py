@@ -18,8 +18,9 @@ from avapp.drivers.base import MotorController, SteeringServo
 from avapp.errors import DriverOperationError
 from avapp.messages import MotorTelemetry
 from avapp.sim.faults import FaultPlan
+from avapp.sim.timing import quantise
 from avapp.sim.vehicle_model import MotorMode
-from avapp.sim.world import SimWorld
+from avapp.sim.world import CarState, SimWorld
 from avapp.vehicle import VehicleParams
 
 
@@ -43,11 +44,17 @@ class SimMotorController(MotorController):
         max_duty: float = 1.0,
         faults: FaultPlan | None = None,
         sync: Callable[[], None] | None = None,
+        history: Callable[[float], CarState | None] | None = None,
+        telemetry_latency_s: float = 0.0,
+        quantise_telemetry: bool = False,
     ) -> None:
         super().__init__(max_duty=max_duty, max_current_a=params.max_brake_current_a)
         self.world = world
         self.faults = faults or FaultPlan()
         self._sync = sync or (lambda: None)
+        self._history = history
+        self.telemetry_latency_s = telemetry_latency_s
+        self.quantise_telemetry = quantise_telemetry
         self._duty = 0.0
 
     def _link(self) -> None:
@@ -78,13 +85,20 @@ class SimMotorController(MotorController):
         now_s = _now(self.world)
         if self.faults and self.faults.active("vesc_garbage", now_s):
             raise DriverOperationError("corrupt COMM_GET_VALUES reply: CRC mismatch")
+        # The VESC samples when the request arrives; the reply describes that
+        # instant (its stamp), however late it is read.
         state = self.world.state
+        if self._history is not None and self.telemetry_latency_s > 0.0:
+            state = self._history(now_s - self.telemetry_latency_s) or state
+        erpm, duty, current_a = state.erpm, state.duty_applied, 0.0
+        if self.quantise_telemetry:
+            erpm, duty, current_a = quantise(erpm, 1.0), quantise(duty, 1e-3), quantise(current_a, 1e-2)
         nan = bool(self.faults) and self.faults.active("telemetry_nan", now_s)
         return MotorTelemetry(
-            stamp_s=state.time_s,
-            erpm=math.nan if nan else state.erpm,
-            duty=math.nan if nan else state.duty_applied,
-            motor_current_a=math.nan if nan else 0.0,
+            stamp_s=round(state.time_s, 6),
+            erpm=math.nan if nan else erpm,
+            duty=math.nan if nan else duty,
+            motor_current_a=math.nan if nan else current_a,
             input_voltage_v=_SIM_INPUT_VOLTAGE_V,
             tachometer=state.tachometer,
             timed_out=self.world.motor_timed_out,
@@ -130,6 +144,10 @@ class SimResources:
     faults: FaultPlan = field(default_factory=FaultPlan)
     # Brings the world up to the app's clock before a command or a reading.
     sync: Callable[[], None] = lambda: None
+    # The world's state as it was at a time (telemetry reports a past instant).
+    history: Callable[[float], CarState | None] | None = None
+    telemetry_latency_s: float = 0.0
+    quantise_telemetry: bool = False
 
 
 # Typed factories, one signature for every device: its config section and the
@@ -137,7 +155,14 @@ class SimResources:
 def sim_motor(section: DriversConfig, shared: SimResources) -> MotorController:
     del section  # the twin of any motor driver
     return SimMotorController(
-        shared.world, shared.vehicle, max_duty=shared.max_duty, faults=shared.faults, sync=shared.sync
+        shared.world,
+        shared.vehicle,
+        max_duty=shared.max_duty,
+        faults=shared.faults,
+        sync=shared.sync,
+        history=shared.history,
+        telemetry_latency_s=shared.telemetry_latency_s,
+        quantise_telemetry=shared.quantise_telemetry,
     )
 
 

@@ -22,7 +22,7 @@ from avapp.config import Config
 from avapp.drivers.base import Camera
 from avapp.drivers.nodes import Devices
 from avapp.errors import ScenarioError
-from avapp.messages import VehicleState
+from avapp.messages import ConeDetections, VehicleState
 from avapp.pipeline.nodes import ESTIMATORS, BuildContext, Mission
 from avapp.pipeline.odometry import Pose2D
 from avapp.pipeline.path import Path
@@ -32,9 +32,10 @@ from avapp.runtime import Inputs, Node, Outputs, Rate, StopRun
 from avapp.sim.drivers import SimResources, sim_motor, sim_servo
 from avapp.sim.faults import FAULTS, FaultEvents, FaultPlan, FaultWindow, check_window, parse_fault
 from avapp.sim.scenario import Scenario, load_scenario, start_conflicts
+from avapp.sim.timing import DelayLine, History
 from avapp.sim.topics import SIM_SCENE, SIM_TRUTH, Polygon, SimScene, SimTruth
 from avapp.sim.truth import TruthConeSource, TruthStateEstimator
-from avapp.sim.world import SimWorld
+from avapp.sim.world import CarState, SimWorld
 from avapp.topics import CONES, VEHICLE_STATE
 
 # After the route end is reached the run waits for the car to stop, at most this long.
@@ -53,9 +54,11 @@ class PlantNode(Node):
     outputs = (SIM_TRUTH,)
     trigger = Rate(100.0)
 
-    def __init__(self, world: SimWorld) -> None:
+    def __init__(self, world: SimWorld, *, history_s: float = 1.0) -> None:
         self.world = world
         self._last_s: float | None = None
+        # The state as it was, for sensors that report it late (telemetry).
+        self.history: History[CarState] = History(history_s)
 
     def advance_to(self, now_s: float) -> None:
         """Integrate the world up to ``now_s`` under the commands it holds.
@@ -69,6 +72,7 @@ class PlantNode(Node):
             self._last_s = now_s
         if dt_s > 0.0:
             self.world.step(dt_s)
+        self.history.record(now_s, self.world.state)
 
     def step(self, inputs: Inputs, now_s: float) -> Outputs:
         del inputs
@@ -94,33 +98,46 @@ class PlantNode(Node):
 
 
 class TruthPerceptionNode(Node):
+    """The cones the cameras see at each capture, delivered ``latency_s`` later with the capture stamp."""
+
     name = "truth_perception"
     inputs = (SIM_TRUTH,)
     outputs = (CONES,)
     assert CONES.rate_hz is not None
     trigger = Rate(CONES.rate_hz)
 
-    def __init__(self, source: TruthConeSource) -> None:
+    def __init__(self, source: TruthConeSource, *, latency_s: float = 0.0) -> None:
         self.source = source
+        self._pending: DelayLine[ConeDetections] = DelayLine(latency_s)
 
     def step(self, inputs: Inputs, now_s: float) -> Outputs:
         truth = inputs.latest(SIM_TRUTH)
-        return {CONES: self.source.step(truth, now_s)} if truth is not None else {}
+        if truth is not None:
+            self._pending.push(now_s, self.source.step(truth, now_s))
+        due = self._pending.pop_due(now_s)
+        return {CONES: due} if due is not None else {}
 
 
 class TruthEstimatorNode(Node):
+    """The true state with noise, delivered ``latency_s`` after its capture, with the capture stamp."""
+
     name = "estimator"
     inputs = (SIM_TRUTH,)
     outputs = (VEHICLE_STATE,)
     assert VEHICLE_STATE.rate_hz is not None
     trigger = Rate(VEHICLE_STATE.rate_hz)
 
-    def __init__(self, estimator: TruthStateEstimator) -> None:
+    def __init__(self, estimator: TruthStateEstimator, *, latency_s: float = 0.0) -> None:
         self.estimator = estimator
+        self._pending: DelayLine[VehicleState] = DelayLine(latency_s)
 
     def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        # The state of the capture instant, stamped with it, out once its
+        # latency has passed: the controller sees how old it is.
         truth = inputs.latest(SIM_TRUTH)
-        state: VehicleState | None = self.estimator.step(truth, now_s) if truth is not None else None
+        if truth is not None:
+            self._pending.push(now_s, self.estimator.step(truth, now_s))
+        state = self._pending.pop_due(now_s)
         return {VEHICLE_STATE: state} if state is not None else {}
 
 
@@ -213,12 +230,16 @@ class SimPlatform(Platform):
         )
         plant = PlantNode(world)
         clock = ctx.clock
+        timing = config.sim.timing
         shared = SimResources(
             world=world,
             vehicle=ctx.vehicle,
             max_duty=config.safety.max_duty,
             faults=self.faults,
             sync=lambda: plant.advance_to(clock.now()),
+            history=plant.history.at,
+            telemetry_latency_s=timing.latency_s("telemetry_latency_s"),
+            quantise_telemetry=timing.quantised,
         )
         devices = Devices(
             motor=sim_motor(config.drivers, shared),
@@ -229,7 +250,8 @@ class SimPlatform(Platform):
         perception = TruthConeSource(s.cones_xy, config.sim.truth_perception, np.random.default_rng(perception_seed))
         if config.sim.estimator == "truth":
             estimator: Node = TruthEstimatorNode(
-                TruthStateEstimator(config.sim.truth_estimator, np.random.default_rng(estimator_seed))
+                TruthStateEstimator(config.sim.truth_estimator, np.random.default_rng(estimator_seed)),
+                latency_s=timing.latency_s("state_latency_s"),
             )
         else:
             estimator = ESTIMATORS[config.sim.estimator](ctx)
@@ -246,7 +268,8 @@ class SimPlatform(Platform):
             obstacles=tuple(_polygon(box.corners_xy()) for box in s.obstacles),
             walls=tuple(Polygon((w.x1_m, w.x2_m), (w.y1_m, w.y2_m)) for w in s.walls),
         )
-        nodes: list[Node] = [plant, self.faults.wrap_node(TruthPerceptionNode(perception)), referee]
+        truth_perception = TruthPerceptionNode(perception, latency_s=timing.latency_s("cones_latency_s"))
+        nodes: list[Node] = [plant, self.faults.wrap_node(truth_perception), referee]
         if self.faults:
             nodes.append(FaultEvents(self.faults))
         return Parts(

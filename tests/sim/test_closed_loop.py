@@ -1,4 +1,9 @@
-"""The study's test and the 1:10 courses, closed loop, with thresholds from the issue."""
+"""The study's test and the 1:10 courses, closed loop, with thresholds from the issue.
+
+Each runs under both sensing profiles: ``realistic`` (the default: every
+sensor late by its latency, the controller predicting over it) and ``ideal``
+(zero latency). The same bounds hold for both.
+"""
 
 from __future__ import annotations
 
@@ -6,9 +11,16 @@ import pytest
 
 from tests.sim.conftest import RunSim
 
+TIMING = pytest.mark.parametrize("timing", ["realistic", "ideal"])
 
-def test_town02_model3_sliding_mode(run_sim: RunSim) -> None:
-    s, out = run_sim("town02")
+
+def _timing(profile: str) -> tuple[str, ...]:
+    return (f'sim.timing.profile="{profile}"',)
+
+
+@TIMING
+def test_town02_model3_sliding_mode(run_sim: RunSim, timing: str) -> None:
+    s, out = run_sim("town02", overrides=_timing(timing))
     assert s["route_completed"] and s["exit_reason"] == "route_completed"
     assert s["collisions"] == 0
     assert s["cte_rms_m"] <= 0.25
@@ -17,23 +29,26 @@ def test_town02_model3_sliding_mode(run_sim: RunSim) -> None:
     assert (out / "trajectory.png").stat().st_size > 10_000
 
 
-def test_cone_track_r2g_sliding_mode(run_sim: RunSim) -> None:
-    s, _ = run_sim("cone-track")
+@TIMING
+def test_cone_track_r2g_sliding_mode(run_sim: RunSim, timing: str) -> None:
+    s, _ = run_sim("cone-track", overrides=_timing(timing))
     assert s["route_completed"] and s["collisions"] == 0
     assert s["cte_rms_m"] <= 0.03
     assert s["min_clearance_m"] > 0.05
     assert s["steer_saturation_share"] < 0.01
 
 
+@TIMING
 @pytest.mark.parametrize(("scenario", "rms_limit_m"), [("town02", 0.25), ("cone-track", 0.03), ("slalom", 0.05)])
-def test_pure_pursuit_baseline(run_sim: RunSim, scenario: str, rms_limit_m: float) -> None:
-    s, _ = run_sim(scenario, controller="pursuit")
+def test_pure_pursuit_baseline(run_sim: RunSim, scenario: str, rms_limit_m: float, timing: str) -> None:
+    s, _ = run_sim(scenario, controller="pursuit", overrides=_timing(timing))
     assert s["route_completed"] and s["collisions"] == 0
     assert s["cte_rms_m"] <= rms_limit_m
 
 
-def test_slalom_sliding_mode(run_sim: RunSim) -> None:
-    s, _ = run_sim("slalom")
+@TIMING
+def test_slalom_sliding_mode(run_sim: RunSim, timing: str) -> None:
+    s, _ = run_sim("slalom", overrides=_timing(timing))
     assert s["route_completed"] and s["collisions"] == 0
     assert s["cte_rms_m"] <= 0.05
 

@@ -1,0 +1,174 @@
+"""Latency compensation: the state predicted to the time the next command acts.
+
+Every estimate is late: a pose from the cameras describes the instant of the
+exposure (``stamp_s``), and the command computed from it reaches the wheels
+after the servo's own delay. Steering on the late state makes the loop
+oscillate (50 ms are enough for the sliding law to hit cones). The
+predictor integrates the car from the estimate's stamp to
+``now + actuation_delay_s`` with the steering commands the gate actually
+sent meanwhile, through a model of the servo and a single-track model with
+linear tyres saturating at the friction limit, so the controller steers the
+car where it will be, not where it was.
+
+This is the controller's model of the car, built from the vehicle profile
+only; it never sees the simulator.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass, replace
+
+from avapp.configload import Settings, setting
+from avapp.messages import VehicleState
+from avapp.vehicle import VehicleParams
+
+_G_MPS2 = 9.81
+# Below this speed the tyre slip angles are ill-defined: move kinematically.
+_KINEMATIC_BELOW_MPS = 0.3
+
+
+@dataclass(frozen=True, kw_only=True)
+class PredictionConfig(Settings):
+    enabled: bool = setting(True, help="predict the estimated state to the time the command acts")
+    actuation_delay_s: float = setting(
+        0.02,
+        unit="s",
+        min=0.0,
+        max=0.5,
+        help="command to wheels: the servo's PWM frame (20 ms at 50 Hz) and its own dead time, on average",
+    )
+    max_horizon_s: float = setting(
+        0.4,
+        unit="s",
+        above=0.0,
+        max=2.0,
+        help="longest prediction; an older estimate is predicted this far only (the gate judges its age)",
+    )
+    step_s: float = setting(0.005, unit="s", above=0.0, max=0.05, help="integration step of the prediction")
+
+
+class StatePredictor:
+    """Predicts a ``VehicleState`` forward through the steering commands sent since its stamp."""
+
+    def __init__(self, vehicle: VehicleParams, config: PredictionConfig) -> None:
+        self.vehicle = vehicle
+        self.config = config
+        mu_g = vehicle.tire_friction_coeff * _G_MPS2
+        self._max_fy_front_n = mu_g * vehicle.mass_kg * vehicle.cg_to_rear_m / vehicle.wheelbase_m
+        self._max_fy_rear_n = mu_g * vehicle.mass_kg * vehicle.cg_to_front_m / vehicle.wheelbase_m
+        # The commands sent, oldest first: their stamps and steering angles.
+        self._stamps_s: list[float] = []
+        self._steers_rad: list[float] = []
+
+    def record_command(self, stamp_s: float, steer_angle_rad: float) -> None:
+        """One command as the gate sent it to the servo (non-finite ones count as straight)."""
+        if self._stamps_s and stamp_s <= self._stamps_s[-1]:
+            return
+        self._stamps_s.append(stamp_s)
+        self._steers_rad.append(steer_angle_rad if math.isfinite(steer_angle_rad) else 0.0)
+        # Keep twice the longest horizon, trimmed in batches.
+        keep_s = 2 * (self.config.max_horizon_s + self.config.actuation_delay_s)
+        if len(self._stamps_s) > 256 and self._stamps_s[0] < stamp_s - 2 * keep_s:
+            cut = bisect.bisect_left(self._stamps_s, stamp_s - keep_s) - 1
+            del self._stamps_s[:cut]
+            del self._steers_rad[:cut]
+
+    def _command_at(self, time_s: float, fallback_rad: float) -> float:
+        """The steering command in force at ``time_s``: the last one sent at or before it."""
+        i = bisect.bisect_right(self._stamps_s, time_s + 1e-9) - 1
+        return self._steers_rad[i] if i >= 0 else fallback_rad
+
+    def _lateral(self, vx: float, vy: float, r: float, steer: float) -> tuple[float, float]:
+        """d(vy)/dt and d(r)/dt of the single-track model, linear tyres saturating at mu Fz."""
+        p = self.vehicle
+        # Slip angles in each wheel's frame (the front axle's velocity rotated by the steering angle).
+        cos_d, sin_d = math.cos(steer), math.sin(steer)
+        vy_front = vy + p.cg_to_front_m * r
+        alpha_f = math.atan2(-vx * sin_d + vy_front * cos_d, abs(vx * cos_d + vy_front * sin_d))
+        alpha_r = math.atan2(vy - p.cg_to_rear_m * r, abs(vx))
+        fy_f = _clip(-p.cornering_stiffness_front_n_per_rad * alpha_f, self._max_fy_front_n)
+        fy_r = _clip(-p.cornering_stiffness_rear_n_per_rad * alpha_r, self._max_fy_rear_n)
+        vy_dot = (fy_f * cos_d + fy_r) / p.mass_kg - vx * r
+        r_dot = (p.cg_to_front_m * fy_f * cos_d - p.cg_to_rear_m * fy_r) / p.yaw_inertia_kgm2
+        return vy_dot, r_dot
+
+    def horizon_s(self, state: VehicleState, now_s: float) -> float:
+        age_s = max(now_s - state.stamp_s, 0.0)
+        return min(age_s + self.config.actuation_delay_s, self.config.max_horizon_s)
+
+    def predict(self, state: VehicleState, now_s: float) -> VehicleState:
+        """The state at ``now_s + actuation_delay_s`` (at most ``max_horizon_s`` past its stamp)."""
+        if not self.config.enabled:
+            return state
+        horizon_s = self.horizon_s(state, now_s)
+        if horizon_s <= 0.0:
+            return state
+        p = self.vehicle
+        # The lateral modes are fast at low speed (rate ~ C / (m v)): keep the
+        # explicit step well inside their stability bound.
+        speed = max(abs(state.vx_mps), _KINEMATIC_BELOW_MPS)
+        fastest_per_s = max(
+            (p.cornering_stiffness_front_n_per_rad + p.cornering_stiffness_rear_n_per_rad) / (p.mass_kg * speed),
+            (
+                p.cornering_stiffness_front_n_per_rad * p.cg_to_front_m**2
+                + p.cornering_stiffness_rear_n_per_rad * p.cg_to_rear_m**2
+            )
+            / (p.yaw_inertia_kgm2 * speed),
+        )
+        step_s = min(self.config.step_s, 0.5 / fastest_per_s)
+        steps = max(1, math.ceil(horizon_s / step_s - 1e-9))
+        h_s = horizon_s / steps
+        x, y, yaw = state.x_m, state.y_m, state.yaw_rad
+        vx, vy, r = state.vx_mps, state.vy_mps, state.yaw_rate_radps
+        steer = state.steer_angle_rad
+        t_s = state.stamp_s
+        lag = -math.expm1(-h_s / p.steer_time_constant_s)
+        max_change_rad = p.max_steer_rate_radps * h_s
+        for _ in range(steps):
+            # The servo first (a lag with a slew limit), then the body over the
+            # step with that steering angle, by Heun's method (second order:
+            # an explicit first-order step drifts by degrees over 150 ms).
+            target = _clip(self._command_at(t_s, steer), p.max_steer_rad)
+            steer = _clip(steer + _clip((target - steer) * lag, max_change_rad), p.max_steer_rad)
+            if abs(vx) < _KINEMATIC_BELOW_MPS:
+                # Kinematic: no slip, the velocity along the heading.
+                r = vx * math.tan(steer) / p.wheelbase_m
+                vy = r * p.cg_to_rear_m
+                dx1, dy1 = _world_velocity(vx, vy, yaw)
+                dx2, dy2 = _world_velocity(vx, vy, yaw + r * h_s)
+                x += 0.5 * (dx1 + dx2) * h_s
+                y += 0.5 * (dy1 + dy2) * h_s
+                yaw += r * h_s
+            else:
+                vy_dot1, r_dot1 = self._lateral(vx, vy, r, steer)
+                dx1, dy1 = _world_velocity(vx, vy, yaw)
+                vy2, r2, yaw2 = vy + vy_dot1 * h_s, r + r_dot1 * h_s, yaw + r * h_s
+                vy_dot2, r_dot2 = self._lateral(vx, vy2, r2, steer)
+                dx2, dy2 = _world_velocity(vx, vy2, yaw2)
+                x += 0.5 * (dx1 + dx2) * h_s
+                y += 0.5 * (dy1 + dy2) * h_s
+                yaw += 0.5 * (r + r2) * h_s
+                vy += 0.5 * (vy_dot1 + vy_dot2) * h_s
+                r += 0.5 * (r_dot1 + r_dot2) * h_s
+            t_s += h_s
+        return replace(
+            state,
+            stamp_s=state.stamp_s + horizon_s,
+            x_m=x,
+            y_m=y,
+            yaw_rad=yaw,
+            vy_mps=vy,
+            yaw_rate_radps=r,
+            steer_angle_rad=steer,
+        )
+
+
+def _world_velocity(vx: float, vy: float, yaw: float) -> tuple[float, float]:
+    cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
+    return vx * cos_yaw - vy * sin_yaw, vx * sin_yaw + vy * cos_yaw
+
+
+def _clip(value: float, limit: float) -> float:
+    return max(-limit, min(limit, value))
