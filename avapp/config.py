@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from avapp.configload import Settings, apply_overrides, build, invalid, read_toml, render_toml, section, setting
+from avapp.drivers.gamepad import GamepadSettings
 from avapp.errors import ConfigError
 from avapp.pipeline.prediction import PredictionConfig
 from avapp.profiles import CONTROL_PROFILES, PROFILES, SECTION_NOTES
@@ -237,6 +238,7 @@ class Config(Settings):
         default_factory=PredictionConfig,
         metadata=section("latency compensation: the controller steers the state predicted to when its command acts"),
     )
+    gamepad: GamepadSettings = field(default_factory=GamepadSettings, metadata=section("the driver's pad and modes"))
     logging: LoggingConfig = field(default_factory=LoggingConfig, metadata=section("logs and run outputs"))
     vehicle: dict[str, VehicleParams] = field(default_factory=lambda: dict(PROFILES), metadata=section(_VEHICLE_HELP))
     control: dict[str, ControlProfile] = field(

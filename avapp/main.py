@@ -142,6 +142,7 @@ def report_main(argv: Sequence[str]) -> int:
 # The function takes the remaining arguments and returns the exit code.
 SUBCOMMANDS: dict[str, str] = {
     "report": "avapp.main:report_main",
+    "gamepad": "avapp.drivers.gamepad:main",
 }
 
 
