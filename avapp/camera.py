@@ -15,8 +15,12 @@ Frames (REP 103 / 105):
 ``CameraModel.base_from_camera`` is the 4x4 pose of the optical frame in
 base_link: ``p_base = base_from_camera @ p_camera`` (homogeneous). The lens
 is OpenCV's pinhole model with five distortion coefficients
-``[k1 k2 p1 p2 k3]``; pixel centres have integer coordinates, (0, 0) the
-centre of the top-left pixel, as in ``cv2.projectPoints``.
+``[k1 k2 p1 p2 k3]``, or eight for OpenCV's rational model
+``[k1 k2 p1 p2 k3 k4 k5 k6]`` (radial factor
+``(1 + k1 r^2 + k2 r^4 + k3 r^6) / (1 + k4 r^2 + k5 r^4 + k6 r^6)``, what
+``cv2.calibrateCamera`` fits with ``CALIB_RATIONAL_MODEL``); pixel centres
+have integer coordinates, (0, 0) the centre of the top-left pixel, as in
+``cv2.projectPoints``.
 
 Files (``cv2.FileStorage`` YAML):
 
@@ -65,6 +69,10 @@ _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-
 # Largest reprojection error of pixel_rays (px) before the lens model is
 # called non-invertible over its image (its radial polynomial folds).
 _RAY_TOLERANCE_PX = 1e-3
+
+# Distortion vector lengths a camera file may hold: the five-coefficient model
+# and OpenCV's rational model (cv2.projectPoints takes both as they are).
+DISTORTION_SIZES = (5, 8)
 
 # Camera body (x forward, y left, z up) to optical frame (z forward, x right, y down).
 _BODY_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -132,7 +140,8 @@ class Projection(NamedTuple):
 
 @dataclass(frozen=True, eq=False)
 class CameraModel:
-    """One eye: image size, camera matrix, distortion ``[k1 k2 p1 p2 k3]``, pose in base_link."""
+    """One eye: image size, camera matrix, distortion ``[k1 k2 p1 p2 k3]`` (or the rational
+    model's eight), pose in base_link."""
 
     name: str
     width_px: int
@@ -178,10 +187,20 @@ class CameraModel:
     def max_field_radius(self) -> float:
         """Largest undistorted radius sqrt(x^2 + y^2) (x = X/Z, y = Y/Z) where the radial
         polynomial still grows: beyond it the model folds back and is not a lens (inf if never)."""
-        k1, k2, _, _, k3 = self.dist_coeffs
-        # d/dr [r (1 + k1 r^2 + k2 r^4 + k3 r^6)] = 1 + 3 k1 s + 5 k2 s^2 + 7 k3 s^3, s = r^2.
-        roots = np.roots([7.0 * k3, 5.0 * k2, 3.0 * k1, 1.0])
-        positive = [r.real for r in roots if abs(r.imag) < 1e-12 and r.real > 0.0]
+        d = self.dist_coeffs
+        k1, k2, k3 = d[0], d[1], d[4]
+        k4, k5, k6 = (d[5], d[6], d[7]) if len(d) == 8 else (0.0, 0.0, 0.0)
+        # r_d = r N(s) / D(s), s = r^2: d r_d / dr has the sign of
+        # (N + 2 s N') D - 2 s N D' (for D = 1: 1 + 3 k1 s + 5 k2 s^2 + 7 k3 s^3), and the
+        # model also ends where D reaches 0.
+        poly = np.polynomial.polynomial
+        num = np.array([1.0, k1, k2, k3])
+        den = np.array([1.0, k4, k5, k6])
+        s_num = poly.polymulx(poly.polyder(num))
+        s_den = poly.polymulx(poly.polyder(den))
+        slope = poly.polysub(poly.polymul(poly.polyadd(num, 2.0 * s_num), den), 2.0 * poly.polymul(num, s_den))
+        roots = [*_real_roots(slope), *_real_roots(den)]
+        positive = [r for r in roots if r > 0.0]
         return math.sqrt(min(positive)) if positive else math.inf
 
     def project(self, points_base_link: npt.ArrayLike) -> Projection:
@@ -286,6 +305,7 @@ class CameraModel:
             and self.width_px == other.width_px
             and self.height_px == other.height_px
             and np.allclose(self.camera_matrix, other.camera_matrix, rtol=0.0, atol=tolerance)
+            and self.dist_coeffs.shape == other.dist_coeffs.shape
             and np.allclose(self.dist_coeffs, other.dist_coeffs, rtol=0.0, atol=tolerance)
             and np.allclose(self.base_from_camera, other.base_from_camera, rtol=0.0, atol=tolerance)
         )
@@ -363,12 +383,15 @@ def write_camera_file(model: CameraModel, path: str | Path) -> None:
     storage = cv2.FileStorage(os.fspath(path), cv2.FILE_STORAGE_WRITE)
     try:
         storage.writeComment(f"avapp camera model of eye '{model.name}' (avapp.camera)")
-        storage.writeComment("pixels: (0, 0) is the centre of the top-left pixel; distortion [k1 k2 p1 p2 k3]")
+        storage.writeComment(
+            "pixels: (0, 0) is the centre of the top-left pixel; distortion [k1 k2 p1 p2 k3]"
+            + (" k4 k5 k6 (rational model)" if len(model.dist_coeffs) == 8 else "")
+        )
         storage.write("camera_name", model.name)
         storage.write("image_width", model.width_px)
         storage.write("image_height", model.height_px)
         storage.write("camera_matrix", model.camera_matrix)
-        storage.write("distortion_coefficients", model.dist_coeffs.reshape(1, 5))
+        storage.write("distortion_coefficients", model.dist_coeffs.reshape(1, -1))
         storage.writeComment("pose of the optical frame (z forward, x right, y down) in base_link, m")
         storage.write("T_base_camera", model.base_from_camera)
     finally:
@@ -382,7 +405,7 @@ def read_camera_file(path: str | Path, *, name: str | None = None) -> CameraMode
         width = storage.integer("image_width")
         height = storage.integer("image_height")
         k = storage.matrix("camera_matrix", (3, 3))
-        d = storage.matrix("distortion_coefficients", (5,))
+        d = storage.distortion("distortion_coefficients")
         pose = storage.matrix("T_base_camera", (4, 4))
         eye_name = name or storage.string("camera_name", default=Path(file).stem)
     problem = _check_model(width, height, k, d, pose)
@@ -492,8 +515,8 @@ def _check_model(width: int, height: int, k: FloatArray, d: FloatArray, pose: Fl
         return "camera_matrix", f"focal lengths must be > 0 px, got fx={k[0, 0]:g}, fy={k[1, 1]:g}"
     if k[1, 0] != 0.0 or k[2, 0] != 0.0 or k[2, 1] != 0.0 or k[2, 2] != 1.0:
         return "camera_matrix", "must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]]"
-    if d.shape != (5,) or not np.all(np.isfinite(d)):
-        return "distortion_coefficients", "must be 5 finite numbers [k1 k2 p1 p2 k3]"
+    if d.shape not in ((n,) for n in DISTORTION_SIZES) or not np.all(np.isfinite(d)):
+        return "distortion_coefficients", "must be 5 finite numbers [k1 k2 p1 p2 k3] or 8 (rational model)"
     if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
         return "T_base_camera", "must be a finite 4x4 matrix"
     rot = pose[:3, :3]
@@ -502,6 +525,14 @@ def _check_model(width: int, height: int, k: FloatArray, d: FloatArray, pose: Fl
     if not (np.allclose(rot.T @ rot, np.eye(3), atol=_ROTATION_TOLERANCE) and np.linalg.det(rot) > 0.0):
         return "T_base_camera", "top-left 3x3 must be a rotation (orthonormal, determinant +1)"
     return None
+
+
+def _real_roots(coefficients: FloatArray) -> list[float]:
+    """Real roots of a polynomial given lowest order first (none for a constant)."""
+    trimmed = np.trim_zeros(np.asarray(coefficients, dtype=np.float64), "b")
+    if len(trimmed) < 2:
+        return []
+    return [float(r.real) for r in np.polynomial.polynomial.polyroots(trimmed) if abs(r.imag) < 1e-12]
 
 
 def _flat(error: BaseException) -> str:
@@ -566,6 +597,23 @@ class _Storage:
         if not node.isString() or not node.string():
             raise ConfigError(f"{self.file}: key '{key}': must be a non-empty string")
         return str(node.string())
+
+    def distortion(self, key: str) -> FloatArray:
+        """A distortion vector of one of ``DISTORTION_SIZES``."""
+        node = self.node(key)
+        try:
+            value = node.mat() if node.isMap() else None
+        except cv2.error:
+            value = None
+        if value is None:
+            return self.matrix(key, (5,))  # raises its one line for what is not a matrix
+        size = int(value.size)
+        if size not in DISTORTION_SIZES:
+            raise ConfigError(
+                f"{self.file}: key '{key}': must have 5 values [k1 k2 p1 p2 k3] "
+                f"or 8 (rational model, + k4 k5 k6), got {size}"
+            )
+        return self.matrix(key, (size,))
 
     def matrix(self, key: str, shape: tuple[int, ...]) -> FloatArray:
         node = self.node(key)

@@ -142,6 +142,7 @@ def report_main(argv: Sequence[str]) -> int:
 # The function takes the remaining arguments and returns the exit code.
 SUBCOMMANDS: dict[str, str] = {
     "report": "avapp.main:report_main",
+    "calibrate": "avapp.calibration:main",
     "gamepad": "avapp.drivers.gamepad:main",
 }
 

@@ -1,0 +1,182 @@
+"""Cones on the floor from detected boxes: inverse perspective projection through a camera's full pose.
+
+The study places a cone from the centre (x, y) of its box with the floor flat
+and the cone's height H known. For a level camera at height h the cone
+centre's camera-frame Y is h - H/2, and with the study's image axes (x to
+the left, y up from the principal point) and focal length f in pixels:
+
+    x = -f X / Z,  y = -f Y / Z   =>   X = Y x / y,   Z = -Y f / y
+
+That holds only for a level camera. Here the box's reference pixel is
+undistorted (only that point, never the image), turned into a ray through
+the camera's full pose in base_link (``CameraModel.base_from_camera``: pitch
+and roll included) and cut with the horizontal plane at the reference point's
+height; for a level camera this is the study's formula
+(``tests/unit/test_ground.py`` checks it).
+
+Reference points of a box (x0, y0, x1, y1) in pixels:
+
+- ``"centre"`` (the study's): the box centre, taken at half the cone's height;
+- ``"base"``: the middle of the box's bottom edge, on the floor; that is the
+  near edge of the cone's base, so the cone's axis lies ``base_radius_m``
+  further along the horizontal ray.
+
+Each cone gets a 2x2 covariance in base_link from the box's pixel noise
+propagated through the projection (its Jacobian, so it grows with range and
+stretches along the bearing: the far side of a floor ray is where a pixel
+moves a point most), the reference height's uncertainty, and a floor.
+Pure functions of arrays; no state.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from avapp.camera import CameraModel
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+REFERENCES = ("centre", "base")
+# Rays that meet the plane flatter than this (its z component per unit length)
+# are at the horizon: a pixel there moves the point by metres.
+_MIN_DOWN_COMPONENT = 1e-6
+# Central differences of the projection for its Jacobian, px.
+_JACOBIAN_STEP_PX = 0.5
+
+
+@dataclass(frozen=True)
+class FloorNoise:
+    """Noise of a box's reference point, for the cones' covariance.
+
+    ``pixel_sigma_px``: the reference pixel's jitter (a detector's box edges
+    move by a pixel or two between frames); ``height_sigma_m``: the reference
+    point's height above the floor (cone size, floor and car pitch);
+    ``floor_sigma_m``: a floor on the position's sigma (the flat-floor model).
+    """
+
+    pixel_sigma_px: float = 2.0
+    height_sigma_m: float = 0.005
+    floor_sigma_m: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in ("pixel_sigma_px", "height_sigma_m", "floor_sigma_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"FloorNoise.{name} must be finite and >= 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class FloorCones:
+    """N cones in base_link: ``position_m`` (N, 2), ``covariance_m2`` (N, 2, 2), range and bearing
+    from base_link's origin; ``valid`` is False (and the numbers NaN) where a box's ray misses the floor."""
+
+    position_m: FloatArray
+    covariance_m2: FloatArray
+    range_m: FloatArray
+    bearing_rad: FloatArray
+    valid: BoolArray
+
+    def __len__(self) -> int:
+        return len(self.valid)
+
+
+def reference_pixels(boxes_xyxy: npt.ArrayLike, reference: str = "centre") -> FloatArray:
+    """(N, 2) reference pixels of (N, 4) boxes ``x0, y0, x1, y1``."""
+    boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
+    u = 0.5 * (boxes[:, 0] + boxes[:, 2])
+    if reference == "centre":
+        v = 0.5 * (boxes[:, 1] + boxes[:, 3])
+    elif reference == "base":
+        v = np.maximum(boxes[:, 1], boxes[:, 3])
+    else:
+        raise ValueError(f"reference must be one of {', '.join(REFERENCES)}, got {reference!r}")
+    return np.column_stack([u, v])
+
+
+def pixel_rays_base(camera: CameraModel, pixels: npt.ArrayLike) -> FloatArray:
+    """(N, 3) viewing directions in base_link (not unit) of (N, 2) distorted pixels."""
+    xy = camera.undistort_pixels(pixels)
+    rays_cam = np.column_stack([xy, np.ones(len(xy))])
+    out: FloatArray = rays_cam @ camera.base_from_camera[:3, :3].T
+    return out
+
+
+def floor_points(camera: CameraModel, pixels: npt.ArrayLike, height_m: float | npt.ArrayLike = 0.0) -> FloatArray:
+    """(N, 3) base_link points where the pixels' rays meet the plane z = ``height_m``; NaN where they
+    do not (the ray runs level or up, or the plane is behind the camera)."""
+    rays = pixel_rays_base(camera, pixels)
+    origin = camera.position_m
+    height = np.broadcast_to(np.asarray(height_m, dtype=np.float64), (len(rays),))
+    norm = np.linalg.norm(rays, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (height - origin[2]) / rays[:, 2]
+        hits = (rays[:, 2] < -_MIN_DOWN_COMPONENT * norm) & (t > 0.0) & np.isfinite(t)
+    out = np.full((len(rays), 3), np.nan)
+    out[hits] = origin + t[hits, None] * rays[hits]
+    return out
+
+
+def cones_from_boxes(
+    camera: CameraModel,
+    boxes_xyxy: npt.ArrayLike,
+    *,
+    cone_height_m: float,
+    reference: str = "centre",
+    base_radius_m: float = 0.0,
+    noise: FloorNoise | None = None,
+) -> FloorCones:
+    """Cones in base_link from one eye's boxes (x0, y0, x1, y1 in its distorted image), with covariances."""
+    noise = noise or FloorNoise()
+    if not (math.isfinite(cone_height_m) and cone_height_m > 0.0):
+        raise ValueError(f"cone_height_m must be finite and > 0, got {cone_height_m!r}")
+    pixels = reference_pixels(boxes_xyxy, reference)
+    n = len(pixels)
+    height = 0.5 * cone_height_m if reference == "centre" else 0.0
+    step = _JACOBIAN_STEP_PX
+    offsets = np.array([[0.0, 0.0], [step, 0.0], [-step, 0.0], [0.0, step], [0.0, -step]])
+    # One undistortion for the points and their Jacobian's neighbours: (5, N, 2) -> (5N, 2).
+    stacked = (pixels[None, :, :] + offsets[:, None, :]).reshape(-1, 2)
+    points = floor_points(camera, stacked, height).reshape(5, n, 3)
+    centre = points[0]
+    d_du = (points[1, :, :2] - points[2, :, :2]) / (2.0 * step)
+    d_dv = (points[3, :, :2] - points[4, :, :2]) / (2.0 * step)
+    jacobian = np.stack([d_du, d_dv], axis=2)  # (N, 2, 2): d(x, y) / d(u, v)
+    valid = np.all(np.isfinite(points), axis=(0, 2))
+    position = centre[:, :2].copy()
+    origin = camera.position_m
+    if base_radius_m > 0.0 and reference == "base":
+        away = position - origin[:2]
+        position += base_radius_m * away / np.linalg.norm(away, axis=1, keepdims=True)
+    # d(point)/d(height): the plane slides along the ray, (x, y) moves by ray_xy / ray_z per metre.
+    rays = centre - origin
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d_dh = rays[:, :2] / rays[:, 2:3]
+    covariance = (
+        noise.pixel_sigma_px**2 * np.einsum("nij,nkj->nik", jacobian, jacobian)
+        + noise.height_sigma_m**2 * np.einsum("ni,nk->nik", d_dh, d_dh)
+        + noise.floor_sigma_m**2 * np.eye(2)[None]
+    )
+    position[~valid] = np.nan
+    covariance[~valid] = np.nan
+    return FloorCones(
+        position_m=position,
+        covariance_m2=covariance,
+        range_m=np.hypot(position[:, 0], position[:, 1]),
+        bearing_rad=np.arctan2(position[:, 1], position[:, 0]),
+        valid=valid,
+    )
+
+
+def to_odom(cones: FloorCones, x_m: float, y_m: float, yaw_rad: float) -> tuple[FloatArray, FloatArray]:
+    """Positions (N, 2) and covariances (N, 2, 2) in odom of base_link cones, the car at (x, y, yaw)
+    in odom at the images' capture time."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    rotation = np.array([[c, -s], [s, c]])
+    position = cones.position_m @ rotation.T + np.array([x_m, y_m])
+    covariance = rotation[None] @ cones.covariance_m2 @ rotation.T[None]
+    return position, covariance

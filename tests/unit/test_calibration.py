@@ -1,0 +1,265 @@
+"""Calibration on OpenCV's chessboard photographs (tests/data/calib) and a floor board's pose."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from avapp.calibration import (
+    Board,
+    Detection,
+    base_from_floor_board,
+    calibrate,
+    calibrate_stereo,
+    camera_pose_from_board,
+    detect,
+    main,
+    parse_pattern,
+    pose_angles_deg,
+)
+from avapp.camera import CameraModel, load_rig, mount_pose, read_camera_file, read_rig, rvec_tvec
+from avapp.errors import ConfigError
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "calib"
+LEFT = sorted(str(p) for p in DATA.glob("left[0-9]*.jpg"))
+RIGHT = sorted(str(p) for p in DATA.glob("right[0-9]*.jpg"))
+BOARD = Board(9, 6, 0.025)
+
+
+@pytest.fixture(scope="module")
+def left_views() -> list[Detection]:
+    return [detect(path, BOARD) for path in LEFT]
+
+
+@pytest.fixture(scope="module")
+def right_views() -> list[Detection]:
+    return [detect(path, BOARD) for path in RIGHT]
+
+
+def _published() -> tuple[np.ndarray, float]:
+    storage = cv2.FileStorage(str(DATA / "left_intrinsics.yml"), cv2.FILE_STORAGE_READ)
+    try:
+        return np.asarray(storage.getNode("camera_matrix").mat()), storage.getNode("avg_reprojection_error").real()
+    finally:
+        storage.release()
+
+
+def _corners(views: list[Detection]) -> list[np.ndarray]:
+    return [v.corners for v in views if v.corners is not None]
+
+
+def _blank_image(path: Path) -> str:
+    rng = np.random.default_rng(5)
+    cv2.imwrite(str(path), rng.integers(90, 160, (480, 640), dtype=np.uint8))
+    return str(path)
+
+
+def test_the_sample_set_is_complete() -> None:
+    assert len(LEFT) == len(RIGHT) == 13
+
+
+def test_every_sample_board_is_found_with_subpixel_corners(left_views: list[Detection]) -> None:
+    assert all(v.corners is not None and v.corners.shape == (54, 2) for v in left_views)
+    # Refined: not on the integer/half-pixel grid findChessboardCorners starts from.
+    corners = np.concatenate(_corners(left_views))
+    assert np.mean(np.abs(corners * 2.0 - np.round(corners * 2.0)) > 0.01) > 0.9
+
+
+def test_calibration_of_the_samples_matches_opencvs_published_intrinsics(left_views: list[Detection]) -> None:
+    fit = calibrate(BOARD.object_points(), _corners(left_views), (640, 480), "standard")
+    published, published_rms = _published()
+    ours = fit.camera_matrix
+    for (r, c), name in zip(((0, 0), (1, 1), (0, 2), (1, 2)), ("fx", "fy", "cx", "cy"), strict=True):
+        assert ours[r, c] == pytest.approx(published[r, c], rel=0.01), name
+    # Measured here: fx 536.07, fy 536.01, cx 342.37, cy 235.53 against 535.92, 535.92, 342.28, 235.57.
+    assert np.max(np.abs(ours - published)) < 1.0
+    assert len(fit.per_view_px) == 13
+    assert fit.rms_px == pytest.approx(published_rms, abs=0.05)
+    # The worst view is the 2nd, as in OpenCV's result.
+    assert int(np.argmax(fit.per_view_px)) == 1
+
+
+def test_the_three_lens_models_fit_the_samples(left_views: list[Detection]) -> None:
+    fits = {
+        m: calibrate(BOARD.object_points(), _corners(left_views), (640, 480), m)
+        for m in ("standard", "rational", "fisheye")
+    }
+    assert fits["standard"].dist_coeffs.shape == (5,)
+    assert fits["rational"].dist_coeffs.shape == (8,)
+    assert fits["fisheye"].dist_coeffs.shape == (4,)
+    # The rational model has three more parameters: it can only fit as well or better.
+    assert fits["rational"].rms_px <= fits["standard"].rms_px + 1e-6
+    for fit in fits.values():
+        assert fit.rms_px < 0.5
+        assert fit.camera_matrix[0, 0] == pytest.approx(535.9, rel=0.01)
+
+
+def test_the_stereo_pairs_rectify_to_rows(left_views: list[Detection], right_views: list[Detection]) -> None:
+    stereo = calibrate_stereo(BOARD.object_points(), _corners(left_views), _corners(right_views), (640, 480))
+    # Measured here: mean |y_left - y_right| 0.141 px over 13 x 54 corners; baseline 0.0836 m (25 mm squares).
+    assert stereo.mean_vertical_px < 0.5
+    assert stereo.views == 13
+    assert 0.05 < float(np.linalg.norm(stereo.translation)) < 0.12
+    assert stereo.translation[0] < 0.0  # the right eye is to the right: p_right = R p_left + T
+    # Rectified: both eyes share rows (same fy, cy) and P2 carries the baseline along x only.
+    assert stereo.proj_left[1, 2] == pytest.approx(stereo.proj_right[1, 2])
+    assert stereo.proj_right[1, 3] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_cli_calibrates_writes_the_camera_file_and_names_a_missing_board(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from avapp.main import main as avapp_main  # through the subcommand table
+
+    blank = _blank_image(tmp_path / "no_board.png")
+    out = tmp_path / "left.yaml"
+    code = avapp_main(["calibrate", "--pattern", "9x6", "--square", "0.025", "--out", str(out), *LEFT, blank])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    skipped = [line for line in captured.err.splitlines() if "skipped" in line]
+    assert skipped == [f"avapp calibrate: {blank}: no 9x6 chessboard found, skipped"]
+    for model in ("standard", "rational", "fisheye"):
+        assert any(line.split()[:1] == [model] for line in captured.out.splitlines()), model
+    assert "left02.jpg: 1.2" in captured.out  # per image
+    camera = read_camera_file(out)
+    published, _ = _published()
+    np.testing.assert_allclose(camera.camera_matrix, published, rtol=0.01, atol=1e-9)
+    assert (camera.width_px, camera.height_px) == (640, 480)
+    assert camera.dist_coeffs.shape == (5,)
+
+
+def test_cli_writes_the_rational_model(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "left.yaml"
+    args = ["--pattern", "9x6", "--square", "0.025", "--model", "rational", "--out", str(out), *LEFT]
+    code = main(args)
+    err = capsys.readouterr().err
+    assert code == 0, err
+    camera = read_camera_file(out)
+    assert camera.dist_coeffs.shape == (8,)
+    # Thirteen views do not pin down k4-k6: the fit has a near pole-zero pair 16 degrees off axis
+    # where its radial function folds back by about a pixel, and the command says so.
+    assert "the rational fit folds 16.0 deg off axis, inside the boards' 29.4 deg" in err
+    assert math.degrees(math.atan(camera.max_field_radius)) == pytest.approx(16.0, abs=0.1)
+
+
+def test_cli_stereo_writes_opencvs_names(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "pair.yaml"
+    code = main(["--pattern", "9x6", "--square", "0.025", "--out", str(out), "--stereo", *LEFT, "--right", *RIGHT])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "mean |y_left - y_right| 0.1" in captured.out
+    storage = cv2.FileStorage(str(out), cv2.FILE_STORAGE_READ)
+    try:
+        shapes = {
+            key: storage.getNode(key).mat().shape
+            for key in ("M1", "D1", "M2", "D2", "R", "T", "R1", "R2", "P1", "P2", "Q")
+        }
+    finally:
+        storage.release()
+    assert shapes["M1"] == shapes["M2"] == shapes["R"] == (3, 3)
+    assert shapes["P1"] == shapes["P2"] == (3, 4)
+    assert shapes["Q"] == (4, 4) and shapes["T"] == (3, 1)
+
+
+def test_floor_board_corners_give_back_the_cameras_pose() -> None:
+    camera = load_rig("r2g").pair("front").left
+    board = Board(9, 6, 0.03)
+    base_from_board = base_from_floor_board(0.60, 0.15, math.radians(-90.0))
+    corners_base = (base_from_board @ np.column_stack([board.object_points(), np.ones(54)]).T).T[:, :3]
+    rvec, tvec = rvec_tvec(camera.camera_from_base)
+    px, _ = cv2.projectPoints(corners_base.reshape(-1, 1, 3), rvec, tvec, camera.camera_matrix, camera.dist_coeffs)
+    pose, rms = camera_pose_from_board(np.asarray(px, dtype=np.float64).reshape(-1, 2), board, camera, base_from_board)
+    np.testing.assert_allclose(pose, camera.base_from_camera, atol=1e-6)
+    assert rms < 1e-4
+    yaw, pitch, roll = pose_angles_deg(mount_pose(x_m=0, y_m=0, z_m=0.1, yaw_rad=0.3, pitch_down_rad=0.2, roll_rad=0.1))
+    assert (yaw, pitch, roll) == pytest.approx(tuple(math.degrees(a) for a in (0.3, 0.2, 0.1)))
+
+
+def _render_floor_board(camera: CameraModel, board: Board, base_from_board: np.ndarray) -> np.ndarray:
+    """A grayscale image of a chessboard (one square of white margin) lying on a grey floor."""
+    rays = camera.pixel_rays().reshape(-1, 3) @ camera.base_from_camera[:3, :3].T
+    origin = camera.position_m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (base_from_board[2, 3] - origin[2]) / rays[:, 2]
+    floor = origin + t[:, None] * rays
+    local = (floor - base_from_board[:3, 3]) @ base_from_board[:3, :3]
+    s = board.square_m
+    i = np.floor(local[:, 0] / s + 1.0)
+    j = np.floor(local[:, 1] / s + 1.0)
+    on_board = (i >= 0) & (i <= board.cols) & (j >= 0) & (j <= board.rows) & (t > 0)
+    margin = (i >= -1) & (i <= board.cols + 1) & (j >= -1) & (j <= board.rows + 1) & (t > 0)
+    image = np.full(len(rays), 110.0)
+    image[margin] = 235.0
+    image[on_board & ((i + j) % 2 == 0)] = 25.0
+    gray = image.reshape(camera.height_px, camera.width_px).astype(np.uint8)
+    return np.asarray(cv2.GaussianBlur(gray, (3, 3), 0.8))
+
+
+def test_cli_extrinsics_writes_the_pose_into_the_rig(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rig = load_rig("r2g")
+    camera = rig.pair("front").left
+    board = Board(9, 6, 0.03)
+    image = tmp_path / "floor.png"
+    cv2.imwrite(str(image), _render_floor_board(camera, board, base_from_floor_board(0.60, 0.15, math.radians(-90.0))))
+    out = tmp_path / "rig"
+    args = ["--extrinsics", "--rig", "r2g", "--eye", "front_left", "--board-pose", "0.60,0.15,-90"]
+    code = main([*args, "--pattern", "9x6", "--square", "0.03", "--out", str(out), str(image)])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    written = read_rig(out / "rig.yaml")
+    found = written.pair("front").left.base_from_camera
+    # A rendered image, corners found in it: within millimetres and a tenth of a degree.
+    assert np.max(np.abs(found[:3, 3] - camera.base_from_camera[:3, 3])) < 0.003
+    angle = math.degrees(math.acos(min(1.0, (np.trace(found[:3, :3].T @ camera.base_from_camera[:3, :3]) - 1) / 2)))
+    assert angle < 0.2
+    # The other eyes are untouched.
+    assert written.pair("rear").right.same_as(rig.pair("rear").right, tolerance=1e-9)
+
+
+def test_pattern_text_is_parsed() -> None:
+    assert parse_pattern("9x6") == (9, 6)
+    assert parse_pattern(" 8X6 ") == (8, 6)
+    for bad in ("9by6", "9x", "x6", "1x6", "9x6x2", ""):
+        with pytest.raises(ConfigError, match="--pattern"):
+            parse_pattern(bad)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--pattern", "9by6", "--square", "0.025", "--out", "x.yaml", "img.jpg"],
+        ["--pattern", "9x6", "--square", "-1", "--out", "x.yaml", "img.jpg"],
+        ["--pattern", "9x6", "--square", "0.025", "--out", "x.yaml"],
+        ["--pattern", "9x6", "--square", "0.025", "--model", "pinhole", "--out", "x.yaml", "img.jpg"],
+        ["--square", "0.025", "--out", "x.yaml", "img.jpg"],
+        ["--pattern", "9x6", "--square", "0.025", "--out", "x.yaml", "--stereo", "a.jpg", "--right", "b.jpg", "c.jpg"],
+        ["--pattern", "9x6", "--square", "0.025", "--extrinsics", "img.jpg"],
+    ],
+)
+def test_bad_command_lines_are_one_line_and_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    assert len(captured.err.strip().splitlines()) == 1, captured.err
+    assert captured.err.startswith("avapp calibrate: ")
+
+
+def test_too_few_boards_is_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    blank = _blank_image(tmp_path / "blank.png")
+    missing = str(tmp_path / "missing.jpg")
+    code = main(["--pattern", "9x6", "--square", "0.025", "--out", str(tmp_path / "x.yaml"), blank, missing, *LEFT[:2]])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert lines[0].endswith("no 9x6 chessboard found, skipped")
+    assert lines[1] == f"avapp calibrate: {missing}: not a readable image, skipped"
+    assert "at least 3 images, found 2" in lines[2]
+    assert not (tmp_path / "x.yaml").exists()
+
+
+def test_an_unwritable_output_is_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "no" / "such" / "dir" / "left.yaml"
+    assert main(["--pattern", "9x6", "--square", "0.025", "--out", str(out), *LEFT]) == 2
+    assert "cannot write" in capsys.readouterr().err.strip().splitlines()[-1]
