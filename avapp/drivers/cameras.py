@@ -1,8 +1,9 @@
 """The car's stereo cameras: their config section and how they are built.
 
-One entry per stereo pair of the rig (``[cameras.devices.front]``, ...):
-the driver (``v4l2``, ``csi`` or ``file``, from ``drivers/registry.py``), the
-device and the frame rate. The image size comes from the rig's camera files
+One table per stereo pair of the shipped rigs (``[cameras.front]``, ``rear``,
+``left``, ``right``): the driver (``v4l2``, ``csi`` or ``file``, from
+``drivers/registry.py``; ``none`` for a camera not fitted), the device and
+the frame rate. The image size comes from the rig's camera files
 (``cameras.rig``): each eye's ``image_width`` x ``image_height``, the device
 frame being both eyes side by side. ``build_cameras`` makes every camera of
 the section, for the car platform and ``avapp smoke``.
@@ -21,22 +22,30 @@ from avapp.configload import Settings, section, setting
 if TYPE_CHECKING:
     from avapp.drivers.base import Camera
 
-CAMERA_DRIVERS = ("v4l2", "csi", "file")
+CAMERA_DRIVERS = ("v4l2", "csi", "file", "none")
 
 
 @dataclass(frozen=True, kw_only=True)
 class CameraDeviceConfig(Settings):
-    driver: str = setting("v4l2", choices=CAMERA_DRIVERS, help="v4l2 (USB), csi (GStreamer) or file (replay)")
+    driver: str = setting(
+        "v4l2", choices=CAMERA_DRIVERS, help="v4l2 (USB), csi (GStreamer), file (replay) or none (not fitted)"
+    )
     device: str = setting(
-        "",
-        help="v4l2: a /dev/video path (systemd/99-avapp.rules names them /dev/avapp-camera-NAME); "
-        "csi: the sensor id; file: a video file, an image folder or a run log",
+        "/dev/video0",
+        help="v4l2: a /dev/video path (udev: /dev/avapp-camera-NAME); csi: a sensor id; file: video, images or run log",
     )
     frame_rate_hz: float = setting(30.0, unit="Hz", above=0.0, max=240.0, help="frame rate asked of the device")
 
 
-def _default_devices() -> dict[str, CameraDeviceConfig]:
-    return {name: CameraDeviceConfig(device=f"/dev/avapp-camera-{name}") for name in ("front", "rear", "left", "right")}
+POSITIONS = ("front", "rear", "left", "right")
+
+
+def _fitted(name: str) -> CameraDeviceConfig:
+    return CameraDeviceConfig(device=f"/dev/avapp-camera-{name}")
+
+
+def _table(name: str) -> dict[str, Any]:
+    return section(f"the {name} stereo camera (the rig's pair {name!r})")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -45,10 +54,16 @@ class CamerasConfig(Settings):
     reconnect_s: float = setting(
         1.0, unit="s", above=0.0, max=60.0, help="a lost camera is reopened this often until it is back"
     )
-    devices: dict[str, CameraDeviceConfig] = field(
-        default_factory=_default_devices,
-        metadata=section("camera devices, one per stereo pair of the rig\nThe table name is the pair's name."),
-    )
+    front: CameraDeviceConfig = field(default_factory=lambda: _fitted("front"), metadata=_table("front"))
+    rear: CameraDeviceConfig = field(default_factory=lambda: _fitted("rear"), metadata=_table("rear"))
+    left: CameraDeviceConfig = field(default_factory=lambda: _fitted("left"), metadata=_table("left"))
+    right: CameraDeviceConfig = field(default_factory=lambda: _fitted("right"), metadata=_table("right"))
+
+    @property
+    def devices(self) -> dict[str, CameraDeviceConfig]:
+        """The fitted cameras by pair name (driver other than "none")."""
+        entries = {name: getattr(self, name) for name in POSITIONS}
+        return {name: device for name, device in entries.items() if device.driver != "none"}
 
 
 @dataclass(frozen=True)
@@ -74,9 +89,7 @@ def camera_specs(config: CamerasConfig, *, time_origin_s: float = 0.0) -> list[C
         try:
             pair = rig.pair(name)
         except KeyError as error:
-            raise ConfigError(f"cameras.devices.{name}: {error.args[0]}") from None
-        if not device.device:
-            raise ConfigError(f"cameras.devices.{name}.device: empty (a /dev/video path, a sensor id or a file)")
+            raise ConfigError(f"cameras.{name}: {error.args[0]}") from None
         specs.append(
             CameraSpec(name, device, pair.left.width_px, pair.left.height_px, config.reconnect_s, time_origin_s)
         )
@@ -120,9 +133,7 @@ def csi_camera(spec: CameraSpec, shared: Any) -> Camera:
 
     del shared
     if not spec.device.device.isdigit():
-        raise ConfigError(
-            f"cameras.devices.{spec.name}.device: a CSI sensor id (0, 1, ...), got {spec.device.device!r}"
-        )
+        raise ConfigError(f"cameras.{spec.name}.device: a CSI sensor id (0, 1, ...), got {spec.device.device!r}")
     return CsiCamera(
         spec.name,
         spec.device.device,

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
-from avapp.camera import split_side_by_side
+from avapp.camera import Rig, load_rig, split_side_by_side, write_rig
 from avapp.drivers.base import CameraFrame
 from avapp.drivers.cameras import CameraDeviceConfig, CamerasConfig, build_cameras
 from avapp.drivers.capture import ThreadedCamera
@@ -212,7 +212,8 @@ def test_a_file_camera_without_its_topic_or_past_its_end_faults_in_one_line(tmp_
 
 def test_cameras_are_built_by_registered_driver_with_the_rig_size(tmp_path: Path) -> None:
     video = _video(tmp_path / "v.avi", 2)
-    config = CamerasConfig(devices={"front": CameraDeviceConfig(driver="file", device=str(video))})
+    off = CameraDeviceConfig(driver="none")
+    config = CamerasConfig(front=CameraDeviceConfig(driver="file", device=str(video)), rear=off, left=off, right=off)
     cameras = build_cameras(config)
     try:
         assert list(cameras) == ["front"] and isinstance(cameras["front"], FileCamera)
@@ -221,6 +222,7 @@ def test_cameras_are_built_by_registered_driver_with_the_rig_size(tmp_path: Path
     finally:
         for camera in cameras.values():
             camera.close()
-    with pytest.raises(ConfigError, match=r"cameras.devices.top: rig 'r2g' has no pair 'top'"):
-        build_cameras(CamerasConfig(devices={"top": CameraDeviceConfig(driver="file", device=str(video))}))
+    rig = write_rig(Rig("mini", (load_rig("r2g").pair("front"),)), tmp_path / "rig")
+    with pytest.raises(ConfigError, match=r"cameras.rear: rig 'mini' has no pair 'rear'"):
+        build_cameras(CamerasConfig(rig=str(rig), rear=CameraDeviceConfig(driver="file", device=str(video))))
     assert os.path.exists(video)
