@@ -4,7 +4,7 @@ Its nodes, in tick order:
 
 - ``plant`` (100 Hz): integrates the world from the last tick to now with
   the commands the simulated devices hold, publishes ``sim_truth``;
-- ``truth_perception`` (15 Hz): the cones the four cameras would see
+- ``truth_perception`` (captures at 15 Hz, ticks at 100 Hz to deliver on time): the cones the cameras see
   (``sim.perception = "truth"``), on ``cones``;
 - ``estimator`` when ``sim.estimator = "truth"``: the true state with noise;
 - ``referee`` (100 Hz, after the gate): ends the run once the route is
@@ -98,22 +98,31 @@ class PlantNode(Node):
 
 
 class TruthPerceptionNode(Node):
-    """The cones the cameras see at each capture, delivered ``latency_s`` later with the capture stamp."""
+    """The cones the cameras see at each capture, delivered ``latency_s`` later with the capture stamp.
+
+    It ticks with the plant so that a delivery comes when it is due, not at
+    the next capture; it captures at the ``cones`` topic's rate.
+    """
 
     name = "truth_perception"
     inputs = (SIM_TRUTH,)
     outputs = (CONES,)
     assert CONES.rate_hz is not None
-    trigger = Rate(CONES.rate_hz)
+    trigger = Rate(100.0)
 
     def __init__(self, source: TruthConeSource, *, latency_s: float = 0.0) -> None:
         self.source = source
         self._pending: DelayLine[ConeDetections] = DelayLine(latency_s)
+        assert CONES.rate_hz is not None
+        self._capture_period_s = 1.0 / CONES.rate_hz
+        self._next_capture_s: float | None = None
 
     def step(self, inputs: Inputs, now_s: float) -> Outputs:
         truth = inputs.latest(SIM_TRUTH)
-        if truth is not None:
+        if truth is not None and (self._next_capture_s is None or now_s >= self._next_capture_s - 1e-9):
             self._pending.push(now_s, self.source.step(truth, now_s))
+            start_s = now_s if self._next_capture_s is None else self._next_capture_s
+            self._next_capture_s = start_s + self._capture_period_s
         due = self._pending.pop_due(now_s)
         return {CONES: due} if due is not None else {}
 

@@ -20,6 +20,7 @@ from typing import Generic, TypeVar
 
 T = TypeVar("T")
 
+
 class DelayLine(Generic[T]):
     """Samples wait here from their capture until ``capture + latency``; the newest due one comes out.
 
