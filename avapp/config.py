@@ -16,6 +16,7 @@ from pathlib import Path
 
 from avapp.configload import Settings, apply_overrides, build, invalid, read_toml, render_toml, section, setting
 from avapp.drivers.gamepad import GamepadSettings
+from avapp.drivers.cameras import CamerasConfig
 from avapp.errors import ConfigError
 from avapp.pipeline.prediction import PredictionConfig
 from avapp.profiles import CONTROL_PROFILES, PROFILES, SECTION_NOTES
@@ -239,6 +240,7 @@ class Config(Settings):
         metadata=section("latency compensation: the controller steers the state predicted to when its command acts"),
     )
     gamepad: GamepadSettings = field(default_factory=GamepadSettings, metadata=section("the driver's pad and modes"))
+    cameras: CamerasConfig = field(default_factory=CamerasConfig, metadata=section("the car's stereo cameras"))
     logging: LoggingConfig = field(default_factory=LoggingConfig, metadata=section("logs and run outputs"))
     vehicle: dict[str, VehicleParams] = field(default_factory=lambda: dict(PROFILES), metadata=section(_VEHICLE_HELP))
     control: dict[str, ControlProfile] = field(
