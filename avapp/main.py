@@ -144,6 +144,7 @@ SUBCOMMANDS: dict[str, str] = {
     "report": "avapp.main:report_main",
     "calibrate": "avapp.calibration:main",
     "gamepad": "avapp.drivers.gamepad:main",
+    "smoke": "avapp.smoke:main",
 }
 
 
