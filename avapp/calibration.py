@@ -52,6 +52,8 @@ FloatArray = npt.NDArray[np.float64]
 MODELS = ("standard", "rational", "fisheye")
 # Fewer views than this leave the focal length and the distortion confounded.
 MIN_VIEWS = 3
+# A stereo fit whose RMS exceeds this (and 10x the eyes' own) has diverged, px.
+MAX_STEREO_RMS_PX = 5.0
 # cornerSubPix: an 11x11 search window (OpenCV's calibration sample) and convergence to 0.01 px.
 _SUBPIX_WINDOW = (11, 11)
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
@@ -181,18 +183,16 @@ def calibrate(
 
 
 def lens_limit_deg(fit: Calibration) -> float:
-    """Off-axis angle (degrees) up to which a pinhole fit's radial function still grows (90 if always)."""
-    if fit.model == "fisheye":
-        # theta_d = theta (1 + k1 theta^2 + ... + k4 theta^8) must grow over 0..90 degrees.
-        theta = np.linspace(0.0, math.pi / 2.0, 9001)
-        t2 = theta**2
-        k1, k2, k3, k4 = fit.dist_coeffs
-        theta_d = theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
-        falls = np.flatnonzero(np.diff(theta_d) <= 0.0)
-        return float(np.degrees(theta[falls[0]])) if len(falls) else 90.0
+    """Off-axis angle (degrees) up to which a fit's lens stays one-to-one (90 if always)."""
+    return math.degrees(math.atan(camera_model(fit, "fit").max_field_radius))
+
+
+def camera_model(fit: Calibration, name: str, base_from_camera: FloatArray | None = None) -> CameraModel:
+    """The fit as an avapp camera (pose: identity unless given)."""
     width, height = fit.image_size
-    model = CameraModel("fit", width, height, fit.camera_matrix, fit.dist_coeffs, np.eye(4))
-    return math.degrees(math.atan(model.max_field_radius))
+    pose = np.eye(4) if base_from_camera is None else base_from_camera
+    lens = "fisheye" if fit.model == "fisheye" else "pinhole"
+    return CameraModel(name, width, height, fit.camera_matrix, fit.dist_coeffs, pose, lens)
 
 
 def board_field_deg(object_points: FloatArray, fit: Calibration) -> float:
@@ -225,7 +225,7 @@ def undistort_to(
     px = pixels.reshape(-1, 1, 2).astype(np.float64)
     if model == "fisheye":
         fisheye: Any = cv2.fisheye
-        out = fisheye.undistortPoints(px, camera_matrix, dist, R=rect, P=proj)
+        out = fisheye.undistortPoints(px, camera_matrix, dist, R=rect, P=proj, criteria=_FISHEYE_CRITERIA)
     else:
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
         iterate: Any = getattr(cv2, "undistortPointsIter", None)
@@ -299,6 +299,18 @@ def calibrate_stereo(
             )  # fmt: skip
     except cv2.error as error:
         raise ConfigError(f"stereo calibration ({model} model) failed: {_flat(error)}") from None
+    # A pair RMS far above the eyes' own means the joint fit ran away (a lens that folds, say).
+    limit_px = max(MAX_STEREO_RMS_PX, 10.0 * max(left.rms_px, right.rms_px))
+    if not (math.isfinite(rms) and rms <= limit_px):
+        folds = [
+            f"the {side} eye's fit folds {lens_limit_deg(fit):.1f} deg off axis"
+            for side, fit in (("left", left), ("right", right))
+            if lens_limit_deg(fit) < board_field_deg(object_points, fit)
+        ]
+        raise ConfigError(
+            f"stereo calibration ({model} model) diverged: pair RMS {rms:.3g} px against the eyes' "
+            f"{left.rms_px:.3f} / {right.rms_px:.3f} px" + (f" ({'; '.join(folds)})" if folds else "")
+        )
     f64 = [np.asarray(m, dtype=np.float64) for m in (rotation, translation, r1, r2, p1, p2, q)]
     rotation, translation, r1, r2, p1, p2, q = f64
     translation = translation.reshape(3)
@@ -360,10 +372,15 @@ def camera_pose_from_board(
     Raises ``ConfigError`` when solvePnP fails or the pose puts the camera below the floor.
     """
     obj = board.object_points()
+    if camera.lens_model == "fisheye":
+        # solvePnP knows pinhole lenses: give it the corners undistorted, through an ideal lens.
+        image_points = camera.undistort_pixels(corners_px)
+        matrix, dist = np.eye(3), np.zeros(5)
+    else:
+        image_points, matrix, dist = corners_px, camera.camera_matrix, camera.dist_coeffs
     ok, rvec, tvec = cv2.solvePnP(
-        obj.reshape(-1, 1, 3), corners_px.reshape(-1, 1, 2), camera.camera_matrix, camera.dist_coeffs,
-        flags=cv2.SOLVEPNP_ITERATIVE,
-    )  # fmt: skip
+        obj.reshape(-1, 1, 3), image_points.reshape(-1, 1, 2), matrix, dist, flags=cv2.SOLVEPNP_ITERATIVE
+    )
     if not ok:
         raise ConfigError("extrinsics: solvePnP found no pose for the board")
     rvec = np.asarray(rvec, dtype=np.float64).reshape(3)
@@ -377,7 +394,8 @@ def camera_pose_from_board(
     u, _, vt = np.linalg.svd(base_from_camera[:3, :3])
     base_from_camera[:3, :3] = u @ vt
     base_from_camera[3] = (0.0, 0.0, 0.0, 1.0)
-    residual = project_points(obj, rvec, tvec, camera.camera_matrix, camera.dist_coeffs, "standard") - corners_px
+    model = "fisheye" if camera.lens_model == "fisheye" else "standard"
+    residual = project_points(obj, rvec, tvec, camera.camera_matrix, camera.dist_coeffs, model) - corners_px
     rms = math.sqrt(float(np.mean(np.sum(residual**2, axis=1))))
     if base_from_camera[2, 3] <= base_from_board[2, 3]:
         raise ConfigError(
@@ -397,7 +415,7 @@ def with_eye_pose(rig: Rig, eye_name: str, base_from_camera: FloatArray) -> Rig:
             if eye.name == eye_name:
                 found = True
                 eye = CameraModel(eye.name, eye.width_px, eye.height_px, eye.camera_matrix, eye.dist_coeffs,
-                                  base_from_camera)  # fmt: skip
+                                  base_from_camera, eye.lens_model)  # fmt: skip
             eyes.append(eye)
         pairs.append(StereoPair(pair.name, eyes[0], eyes[1]))
     if not found:
@@ -521,12 +539,7 @@ def _print_models(object_points: FloatArray, views: Sequence[FloatArray], names:
             f"{k[1, 1]:8.2f}  {k[0, 2]:8.2f}  {k[1, 2]:8.2f}{mark}"
         )
     fit = fits[chosen]
-    limit = lens_limit_deg(fit)
-    if limit < field_deg:
-        _warn(
-            f"the {chosen} fit folds {limit:.1f} deg off axis, inside the boards' {field_deg:.1f} deg: "
-            "it is not a lens there (too few views for its coefficients?)"
-        )
+    _warn_if_folding(object_points, fit)
     _say(f"per-image reprojection error ({chosen} model), px:")
     for name, view_px in zip(names, fit.per_view_px, strict=True):
         _say(f"  {name}: {view_px:.3f}")
@@ -534,14 +547,28 @@ def _print_models(object_points: FloatArray, views: Sequence[FloatArray], names:
     return fit
 
 
+def _warn_if_folding(object_points: FloatArray, fit: Calibration, eye: str = "") -> None:
+    limit, field_deg = lens_limit_deg(fit), board_field_deg(object_points, fit)
+    if limit < field_deg:
+        _warn(
+            f"the {fit.model} fit{eye} folds {limit:.1f} deg off axis, inside the boards' {field_deg:.1f} deg: "
+            "it is not a lens there (too few views for its coefficients?)"
+        )
+        return
+    try:
+        camera_model(fit, "fit").pixel_rays()
+    except ValueError:
+        _warn(
+            f"the {fit.model} fit{eye} folds {limit:.1f} deg off axis, inside the image but beyond the boards' "
+            f"{field_deg:.1f} deg: its image corners have no rays; add views with the board in the corners"
+        )
+
+
 def _mono(args: argparse.Namespace, board: Board) -> int:
     if not args.images:
         raise ConfigError("no images given")
     if args.out is None:
         raise ConfigError("--out FILE: where to write the camera file")
-    if args.model == "fisheye":
-        # CameraModel (and the renderer) hold pinhole lenses only; the fit is still shown beside the others.
-        raise ConfigError("--model fisheye: an avapp camera file holds pinhole lenses (standard or rational)")
     detections = _detect_all(args.images, board)
     good = [d for d in detections if d.corners is not None]
     size = _image_size(good)
@@ -549,7 +576,7 @@ def _mono(args: argparse.Namespace, board: Board) -> int:
     fit = _print_models(board.object_points(), views, [Path(d.path).name for d in good], size, args.model)
     name = args.name or args.out.stem
     # The pose on the car comes from --extrinsics; until then the optical frame sits at base_link's origin.
-    camera = CameraModel(name, size[0], size[1], fit.camera_matrix, fit.dist_coeffs, np.eye(4))
+    camera = camera_model(fit, name)
     _write(lambda: write_camera_file(camera, args.out), args.out)
     _say(f"wrote {args.out} ({args.model} model, RMS {fit.rms_px:.3f} px); set its pose with --extrinsics")
     return 0
@@ -576,6 +603,8 @@ def _stereo(args: argparse.Namespace, board: Board) -> int:
     lv = [p[0].corners for p in pairs if p[0].corners is not None]
     rv = [p[1].corners for p in pairs if p[1].corners is not None]
     stereo = calibrate_stereo(board.object_points(), lv, rv, size, args.model)
+    _warn_if_folding(board.object_points(), stereo.left, " of the left eye")
+    _warn_if_folding(board.object_points(), stereo.right, " of the right eye")
     baseline = float(np.linalg.norm(stereo.translation))
     _say(f"{stereo.views} stereo pairs, {args.model} model")
     _say(f"  left  RMS {stereo.left.rms_px:.3f} px   right RMS {stereo.right.rms_px:.3f} px   pair RMS "

@@ -18,9 +18,12 @@ is OpenCV's pinhole model with five distortion coefficients
 ``[k1 k2 p1 p2 k3]``, or eight for OpenCV's rational model
 ``[k1 k2 p1 p2 k3 k4 k5 k6]`` (radial factor
 ``(1 + k1 r^2 + k2 r^4 + k3 r^6) / (1 + k4 r^2 + k5 r^4 + k6 r^6)``, what
-``cv2.calibrateCamera`` fits with ``CALIB_RATIONAL_MODEL``); pixel centres
-have integer coordinates, (0, 0) the centre of the top-left pixel, as in
-``cv2.projectPoints``.
+``cv2.calibrateCamera`` fits with ``CALIB_RATIONAL_MODEL``). A model with
+``lens_model="fisheye"`` is OpenCV's fisheye model instead (``cv2.fisheye``:
+``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``,
+four coefficients ``[k1 k2 k3 k4]``); its file says ``distortion_model:
+fisheye``. Pixel centres have integer coordinates, (0, 0) the centre of the
+top-left pixel, as in ``cv2.projectPoints``.
 
 Files (``cv2.FileStorage`` YAML):
 
@@ -73,6 +76,9 @@ _RAY_TOLERANCE_PX = 1e-3
 # Distortion vector lengths a camera file may hold: the five-coefficient model
 # and OpenCV's rational model (cv2.projectPoints takes both as they are).
 DISTORTION_SIZES = (5, 8)
+# Lens models: OpenCV's pinhole model (cv2.projectPoints) and its fisheye model (cv2.fisheye).
+LENS_MODELS = ("pinhole", "fisheye")
+FISHEYE_DISTORTION_SIZE = 4
 
 # Camera body (x forward, y left, z up) to optical frame (z forward, x right, y down).
 _BODY_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -90,6 +96,13 @@ def _undistort(px: FloatArray, camera_matrix: FloatArray, dist_coeffs: FloatArra
     else:
         undistort: Any = cv2.undistortPoints
         out = undistort(px, camera_matrix, dist_coeffs, criteria=_UNDISTORT_CRITERIA)
+    return np.asarray(out, dtype=np.float64)
+
+
+def _undistort_fisheye(px: FloatArray, camera_matrix: FloatArray, dist_coeffs: FloatArray) -> FloatArray:
+    """``cv2.fisheye.undistortPoints`` iterated to convergence (normalized coordinates)."""
+    fisheye: Any = cv2.fisheye
+    out = fisheye.undistortPoints(px, camera_matrix, dist_coeffs, None, None, None, _UNDISTORT_CRITERIA)
     return np.asarray(out, dtype=np.float64)
 
 
@@ -141,7 +154,7 @@ class Projection(NamedTuple):
 @dataclass(frozen=True, eq=False)
 class CameraModel:
     """One eye: image size, camera matrix, distortion ``[k1 k2 p1 p2 k3]`` (or the rational
-    model's eight), pose in base_link."""
+    model's eight, or ``[k1 k2 k3 k4]`` of a fisheye ``lens_model``), pose in base_link."""
 
     name: str
     width_px: int
@@ -149,13 +162,14 @@ class CameraModel:
     camera_matrix: FloatArray
     dist_coeffs: FloatArray
     base_from_camera: FloatArray
+    lens_model: str = "pinhole"
     _rays: list[FloatArray] = field(default_factory=list, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         k = np.array(self.camera_matrix, dtype=np.float64).reshape(3, 3)
         d = np.array(self.dist_coeffs, dtype=np.float64).reshape(-1)
         pose = np.array(self.base_from_camera, dtype=np.float64).reshape(4, 4)
-        problem = _check_model(self.width_px, self.height_px, k, d, pose)
+        problem = _check_model(self.width_px, self.height_px, k, d, pose, self.lens_model)
         if problem is not None:
             raise ValueError(f"camera {self.name!r}: {problem[1]}")
         for array in (k, d, pose):
@@ -188,6 +202,12 @@ class CameraModel:
         """Largest undistorted radius sqrt(x^2 + y^2) (x = X/Z, y = Y/Z) where the radial
         polynomial still grows: beyond it the model folds back and is not a lens (inf if never)."""
         d = self.dist_coeffs
+        if self.lens_model == "fisheye":
+            # d theta_d / d theta = 1 + 3 k1 t + 5 k2 t^2 + 7 k3 t^3 + 9 k4 t^4, t = theta^2;
+            # beyond 90 degrees there is no x/z.
+            slope_t = [1.0, 3.0 * d[0], 5.0 * d[1], 7.0 * d[2], 9.0 * d[3]]
+            theta = min([math.sqrt(t) for t in _real_roots(np.array(slope_t)) if t > 0.0], default=math.inf)
+            return math.tan(theta) if theta < math.pi / 2.0 else math.inf
         k1, k2, k3 = d[0], d[1], d[4]
         k4, k5, k6 = (d[5], d[6], d[7]) if len(d) == 8 else (0.0, 0.0, 0.0)
         # r_d = r N(s) / D(s), s = r^2: d r_d / dr has the sign of
@@ -216,11 +236,7 @@ class CameraModel:
         in_front = depth > 0.0
         pixels = np.full((len(cam), 2), np.nan)
         if np.any(in_front):
-            front = cam[in_front]
-            projected, _ = cv2.projectPoints(
-                front.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.camera_matrix, self.dist_coeffs
-            )
-            pixels[in_front] = projected.reshape(-1, 2)
+            pixels[in_front] = self.distort_project(cam[in_front])
         with np.errstate(invalid="ignore", divide="ignore"):
             radius = np.hypot(cam[:, 0], cam[:, 1]) / np.where(in_front, depth, np.nan)
         visible = (
@@ -233,9 +249,22 @@ class CameraModel:
         )
         return Projection(pixels, visible, depth)
 
+    def distort_project(self, points_camera: npt.ArrayLike) -> FloatArray:
+        """Pixels (N, 2) of (N, 3) optical-frame points in front of the camera, through the lens
+        (``cv2.projectPoints``, or ``cv2.fisheye.projectPoints`` for a fisheye lens)."""
+        cam = np.ascontiguousarray(points_camera, dtype=np.float64).reshape(-1, 1, 3)
+        if self.lens_model == "fisheye":
+            fisheye: Any = cv2.fisheye
+            projected, _ = fisheye.projectPoints(cam, np.zeros(3), np.zeros(3), self.camera_matrix, self.dist_coeffs)
+        else:
+            projected, _ = cv2.projectPoints(cam, np.zeros(3), np.zeros(3), self.camera_matrix, self.dist_coeffs)
+        return np.asarray(projected, dtype=np.float64).reshape(-1, 2)
+
     def undistort_pixels(self, pixels: npt.ArrayLike) -> FloatArray:
         """Normalized undistorted coordinates (N, 2) = (X/Z, Y/Z) of (N, 2) pixels (``cv2.undistortPoints``)."""
         px = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
+        if self.lens_model == "fisheye":
+            return _undistort_fisheye(px, self.camera_matrix, self.dist_coeffs).reshape(-1, 2)
         return _undistort(px, self.camera_matrix, self.dist_coeffs).reshape(-1, 2)
 
     def pixel_rays(self) -> FloatArray:
@@ -259,10 +288,8 @@ class CameraModel:
         grid[[0, -1], :] = True
         grid[:, [0, -1]] = True
         check = np.flatnonzero(grid.ravel())
-        back, _ = cv2.projectPoints(
-            rays[check].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.camera_matrix, self.dist_coeffs
-        )
-        error_px = float(np.max(np.abs(back.reshape(-1, 2) - pixels[check])))
+        back = self.distort_project(rays[check])
+        error_px = float(np.max(np.abs(back - pixels[check])))
         if not error_px <= _RAY_TOLERANCE_PX:
             raise ValueError(
                 f"camera {self.name!r}: the distortion model cannot be inverted over the image "
@@ -296,7 +323,9 @@ class CameraModel:
         k[1, 1] *= sy
         k[0, 2] = (k[0, 2] + 0.5) * sx - 0.5
         k[1, 2] = (k[1, 2] + 0.5) * sy - 0.5
-        return CameraModel(self.name, width_px, height_px, k, self.dist_coeffs.copy(), self.base_from_camera.copy())
+        return CameraModel(
+            self.name, width_px, height_px, k, self.dist_coeffs.copy(), self.base_from_camera.copy(), self.lens_model
+        )
 
     def same_as(self, other: CameraModel, *, tolerance: float = 1e-12) -> bool:
         """Whether two models have the same name, size and numbers (within ``tolerance``)."""
@@ -304,6 +333,7 @@ class CameraModel:
             self.name == other.name
             and self.width_px == other.width_px
             and self.height_px == other.height_px
+            and self.lens_model == other.lens_model
             and np.allclose(self.camera_matrix, other.camera_matrix, rtol=0.0, atol=tolerance)
             and self.dist_coeffs.shape == other.dist_coeffs.shape
             and np.allclose(self.dist_coeffs, other.dist_coeffs, rtol=0.0, atol=tolerance)
@@ -383,11 +413,16 @@ def write_camera_file(model: CameraModel, path: str | Path) -> None:
     storage = cv2.FileStorage(os.fspath(path), cv2.FILE_STORAGE_WRITE)
     try:
         storage.writeComment(f"avapp camera model of eye '{model.name}' (avapp.camera)")
-        storage.writeComment(
-            "pixels: (0, 0) is the centre of the top-left pixel; distortion [k1 k2 p1 p2 k3]"
-            + (" k4 k5 k6 (rational model)" if len(model.dist_coeffs) == 8 else "")
-        )
+        if model.lens_model == "fisheye":
+            storage.writeComment("pixels: (0, 0) is the centre of the top-left pixel; fisheye distortion [k1 k2 k3 k4]")
+        else:
+            storage.writeComment(
+                "pixels: (0, 0) is the centre of the top-left pixel; distortion [k1 k2 p1 p2 k3]"
+                + (" k4 k5 k6 (rational model)" if len(model.dist_coeffs) == 8 else "")
+            )
         storage.write("camera_name", model.name)
+        if model.lens_model != "pinhole":
+            storage.write("distortion_model", model.lens_model)
         storage.write("image_width", model.width_px)
         storage.write("image_height", model.height_px)
         storage.write("camera_matrix", model.camera_matrix)
@@ -405,13 +440,19 @@ def read_camera_file(path: str | Path, *, name: str | None = None) -> CameraMode
         width = storage.integer("image_width")
         height = storage.integer("image_height")
         k = storage.matrix("camera_matrix", (3, 3))
-        d = storage.distortion("distortion_coefficients")
+        lens = storage.string("distortion_model", default="pinhole")
+        if lens not in LENS_MODELS:
+            raise ConfigError(f"{file}: key 'distortion_model': must be one of {', '.join(LENS_MODELS)}, got {lens!r}")
+        if lens == "fisheye":
+            d = storage.matrix("distortion_coefficients", (FISHEYE_DISTORTION_SIZE,))
+        else:
+            d = storage.distortion("distortion_coefficients")
         pose = storage.matrix("T_base_camera", (4, 4))
         eye_name = name or storage.string("camera_name", default=Path(file).stem)
-    problem = _check_model(width, height, k, d, pose)
+    problem = _check_model(width, height, k, d, pose, lens)
     if problem is not None:
         raise ConfigError(f"{file}: key '{problem[0]}': {problem[1]}")
-    return CameraModel(eye_name, width, height, k, d, pose)
+    return CameraModel(eye_name, width, height, k, d, pose, lens)
 
 
 def write_rig(rig: Rig, directory: str | Path) -> Path:
@@ -504,7 +545,9 @@ def shipped_rigs() -> list[str]:
 # --- reading helpers --------------------------------------------------------------
 
 
-def _check_model(width: int, height: int, k: FloatArray, d: FloatArray, pose: FloatArray) -> tuple[str, str] | None:
+def _check_model(
+    width: int, height: int, k: FloatArray, d: FloatArray, pose: FloatArray, lens: str = "pinhole"
+) -> tuple[str, str] | None:
     """(key, problem) of the first inconsistent value of an eye, or None."""
     for key, value in (("image_width", width), ("image_height", height)):
         if not (isinstance(value, (int, np.integer)) and 0 < value <= MAX_IMAGE_SIDE_PX):
@@ -515,7 +558,12 @@ def _check_model(width: int, height: int, k: FloatArray, d: FloatArray, pose: Fl
         return "camera_matrix", f"focal lengths must be > 0 px, got fx={k[0, 0]:g}, fy={k[1, 1]:g}"
     if k[1, 0] != 0.0 or k[2, 0] != 0.0 or k[2, 1] != 0.0 or k[2, 2] != 1.0:
         return "camera_matrix", "must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]]"
-    if d.shape not in ((n,) for n in DISTORTION_SIZES) or not np.all(np.isfinite(d)):
+    if lens not in LENS_MODELS:
+        return "distortion_model", f"must be one of {', '.join(LENS_MODELS)}, got {lens!r}"
+    if lens == "fisheye":
+        if d.shape != (FISHEYE_DISTORTION_SIZE,) or not np.all(np.isfinite(d)):
+            return "distortion_coefficients", "a fisheye lens has 4 finite numbers [k1 k2 k3 k4]"
+    elif d.shape not in ((n,) for n in DISTORTION_SIZES) or not np.all(np.isfinite(d)):
         return "distortion_coefficients", "must be 5 finite numbers [k1 k2 p1 p2 k3] or 8 (rational model)"
     if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
         return "T_base_camera", "must be a finite 4x4 matrix"

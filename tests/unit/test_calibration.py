@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -21,7 +22,15 @@ from avapp.calibration import (
     parse_pattern,
     pose_angles_deg,
 )
-from avapp.camera import CameraModel, load_rig, mount_pose, read_camera_file, read_rig, rvec_tvec
+from avapp.camera import (
+    CameraModel,
+    load_rig,
+    mount_pose,
+    read_camera_file,
+    read_rig,
+    rvec_tvec,
+    write_camera_file,
+)
 from avapp.errors import ConfigError
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "calib"
@@ -263,3 +272,68 @@ def test_an_unwritable_output_is_exit_2(tmp_path: Path, capsys: pytest.CaptureFi
     out = tmp_path / "no" / "such" / "dir" / "left.yaml"
     assert main(["--pattern", "9x6", "--square", "0.025", "--out", str(out), *LEFT]) == 2
     assert "cannot write" in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+def test_cli_writes_the_fisheye_model_and_the_file_reads_back_as_that_lens(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "left.yaml"
+    assert main(["--pattern", "9x6", "--square", "0.025", "--model", "fisheye", "--out", str(out), *LEFT]) == 0
+    # The boards reach 29.5 degrees off axis; the fitted fisheye polynomial turns back at 40.7,
+    # short of the image corners, and the command says so.
+    assert "folds 40.7 deg off axis, inside the image but beyond the boards' 29.5 deg" in capsys.readouterr().err
+    camera = read_camera_file(out)
+    assert camera.lens_model == "fisheye" and camera.dist_coeffs.shape == (4,)
+    assert "distortion_model: fisheye" in out.read_text()
+    # Its projection is cv2.fisheye's, and undistortion inverts it over the image.
+    points = np.array([[0.1, -0.05, 1.0], [-0.4, 0.3, 1.0], [0.5, 0.35, 1.2]])
+    fisheye: Any = cv2.fisheye
+    expected, _ = fisheye.projectPoints(
+        points.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.camera_matrix, camera.dist_coeffs
+    )
+    pixels = camera.project_camera(points).pixels
+    np.testing.assert_allclose(pixels, expected.reshape(-1, 2), atol=1e-9)
+    np.testing.assert_allclose(camera.undistort_pixels(pixels), points[:, :2] / points[:, 2:], atol=1e-7)
+    with pytest.raises(ValueError, match="folds"):
+        camera.pixel_rays()
+    valid = CameraModel("fish", 640, 480, camera.camera_matrix, [0.02, -0.005, 0.001, 0.0], np.eye(4), "fisheye")
+    rays = valid.pixel_rays()
+    assert rays.shape == (480, 640, 3)
+    assert valid.field_of_view_deg()[0] > 60.0
+    again = tmp_path / "again.yaml"
+    write_camera_file(camera, again)
+    assert read_camera_file(again).same_as(camera)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(out.read_text().replace("distortion_model: fisheye", "distortion_model: mirror"))
+    with pytest.raises(ConfigError, match=r"key 'distortion_model': must be one of pinhole, fisheye"):
+        read_camera_file(bad)
+
+
+def test_the_fisheye_stereo_pair_rectifies_too(left_views: list[Detection], right_views: list[Detection]) -> None:
+    stereo = calibrate_stereo(BOARD.object_points(), _corners(left_views), _corners(right_views), (640, 480), "fisheye")
+    # Measured here: 0.149 px.
+    assert stereo.mean_vertical_px < 0.5
+
+
+def test_a_stereo_fit_that_runs_away_is_exit_2_and_writes_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "pair.yaml"
+    args = ["--pattern", "9x6", "--square", "0.025", "--model", "rational", "--out", str(out)]
+    assert main([*args, "--stereo", *LEFT, "--right", *RIGHT]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "diverged" in err[0] and "folds 16.0 deg" in err[0]
+    assert not out.exists()
+
+
+def test_a_fisheye_cameras_pose_from_floor_board_corners() -> None:
+    k = np.array([[420.0, 0.0, 639.5], [0.0, 420.0, 359.5], [0.0, 0.0, 1.0]])
+    pose = mount_pose(x_m=0.2, y_m=0.0, z_m=0.15, yaw_rad=0.05, pitch_down_rad=math.radians(15.0), roll_rad=0.02)
+    camera = CameraModel("fish", 1280, 720, k, np.array([0.05, -0.01, 0.002, -0.0005]), pose, "fisheye")
+    board = Board(9, 6, 0.03)
+    base_from_board = base_from_floor_board(0.60, 0.15, math.radians(-90.0))
+    corners_base = (base_from_board @ np.column_stack([board.object_points(), np.ones(54)]).T).T[:, :3]
+    pixels = camera.project(corners_base).pixels
+    found, rms = camera_pose_from_board(pixels, board, camera, base_from_board)
+    np.testing.assert_allclose(found, pose, atol=1e-6)
+    assert rms < 1e-4

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import cv2
 import numpy as np
@@ -196,3 +197,16 @@ def test_reference_pixels_and_odom() -> None:
     x, y = cones.position_m[0]
     np.testing.assert_allclose(position[0], [1.0 - y, 2.0 + x], atol=1e-12)
     np.testing.assert_allclose(np.linalg.eigvalsh(covariance[0]), np.linalg.eigvalsh(cones.covariance_m2[0]))
+
+
+def test_a_fisheye_eye_places_cones_through_its_own_lens() -> None:
+    k = np.array([[420.0, 0.0, 639.5], [0.0, 420.0, 359.5], [0.0, 0.0, 1.0]])
+    pose = mount_pose(x_m=0.2, y_m=0.0, z_m=0.15, yaw_rad=0.0, pitch_down_rad=math.radians(12.0), roll_rad=0.03)
+    camera = CameraModel("fish", 1280, 720, k, np.array([0.02, -0.005, 0.001, 0.0]), pose, "fisheye")
+    truth = np.array([[0.5, 0.0], [0.8, 0.6], [1.5, -0.9], [0.4, -0.5]])
+    centres = np.column_stack([truth, np.full(len(truth), CONE_HEIGHT_M / 2.0)])
+    rvec, tvec = rvec_tvec(camera.camera_from_base)
+    fisheye: Any = cv2.fisheye
+    px, _ = fisheye.projectPoints(centres.reshape(-1, 1, 3), rvec, tvec, camera.camera_matrix, camera.dist_coeffs)
+    cones = cones_from_boxes(camera, _boxes_around(px.reshape(-1, 2)), cone_height_m=CONE_HEIGHT_M)
+    np.testing.assert_allclose(cones.position_m, truth, atol=1e-6)
