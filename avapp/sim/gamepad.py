@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 from avapp.drivers.base import Gamepad, GamepadState
 from avapp.pipeline.path import Path, wrap_angle
+from avapp.sim.topics import SimScene, SimTruth
 
 
 @dataclass(frozen=True, slots=True)
@@ -242,3 +243,46 @@ class SimGamepad(Gamepad):
     async def read(self) -> GamepadState:
         """The pad now: a scripted pad changes all the time, every read is a new sample."""
         return self.snapshot(self._clock())
+
+
+# --- building one from the simulator's parts (for the sim platform) ---
+
+
+def view_of(truth: SimTruth | None) -> DriverView | None:
+    """What a person beside the track sees of the simulated car."""
+    if truth is None:
+        return None
+    return DriverView(
+        truth.x_m, truth.y_m, truth.yaw_rad, math.copysign(math.hypot(truth.vx_mps, truth.vy_mps), truth.vx_mps)
+    )
+
+
+def scene_targets(scene: SimScene, *, spacing_m: float = 0.25) -> list[tuple[float, float]]:
+    """The adversarial driver's targets: every cone and points along every box and wall."""
+    targets = list(zip(scene.cones_x_m, scene.cones_y_m, strict=True))
+    for polygon in (*scene.obstacles, *scene.walls):
+        targets += outline_points(polygon.x_m, polygon.y_m, spacing_m=spacing_m)
+    return targets
+
+
+DRIVER_MODELS: tuple[str, ...] = ("route", "inattentive", "adversarial")
+
+
+def driver_model(
+    name: str,
+    *,
+    path: Path,
+    targets: Sequence[tuple[float, float]],
+    wheelbase_m: float,
+    max_steer_rad: float,
+    target_speed_mps: float,
+) -> DriverModel:
+    """The driver model called ``name`` (``DRIVER_MODELS``)."""
+    route = RouteFollower(path, wheelbase_m=wheelbase_m, max_steer_rad=max_steer_rad, target_speed_mps=target_speed_mps)
+    if name == "route":
+        return route
+    if name == "inattentive":
+        return InattentiveDriver(route)
+    if name == "adversarial":
+        return AdversarialDriver(targets, max_steer_rad=max_steer_rad)
+    raise ValueError(f"no driver model {name!r} (known: {', '.join(DRIVER_MODELS)})")

@@ -14,6 +14,7 @@ from avapp.messages import ControlCommand
 from avapp.pipeline.path import Path
 from avapp.safety.modes import DriveMode, DriverModes, ModesConfig, Source
 from avapp.sim.gamepad import (
+    DRIVER_MODELS,
     AdversarialDriver,
     ArmScript,
     DriverView,
@@ -21,8 +22,12 @@ from avapp.sim.gamepad import (
     RouteFollower,
     SimGamepad,
     Sticks,
+    driver_model,
     outline_points,
+    scene_targets,
+    view_of,
 )
+from avapp.sim.topics import Polygon, SimScene, SimTruth
 
 WHEELBASE_M = 0.26
 MAX_STEER_RAD = 0.4
@@ -183,3 +188,24 @@ def test_route_follower_drives_a_curve_closed_loop() -> None:
             worst_m = max(worst_m, route.project(x, y).distance_m)
     assert route.project(x, y).s_m > route.length_m - 0.3 and v < 0.05
     assert worst_m < 0.15
+
+
+def test_built_from_the_simulators_parts() -> None:
+    truth = SimTruth(1.0, 2.0, 3.0, 0.5, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0, 0.0, 0.3, 0)
+    assert view_of(truth) == DriverView(2.0, 3.0, 0.5, -1.0) and view_of(None) is None
+    scene = SimScene(0.0, "room", (1.0,), (2.0,), (Polygon((0.0, 1.0, 1.0), (0.0, 0.0, 1.0)),), ())
+    targets = scene_targets(scene, spacing_m=1.0)
+    assert targets[0] == (1.0, 2.0) and (1.0, 1.0) in targets and len(targets) == 1 + 4
+    kinds = {
+        name: type(
+            driver_model(
+                name, path=STRAIGHT, targets=targets, wheelbase_m=0.26, max_steer_rad=0.4, target_speed_mps=1.0
+            )
+        )
+        for name in DRIVER_MODELS
+    }
+    assert kinds == {"route": RouteFollower, "inattentive": InattentiveDriver, "adversarial": AdversarialDriver}
+    with pytest.raises(ValueError, match="no driver model"):
+        driver_model(
+            "reckless", path=STRAIGHT, targets=targets, wheelbase_m=0.26, max_steer_rad=0.4, target_speed_mps=1.0
+        )
