@@ -449,18 +449,22 @@ class JoystickGamepad(Gamepad):
     async def read(self) -> GamepadState:
         self.start()
         while not self._pending:
+            if self._closed:
+                return GamepadState(self._clock(), 0.0, 0.0, frozenset(), False)
             self._changed.clear()
             await self._changed.wait()
         return self._pending.popleft()
 
     def close(self) -> None:
+        """Release the device; a reader waiting in ``read`` gets a disconnected reading."""
         self._closed = True
         if self._retry is not None:
             self._retry.cancel()
             self._retry = None
         self._close_fd()
-        if self._rumble is not None:
-            self._rumble.close()
+        self.connected = False
+        self._latest = GamepadState(self._clock(), 0.0, 0.0, frozenset(), False)
+        self._changed.set()
 
     # --- beyond the interface ---
 
@@ -475,7 +479,11 @@ class JoystickGamepad(Gamepad):
         """The latest reading (``connected=False`` before the first events and after a loss).
 
         ``now_s`` is accepted for the same call as the sim pad's; the reading keeps its own stamp.
+        Called from the event loop, the first call opens the device.
         """
+        if self._loop is None:
+            with contextlib.suppress(RuntimeError):  # no running loop: nothing to read with yet
+                self.start()
         return self._latest
 
     def rumble(self, strong: float, weak: float, duration_s: float) -> bool:

@@ -372,10 +372,13 @@ def test_close_stops_the_retries_and_releases_the_device(tmp_path: Path) -> None
 
     async def scenario() -> None:
         pad = JoystickGamepad(_settings(path))
-        pad.start()
-        assert pad._fd is not None
+        assert pad.snapshot().connected is False and pad._fd is not None  # opened from the loop
+        waiting = asyncio.ensure_future(pad.read())
+        await asyncio.sleep(0.01)
         pad.close()
         assert pad._fd is None
+        assert (await asyncio.wait_for(waiting, 1.0)).connected is False
+        assert (await asyncio.wait_for(pad.read(), 1.0)).connected is False
         await asyncio.sleep(0.05)
         assert pad._fd is None and pad._retry is None
 
