@@ -14,6 +14,10 @@ s.yaw_rad), clock.now_s())`` over ``SimWorld.state``. ``read()`` calls it on
 the event loop's thread (the world is never read from another thread), then
 renders in an executor; ``capture()`` is the same synchronous work for
 callers that manage threads themselves. Rendering makes no event-loop call.
+A *cone source* (optional) returns where the cones are now, a
+``ConeLayout`` (``ConeLayout.of(xy, knocked, yaw)`` from the world's cone
+positions and knocked flags); it is read with the pose, on the loop's
+thread. Without one the cones stand where the scenario put them.
 ``read()`` does not pace itself: the node that reads a camera sets the frame
 rate (a ``Rate`` trigger), as the car's clock-free drivers leave timing to
 the app.
@@ -33,10 +37,11 @@ import numpy.typing as npt
 from avapp.camera import Rig, StereoPair
 from avapp.drivers.base import Camera, CameraFrame
 from avapp.errors import DriverOperationError
-from avapp.sim.render import EyeView, SceneRenderer
+from avapp.sim.render import ConeLayout, EyeView, SceneRenderer
 from avapp.sim.scenario import Pose2D
 
 PoseSource = Callable[[], tuple[Pose2D, float]]
+ConeSource = Callable[[], ConeLayout]
 Image = npt.NDArray[np.uint8]
 
 
@@ -55,15 +60,31 @@ class RigRenderer:
         self.rig = rig if render_size is None else rig.scaled(*render_size)
         self.views: dict[str, EyeView] = {eye.name: renderer.eye(eye) for eye in self.rig.eyes}
 
-    def render_eye(self, name: str, pose: Pose2D, *, sequence: int = 0, blur_from: Pose2D | None = None) -> Image:
-        """One eye's image (H, W, 3) BGR uint8."""
-        return self.renderer.render(self.views[name], pose, sequence=sequence, blur_from=blur_from)
+    def render_eye(
+        self,
+        name: str,
+        pose: Pose2D,
+        *,
+        sequence: int = 0,
+        blur_from: Pose2D | None = None,
+        cones: ConeLayout | None = None,
+    ) -> Image:
+        """One eye's image (H, W, 3) BGR uint8 (``cones``: where the cones are now)."""
+        return self.renderer.render(self.views[name], pose, sequence=sequence, blur_from=blur_from, cones=cones)
 
-    def render_pair(self, pair_name: str, pose: Pose2D, *, sequence: int = 0, blur_from: Pose2D | None = None) -> Image:
+    def render_pair(
+        self,
+        pair_name: str,
+        pose: Pose2D,
+        *,
+        sequence: int = 0,
+        blur_from: Pose2D | None = None,
+        cones: ConeLayout | None = None,
+    ) -> Image:
         """A pair's side-by-side frame (H, 2W, 3): both eyes exposed at the same pose."""
         pair = self.rig.pair(pair_name)
-        left = self.render_eye(pair.left.name, pose, sequence=sequence, blur_from=blur_from)
-        right = self.render_eye(pair.right.name, pose, sequence=sequence, blur_from=blur_from)
+        left = self.render_eye(pair.left.name, pose, sequence=sequence, blur_from=blur_from, cones=cones)
+        right = self.render_eye(pair.right.name, pose, sequence=sequence, blur_from=blur_from, cones=cones)
         return np.concatenate([left, right], axis=1)
 
 
@@ -73,13 +94,14 @@ def render_rig(
     *,
     sequence: int = 0,
     executor: Executor | None = None,
+    cones: ConeLayout | None = None,
 ) -> dict[str, Image]:
     """Every eye of the rig at one pose, by eye name (rig order). With ``executor`` the eyes
     render concurrently (each eye's view is used by one task only); the images are the same."""
     names = [eye.name for eye in rig_renderer.rig.eyes]
     if executor is None:
-        return {name: rig_renderer.render_eye(name, pose, sequence=sequence) for name in names}
-    futures = [executor.submit(rig_renderer.render_eye, name, pose, sequence=sequence) for name in names]
+        return {name: rig_renderer.render_eye(name, pose, sequence=sequence, cones=cones) for name in names}
+    futures = [executor.submit(rig_renderer.render_eye, name, pose, sequence=sequence, cones=cones) for name in names]
     return {name: future.result() for name, future in zip(names, futures, strict=True)}
 
 
@@ -89,7 +111,7 @@ class SimStereoCamera(Camera):
     ``exposure_time_s`` > 0 with ``SensorStyle.motion_blur_subframes`` > 1
     blurs each frame over the motion of the exposure, extrapolated from the
     last two poses read. ``executor`` runs the rendering (None: the loop's
-    default executor).
+    default executor). ``cone_source``: where the cones are at each frame.
     """
 
     def __init__(
@@ -100,6 +122,7 @@ class SimStereoCamera(Camera):
         *,
         executor: Executor | None = None,
         exposure_time_s: float = 0.0,
+        cone_source: ConeSource | None = None,
     ) -> None:
         super().__init__(pair_name)
         if not (math.isfinite(exposure_time_s) and exposure_time_s >= 0.0):
@@ -109,27 +132,35 @@ class SimStereoCamera(Camera):
         self.pose_source = pose_source
         self.executor = executor
         self.exposure_time_s = exposure_time_s
+        self.cone_source = cone_source
         self._sequence = 0
         self._last: tuple[Pose2D, float] | None = None
         self._closed = False
 
     def capture(
-        self, pose: Pose2D, stamp_s: float, *, sequence: int = 0, blur_from: Pose2D | None = None
+        self,
+        pose: Pose2D,
+        stamp_s: float,
+        *,
+        sequence: int = 0,
+        blur_from: Pose2D | None = None,
+        cones: ConeLayout | None = None,
     ) -> CameraFrame:
         """Render the frame of ``pose`` (synchronous; safe in an executor thread)."""
-        image = self.rig_renderer.render_pair(self.name, pose, sequence=sequence, blur_from=blur_from)
+        image = self.rig_renderer.render_pair(self.name, pose, sequence=sequence, blur_from=blur_from, cones=cones)
         return CameraFrame(stamp_s=stamp_s, camera=self.name, image=image, sequence=sequence)
 
-    def _next(self) -> tuple[Pose2D, float, int, Pose2D | None]:
-        """Read the pose source (on the caller's thread) and number the frame."""
+    def _next(self) -> tuple[Pose2D, float, int, Pose2D | None, ConeLayout | None]:
+        """Read the pose and cone sources (on the caller's thread) and number the frame."""
         if self._closed:
             raise DriverOperationError(f"camera {self.name}: read after close")
         pose, stamp_s = self.pose_source()
+        cones = self.cone_source() if self.cone_source is not None else None
         blur_from = self._exposure_start(pose, stamp_s)
         self._last = (pose, stamp_s)
         sequence = self._sequence
         self._sequence += 1
-        return pose, stamp_s, sequence, blur_from
+        return pose, stamp_s, sequence, blur_from, cones
 
     def _exposure_start(self, pose: Pose2D, stamp_s: float) -> Pose2D | None:
         if self.exposure_time_s <= 0.0 or self._last is None:
@@ -148,15 +179,15 @@ class SimStereoCamera(Camera):
 
     def grab(self) -> CameraFrame:
         """Read the pose source and render on this thread."""
-        pose, stamp_s, sequence, blur_from = self._next()
-        return self.capture(pose, stamp_s, sequence=sequence, blur_from=blur_from)
+        pose, stamp_s, sequence, blur_from, cones = self._next()
+        return self.capture(pose, stamp_s, sequence=sequence, blur_from=blur_from, cones=cones)
 
     async def read(self) -> CameraFrame:
-        pose, stamp_s, sequence, blur_from = self._next()
+        pose, stamp_s, sequence, blur_from, cones = self._next()
         loop = asyncio.get_running_loop()
 
         def work() -> CameraFrame:
-            return self.capture(pose, stamp_s, sequence=sequence, blur_from=blur_from)
+            return self.capture(pose, stamp_s, sequence=sequence, blur_from=blur_from, cones=cones)
 
         return await loop.run_in_executor(self.executor, work)
 

@@ -27,12 +27,17 @@ with, so that a cone drawn at a pixel is a cone the car would locate there:
   meets them is the order in which its horizontal projection meets their
   footprints; solids are drawn back to front in that visibility order (a
   topological sort of the pairs whose angular extents overlap), and back
-  faces are culled.
+  faces are culled. Solids whose image boxes are disjoint are filled in one
+  pass, a ``cv2.fillPoly`` per colour for all of them.
+- **Cones move**: ``render(..., cones=ConeLayout)`` draws the cones where
+  the world has them this frame, a knocked one lying on its side (its
+  solids are built once per layout); without it, where the scenario put them.
 - **Background**: above the floor's range, a fixed gradient (a far wall, the
   sky) that depends only on each pixel's elevation in base_link.
 - **Sensor**: per-eye fixed white balance (unit-to-unit spread), per-frame
   auto-exposure and white-balance wander, a black level, Gaussian read
-  noise, and optional motion blur (sub-frames between two poses, averaged).
+  noise (a per-eye bank of it read at a random offset each frame), and
+  optional motion blur (sub-frames between two poses, averaged).
 
 Everything is deterministic for a seed: the texture depends on (scenario,
 seed), and each frame's random values on (seed, eye name, frame sequence),
@@ -94,6 +99,8 @@ _FRUSTUM_MARGIN = 1.03
 _ATLAS_SIZE_PX = 512
 _ATLAS_PAD_PX = 2
 _ATLAS_CACHE = 8
+# Cone layouts whose solids are kept (the world moves a cone now and then).
+_LAYOUT_CACHE = 4
 # Most solids in one view ordered pair by pair (n^2 work and memory).
 _MAX_ORDERED_SOLIDS = 1500
 # Noise bank margin (px): each frame reads the bank at a random offset.
@@ -463,11 +470,14 @@ def make_floor_texture(
 class Solids:
     """Every solid of the scene as prisms or frusta on quadrilateral footprints.
 
-    ``footprints`` (N, 4, 2) counter-clockwise in the map frame; ``heights``
-    (N,); ``faces`` (F, 4, 3) planar quads in the map frame with outward
-    ``normals`` (F, 3), ``centres`` (F, 3) and shaded ``colors`` (F, 3);
-    ``face_start`` (N + 1,) the faces of solid i are ``face_start[i]:face_start[i + 1]``,
-    drawn in that order (a base face before the bands painted over it).
+    ``footprints`` (N, 4, 2) counter-clockwise in the map frame (what the
+    solid covers seen from above); ``heights`` (N,) its top; ``faces`` (F, 4, 3)
+    planar quads in the map frame with outward ``normals`` (F, 3), ``centres``
+    (F, 3), unlit ``base_colors`` and shaded ``colors`` (F, 3); ``face_start``
+    (N + 1,) the faces of solid i are ``face_start[i]:face_start[i + 1]``,
+    drawn in that order (a base face before the bands painted over it);
+    ``layers`` (F,) the band a face belongs to: within a solid, faces of one
+    layer never overlap, and a layer is drawn after the ones below it.
     ``kinds``: "cone", "obstacle" or "wall" per solid.
     """
 
@@ -479,6 +489,8 @@ class Solids:
     colors: FloatArray
     face_start: npt.NDArray[np.int64]
     kinds: tuple[str, ...]
+    base_colors: FloatArray
+    layers: npt.NDArray[np.int64]
 
     @property
     def count(self) -> int:
@@ -501,20 +513,15 @@ class _SolidsBuilder:
         self.footprints: list[FloatArray] = []
         self.heights: list[float] = []
         self.faces: list[FloatArray] = []
-        self.colors: list[FloatArray] = []
+        self.colors: list[BGR] = []
+        self.layers: list[int] = []
         self.kinds: list[str] = []
         self.face_start = [0]
 
-    def _shade(self, normal: FloatArray, bgr: BGR) -> FloatArray:
-        # Half-Lambert (wrapped) diffuse term: indoor light comes from all sides.
-        k = self.style.ambient + self.style.diffuse * 0.5 * (1.0 + float(normal @ self.light))
-        return np.clip(np.array(bgr, dtype=np.float64) * k, 0.0, 255.0)
-
-    def _face(self, quad: FloatArray, bgr: BGR) -> None:
-        normal = np.cross(quad[1] - quad[0], quad[3] - quad[0])
-        normal /= np.linalg.norm(normal)
+    def _face(self, quad: FloatArray, bgr: BGR, layer: int) -> None:
         self.faces.append(quad)
-        self.colors.append(self._shade(normal, bgr))
+        self.colors.append(bgr)
+        self.layers.append(layer)
 
     def add(
         self,
@@ -524,18 +531,20 @@ class _SolidsBuilder:
         height_m: float,
         side_bands: list[tuple[float, float, BGR]],
         top_bgr: BGR,
+        bottom_bgr: BGR | None = None,
     ) -> None:
         """A frustum from the ``base`` quad on the floor to the ``top`` quad at ``height_m``.
 
         ``side_bands``: (from, to, colour) fractions of the height painted on
-        every side, in drawing order (the first covers 0..1).
+        every side, in drawing order (the first covers 0..1). ``bottom_bgr``:
+        the base face too (for a solid that will be turned over).
         """
         self.footprints.append(base)
         self.heights.append(height_m)
         self.kinds.append(kind)
         for i in range(4):
             j = (i + 1) % 4
-            for lo, hi, bgr in side_bands:
+            for layer, (lo, hi, bgr) in enumerate(side_bands):
                 a0 = base[i] + (top[i] - base[i]) * lo
                 b0 = base[j] + (top[j] - base[j]) * lo
                 a1 = base[i] + (top[i] - base[i]) * hi
@@ -550,42 +559,191 @@ class _SolidsBuilder:
                         [a1[0], a1[1], hi * height_m],
                     ]
                 )
-                self._face(quad, bgr)
-        self._face(np.column_stack([top, np.full(4, height_m)]), top_bgr)
+                self._face(quad, bgr, layer)
+        self._face(np.column_stack([top, np.full(4, height_m)]), top_bgr, len(side_bands))
+        if bottom_bgr is not None:
+            # Clockwise from above: its normal points down.
+            self._face(np.column_stack([base[::-1], np.zeros(4)]), bottom_bgr, 0)
         self.face_start.append(len(self.faces))
 
     def build(self) -> Solids:
-        faces = np.array(self.faces, dtype=np.float64).reshape(-1, 4, 3)
-        normals = np.cross(faces[:, 1] - faces[:, 0], faces[:, 3] - faces[:, 0])
-        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
-        return Solids(
-            footprints=np.array(self.footprints, dtype=np.float64).reshape(-1, 4, 2),
-            heights=np.array(self.heights, dtype=np.float64),
-            faces=faces,
-            normals=normals,
-            centres=faces.mean(axis=1),
-            colors=np.array(self.colors, dtype=np.float64).reshape(-1, 3),
-            face_start=np.array(self.face_start, dtype=np.int64),
-            kinds=tuple(self.kinds),
+        return _solids_of(
+            np.array(self.faces, dtype=np.float64).reshape(-1, 4, 3),
+            np.array(self.colors, dtype=np.float64).reshape(-1, 3),
+            np.array(self.layers, dtype=np.int64),
+            np.array(self.footprints, dtype=np.float64).reshape(-1, 4, 2),
+            np.array(self.heights, dtype=np.float64),
+            np.array(self.face_start, dtype=np.int64),
+            tuple(self.kinds),
+            self.style,
         )
 
 
-def make_solids(scenario: Scenario, style: SceneStyle) -> Solids:
-    """Cones, obstacle boxes and walls of the scenario as drawable solids."""
-    builder = _SolidsBuilder(style)
+def _shade(style: SceneStyle, normals: FloatArray, base_colors: FloatArray) -> FloatArray:
+    """Face colours under the scene's light."""
+    light = np.array(style.light_dir, dtype=np.float64)
+    light /= np.linalg.norm(light)
+    # Half-Lambert (wrapped) diffuse term: indoor light comes from all sides.
+    k = style.ambient + style.diffuse * 0.5 * (1.0 + normals @ light)
+    out: FloatArray = np.clip(base_colors * k[:, None], 0.0, 255.0)
+    return out
+
+
+def _solids_of(
+    faces: FloatArray,
+    base_colors: FloatArray,
+    layers: npt.NDArray[np.int64],
+    footprints: FloatArray,
+    heights: FloatArray,
+    face_start: npt.NDArray[np.int64],
+    kinds: tuple[str, ...],
+    style: SceneStyle,
+) -> Solids:
+    normals = np.cross(faces[:, 1] - faces[:, 0], faces[:, 3] - faces[:, 0])
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    return Solids(
+        footprints=footprints,
+        heights=heights,
+        faces=faces,
+        normals=normals,
+        centres=faces.mean(axis=1),
+        colors=_shade(style, normals, base_colors),
+        face_start=face_start,
+        kinds=kinds,
+        base_colors=base_colors,
+        layers=layers,
+    )
+
+
+def _join(parts: list[Solids], style: SceneStyle) -> Solids:
+    """The solids of ``parts``, one after another."""
+    starts = [np.zeros(1, dtype=np.int64)]
+    offset = 0
+    for part in parts:
+        starts.append(part.face_start[1:] + offset)
+        offset += len(part.faces)
+    return _solids_of(
+        np.concatenate([p.faces for p in parts]).reshape(-1, 4, 3),
+        np.concatenate([p.base_colors for p in parts]).reshape(-1, 3),
+        np.concatenate([p.layers for p in parts]).astype(np.int64),
+        np.concatenate([p.footprints for p in parts]).reshape(-1, 4, 2),
+        np.concatenate([p.heights for p in parts]).astype(np.float64),
+        np.concatenate(starts),
+        tuple(k for p in parts for k in p.kinds),
+        style,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class ConeLayout:
+    """Where the cones are in one frame (map frame), as the world has moved them.
+
+    ``xy_m`` (N, 2): a standing cone's axis, a knocked cone's footprint
+    centre (where its body lies); ``yaw_rad`` (N,): the cone's turn about
+    the vertical (a knocked cone's tip points along it); ``knocked`` (N,):
+    lying on one side. ``SceneRenderer.render(..., cones=layout)`` draws it.
+    """
+
+    xy_m: FloatArray
+    yaw_rad: FloatArray
+    knocked: npt.NDArray[np.bool_]
+
+    @staticmethod
+    def of(xy_m: Any, knocked: Any = None, yaw_rad: Any = None) -> ConeLayout:
+        """A layout from array-likes (``knocked``, ``yaw_rad`` default to standing, 0); one-line error on bad shapes."""
+        xy = np.array(xy_m, dtype=np.float64).reshape(-1, 2)
+        n = len(xy)
+        yaw = np.zeros(n) if yaw_rad is None else np.array(yaw_rad, dtype=np.float64).reshape(-1)
+        down = np.zeros(n, dtype=bool) if knocked is None else np.array(knocked, dtype=bool).reshape(-1)
+        if len(yaw) != n or len(down) != n:
+            raise ValueError(f"cone layout: {n} positions but {len(yaw)} yaws and {len(down)} knocked flags")
+        if not (np.all(np.isfinite(xy)) and np.all(np.isfinite(yaw))):
+            raise ValueError("cone layout: non-finite position or yaw")
+        return ConeLayout(xy, yaw, down)
+
+    def key(self) -> bytes:
+        return self.xy_m.tobytes() + self.yaw_rad.tobytes() + self.knocked.tobytes()
+
+
+def _cone_templates(style: SceneStyle) -> tuple[Solids, Solids]:
+    """One cone at the origin standing, and lying on its +x side (tip towards +x, footprint centred)."""
     half_base, half_top = style.cone_base_m / 2.0, style.cone_top_m / 2.0
     lo, hi = style.cone_band
-    cone_bands = [(0.0, 1.0, style.cone_bgr), (lo, hi, style.cone_band_bgr)]
-    for x, y in np.asarray(scenario.cones_xy, dtype=np.float64).reshape(-1, 2):
-        # Axis-aligned, as the simulator's collision squares (avapp.sim.world).
-        builder.add(
-            "cone",
-            _rect(float(x), float(y), half_base, half_base, 0.0),
-            _rect(float(x), float(y), half_top, half_top, 0.0),
-            style.cone_height_m,
-            cone_bands,
-            style.cone_bgr,
-        )
+    bands = [(0.0, 1.0, style.cone_bgr), (lo, hi, style.cone_band_bgr)]
+    base, top = _rect(0.0, 0.0, half_base, half_base, 0.0), _rect(0.0, 0.0, half_top, half_top, 0.0)
+    builder = _SolidsBuilder(style)
+    builder.add("cone", base, top, style.cone_height_m, bands, style.cone_bgr)
+    standing = builder.build()
+    builder = _SolidsBuilder(style)
+    builder.add("cone", base, top, style.cone_height_m, bands, style.cone_bgr, bottom_bgr=style.cone_bgr)
+    upright = builder.build()
+    # Turn about y until the +x side's outward normal points down: it lies on that side.
+    slant = math.atan2(half_base - half_top, style.cone_height_m)
+    theta = slant + math.pi / 2.0
+    c, s = math.cos(theta), math.sin(theta)
+    turn = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    faces = upright.faces @ turn.T
+    faces[..., 2] -= faces[..., 2].min()
+    lo_xy, hi_xy = faces[..., :2].reshape(-1, 2).min(axis=0), faces[..., :2].reshape(-1, 2).max(axis=0)
+    faces[..., :2] -= (lo_xy + hi_xy) / 2.0
+    half = (hi_xy - lo_xy) / 2.0
+    footprint = _rect(0.0, 0.0, float(half[0]), float(half[1]), 0.0)[None]
+    lying = _solids_of(
+        faces,
+        upright.base_colors,
+        upright.layers,
+        footprint,
+        np.array([faces[..., 2].max()]),
+        upright.face_start,
+        ("cone",),
+        style,
+    )
+    return standing, lying
+
+
+def _place(template: Solids, xy: FloatArray, yaw: FloatArray, style: SceneStyle) -> Solids:
+    """Copies of a one-solid template turned by ``yaw`` and moved to ``xy``."""
+    n, f = len(xy), len(template.faces)
+    c, s = np.cos(yaw), np.sin(yaw)
+    rot = np.zeros((n, 3, 3))
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
+    shift = np.column_stack([xy, np.zeros(n)])
+    faces = np.einsum("nij,fkj->nfki", rot, template.faces) + shift[:, None, None, :]
+    footprints = np.einsum("nij,kj->nki", rot[:, :2, :2], template.footprints[0]) + xy[:, None, :]
+    return _solids_of(
+        faces.reshape(-1, 4, 3),
+        np.tile(template.base_colors, (n, 1)),
+        np.tile(template.layers, n),
+        footprints,
+        np.full(n, template.heights[0]),
+        np.arange(n + 1, dtype=np.int64) * f,
+        ("cone",) * n,
+        style,
+    )
+
+
+def make_solids(scenario: Scenario, style: SceneStyle, cones: ConeLayout | None = None) -> Solids:
+    """Cones (the scenario's, standing and axis-aligned as the world's collision squares, or
+    ``cones``), obstacle boxes and walls of the scenario as drawable solids."""
+    return _join([cone_solids(style, cones or ConeLayout.of(scenario.cones_xy)), static_solids(scenario, style)], style)
+
+
+def cone_solids(style: SceneStyle, cones: ConeLayout) -> Solids:
+    """The cones of a layout as drawable solids (standing ones first)."""
+    standing, lying = _cone_templates(style)
+    up = ~cones.knocked
+    return _join(
+        [
+            _place(standing, cones.xy_m[up], cones.yaw_rad[up], style),
+            _place(lying, cones.xy_m[~up], cones.yaw_rad[~up], style),
+        ],
+        style,
+    )
+
+
+def static_solids(scenario: Scenario, style: SceneStyle) -> Solids:
+    """The scenario's obstacle boxes and walls, which never move."""
+    builder = _SolidsBuilder(style)
     for i, box in enumerate(scenario.obstacles):
         bgr = style.obstacle_bgr[i % len(style.obstacle_bgr)]
         rect = box.corners_xy()
@@ -707,7 +865,7 @@ class EyeView:
     background: Image  # (H, W, 3)
     planes: FloatArray  # (5, 4) clip planes n . p + d >= 0 in the optical frame
     unit_gains: FloatArray  # (3,) fixed white balance of this eye
-    noise_bank: Image | None  # (H + pad, W + pad, 3) noise + 128
+    noise_bank: tuple[Image, Image] | None  # (H + pad, W + pad, 3) the noise's positive and negative parts
 
 
 def _frustum_planes(model: CameraModel, near_m: float) -> FloatArray:
@@ -767,6 +925,28 @@ def _clip_polygon(poly: FloatArray, planes: FloatArray) -> FloatArray:
     return poly
 
 
+@dataclass(frozen=True, eq=False)
+class _Drawable:
+    """Solids with what culling and filling them needs, computed once."""
+
+    solids: Solids
+    centres_xy: FloatArray
+    radius: FloatArray
+    sphere: FloatArray
+    color_ids: npt.NDArray[np.int64]  # (F,) index into palette
+    palette: list[tuple[float, ...]]
+
+    @staticmethod
+    def of(solids: Solids) -> _Drawable:
+        centres = solids.footprints.mean(axis=1)
+        spread = solids.footprints - centres[:, None, :]
+        radius = np.hypot(spread[:, :, 0], spread[:, :, 1]).max(axis=1, initial=0.0)
+        sphere = np.hypot(radius, solids.heights / 2.0)
+        palette, color_ids = np.unique(solids.colors.reshape(-1, 3), axis=0, return_inverse=True)
+        colors = [tuple(float(v) for v in c) for c in palette]
+        return _Drawable(solids, centres, radius, sphere, color_ids.reshape(-1).astype(np.int64), colors)
+
+
 # --- the renderer ---------------------------------------------------------------------------
 
 
@@ -787,16 +967,31 @@ class SceneRenderer:
         self.sensor = sensor if sensor is not None else SensorStyle()
         extent = _scenario_extent(scenario, self.style)
         self.texture = make_floor_texture(scenario, self.style.floor, extent, self.seed)
-        self.solids = make_solids(scenario, self.style)
+        self._static = static_solids(scenario, self.style)
+        self._standing = _Drawable.of(
+            _join([cone_solids(self.style, ConeLayout.of(scenario.cones_xy)), self._static], self.style)
+        )
+        self.solids = self._standing.solids
         self.atlas = FloorAtlas.covering(self.texture, self.style.max_range_m)
         self._atlas_lock = threading.Lock()
         self._atlas_cache: dict[tuple[float, float, float], Image] = {}
-        footprints = self.solids.footprints
-        self._solid_centres: FloatArray = footprints.mean(axis=1)
-        spread = footprints - self._solid_centres[:, None, :]
-        self._solid_radius: FloatArray = np.hypot(spread[:, :, 0], spread[:, :, 1]).max(axis=1, initial=0.0)
-        self._solid_sphere: FloatArray = np.hypot(self._solid_radius, self.solids.heights / 2.0)
-        self._face_colors = [tuple(float(v) for v in c) for c in self.solids.colors]
+        self._layout_cache: dict[bytes, _Drawable] = {}
+
+    def drawable(self, cones: ConeLayout | None) -> _Drawable:
+        """The scene's solids with ``cones`` (None: the scenario's, standing), built once per layout."""
+        if cones is None:
+            return self._standing
+        key = cones.key()
+        with self._atlas_lock:
+            cached = self._layout_cache.get(key)
+        if cached is not None:
+            return cached
+        drawable = _Drawable.of(_join([cone_solids(self.style, cones), self._static], self.style))
+        with self._atlas_lock:
+            self._layout_cache[key] = drawable
+            while len(self._layout_cache) > _LAYOUT_CACHE:
+                self._layout_cache.pop(next(iter(self._layout_cache)))
+        return drawable
 
     # ---- per eye ----
 
@@ -842,12 +1037,16 @@ class SceneRenderer:
         key = zlib.crc32(model.name.encode())
         rng = np.random.default_rng([self.seed, key, 0x5E75])
         unit_gains = np.exp(rng.standard_normal(3) * self.sensor.unit_white_balance_sigma)
-        bank: Image | None = None
+        bank: tuple[Image, Image] | None = None
         if self.sensor.noise_std_dn > 0.0:
             noise = rng.standard_normal(
                 (model.height_px + _NOISE_PAD_PX, model.width_px + _NOISE_PAD_PX, 3), dtype=np.float32
             )
-            bank = np.clip(np.rint(noise * self.sensor.noise_std_dn + 128.0), 0, 255).astype(np.uint8)
+            dn = np.clip(np.rint(noise * self.sensor.noise_std_dn), -255, 255)
+            # Two saturating uint8 passes (add the positive part, subtract the
+            # negative) give saturate(v + noise) exactly, at a third of the cost of one
+            # signed pass (cv2.addWeighted goes through floats).
+            bank = (np.maximum(dn, 0).astype(np.uint8), np.maximum(-dn, 0).astype(np.uint8))
         near = max(1e-4, _NEAR_FRACTION * centre[2])
         return EyeView(
             model=model,
@@ -885,16 +1084,19 @@ class SceneRenderer:
         *,
         sequence: int = 0,
         blur_from: Pose2D | None = None,
+        cones: ConeLayout | None = None,
     ) -> Image:
         """The image (H, W, 3) BGR uint8 of ``view``'s eye with the car at ``pose`` (map frame).
 
         ``sequence`` (the frame number) draws the frame's exposure, white
         balance and noise; ``blur_from`` is the pose at the start of the
-        exposure (motion blur with ``SensorStyle.motion_blur_subframes`` > 1).
+        exposure (motion blur with ``SensorStyle.motion_blur_subframes`` > 1);
+        ``cones`` where the cones are now (None: where the scenario put them).
         """
         subframes = self.sensor.motion_blur_subframes
+        scene = self.drawable(cones)
         if blur_from is None or subframes <= 1:
-            image = self._render_scene(view, pose)
+            image = self._render_scene(view, pose, scene)
         else:
             total = np.zeros((view.model.height_px, view.model.width_px, 3), dtype=np.float32)
             for k in range(subframes):
@@ -905,11 +1107,11 @@ class SceneRenderer:
                     blur_from.y_m + f * (pose.y_m - blur_from.y_m),
                     blur_from.yaw_rad + f * dyaw,
                 )
-                cv2.accumulate(self._render_scene(view, sub), total)
+                cv2.accumulate(self._render_scene(view, sub, scene), total)
             image = np.clip(np.rint(total / subframes), 0, 255).astype(np.uint8)
         return self._sensor(view, image, sequence)
 
-    def _render_scene(self, view: EyeView, pose: Pose2D) -> Image:
+    def _render_scene(self, view: EyeView, pose: Pose2D, scene: _Drawable) -> Image:
         model = view.model
         image = np.empty((model.height_px, model.width_px, 3), dtype=np.uint8)
         cv2.remap(
@@ -922,8 +1124,8 @@ class SceneRenderer:
             borderValue=self.texture.mean_bgr,
         )
         cv2.copyTo(view.background, view.background_mask, image)
-        if self.solids.count:
-            self._draw_solids(view, pose, image)
+        if scene.solids.count:
+            self._draw_solids(view, pose, image, scene)
         return image
 
     def floor_atlas(self, pose: Pose2D) -> Image:
@@ -952,17 +1154,18 @@ class SceneRenderer:
         rot = map_from_camera[:3, :3]
         return rot.T, map_from_camera[:3, 3]
 
-    def _draw_solids(self, view: EyeView, pose: Pose2D, image: Image) -> None:
-        solids = self.solids
+    def _draw_solids(self, view: EyeView, pose: Pose2D, image: Image, scene: _Drawable | None = None) -> None:
+        scene = scene if scene is not None else self._standing
+        solids = scene.solids
         camera_from_map, position = self._camera_in_map(view, pose)
         planes = view.planes
         # Cull by range and by the bounding sphere against the clip frustum.
-        rel = self._solid_centres - position[None, :2]
-        near_enough = np.hypot(rel[:, 0], rel[:, 1]) <= self.style.max_range_m + self._solid_radius
-        centres = np.column_stack([self._solid_centres, solids.heights / 2.0])
+        rel = scene.centres_xy - position[None, :2]
+        near_enough = np.hypot(rel[:, 0], rel[:, 1]) <= self.style.max_range_m + scene.radius
+        centres = np.column_stack([scene.centres_xy, solids.heights / 2.0])
         cam = (centres - position) @ camera_from_map.T
         signed = (cam @ planes[:, :3].T + planes[:, 3]) / np.linalg.norm(planes[:, :3], axis=1)
-        keep = np.flatnonzero(near_enough & np.all(signed >= -self._solid_sphere[:, None], axis=1))
+        keep = np.flatnonzero(near_enough & np.all(signed >= -scene.sphere[:, None], axis=1))
         if len(keep) == 0:
             return
         order = keep[visibility_order(solids.footprints[keep], position[:2])]
@@ -977,46 +1180,115 @@ class SceneRenderer:
         dist = verts @ planes[:, :3].T + planes[:, 3]  # (F, 4, 5)
         outside_one = np.any(np.all(dist < 0.0, axis=1), axis=1)
         inside_all = np.all(dist >= 0.0, axis=(1, 2))
-        outlines: list[FloatArray | None] = [None] * len(face_ids)
-        whole = np.flatnonzero(inside_all)
-        if len(whole):
-            for k, outline in zip(whole.tolist(), _outlines(view.model, verts[whole]), strict=True):
-                outlines[k] = outline
+        # Outlines: faces wholly inside the frustum whose projected edges are short
+        # (most of them: far cones) stay one (P, 4, 2) array; the others (cut
+        # edges, clipped faces) are a list.
+        model = view.model
+        inside = np.flatnonzero(inside_all)
+        corner_px = _project(model, verts[inside].reshape(-1, 3)).reshape(-1, 4, 2)
+        edge = corner_px - _rolled(corner_px, 1)
+        plain = (edge**2).sum(axis=2).max(axis=1) <= _MAX_CHORD_PX**2
+        plain_ids, plain_px = inside[plain], corner_px[plain]
+        other_ids = inside[~plain].tolist()
+        polygons = [verts[k] for k in other_ids]
         for k in np.flatnonzero(~inside_all & ~outside_one).tolist():
             clipped = _clip_polygon(verts[k], planes)
             if len(clipped) >= 3:
-                outlines[k] = _outlines(view.model, clipped[None])[0]
-        drawn = [k for k, o in enumerate(outlines) if o is not None]
-        polys = [o for o in outlines if o is not None]
-        if not polys:
+                other_ids.append(k)
+                polygons.append(clipped)
+        other_px = _outlines(model, polygons)
+        n_plain = len(plain_ids)
+        drawn = np.concatenate([plain_ids, np.array(other_ids, dtype=np.int64)])
+        if len(drawn) == 0:
             return
-        colors = [self._face_colors[face_ids[k]] for k in drawn]
+        # Drawn faces in drawing order; position p is plain face sort[p] (< n_plain) or an other one.
+        sort = np.argsort(drawn, kind="stable")
+        drawn_ids = face_ids[drawn[sort]]
+        face_lo = np.concatenate([plain_px.min(axis=1), np.array([o.min(axis=0) for o in other_px]).reshape(-1, 2)])
+        face_hi = np.concatenate([plain_px.max(axis=1), np.array([o.max(axis=0) for o in other_px]).reshape(-1, 2)])
+
+        def outline(p: int) -> FloatArray:
+            j = int(sort[p])
+            return plain_px[j] if j < n_plain else other_px[j - n_plain]
+
         # Faces of one solid are consecutive (drawn back to front, solid by solid).
-        owner = np.searchsorted(solids.face_start, face_ids[drawn], side="right")
+        owner = np.searchsorted(solids.face_start, drawn_ids, side="right")
         breaks = np.flatnonzero(np.diff(owner)) + 1
-        solid_first = np.concatenate([[0], breaks]).tolist()
-        solid_last = np.concatenate([breaks, [len(drawn)]]).tolist()
-        # Bounding boxes of every face, then of every solid, at once.
-        sizes = np.array([len(p) for p in polys])
-        points = np.concatenate(polys)
-        offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        low = np.minimum.reduceat(np.minimum.reduceat(points, offsets, axis=0), solid_first, axis=0)
-        high = np.maximum.reduceat(np.maximum.reduceat(points, offsets, axis=0), solid_first, axis=0)
+        solid_first = np.concatenate([[0], breaks]).astype(np.int64)
+        solid_last = np.concatenate([breaks, [len(drawn_ids)]]).astype(np.int64)
+        low = np.minimum.reduceat(face_lo[sort], solid_first, axis=0)
+        high = np.maximum.reduceat(face_hi[sort], solid_first, axis=0)
         box_px = np.prod(np.clip(high - low, 0.0, None) + 3.0, axis=1)
-        sampled = ((box_px >= _SUPERSAMPLE_MIN_PX) & (box_px <= _SUPERSAMPLE_MAX_PX)).tolist()
-        direct = [
-            k
-            for i, (a, b) in enumerate(zip(solid_first, solid_last, strict=True))
-            if not sampled[i]
-            for k in range(a, b)
-        ]
-        fixed = dict(zip(direct, _inset_fixed([polys[k] for k in direct]), strict=True))
-        for i, (a, b) in enumerate(zip(solid_first, solid_last, strict=True)):
-            if sampled[i]:
-                _fill_supersampled(image, polys[a:b], colors[a:b], low[i], high[i])
+        sampled = (box_px >= _SUPERSAMPLE_MIN_PX) & (box_px <= _SUPERSAMPLE_MAX_PX)
+        # Solids are drawn in levels: a solid's level is one above the highest
+        # of the earlier solids whose boxes (anti-aliased reach included) it
+        # meets, so that overlapping solids keep their order and solids of one
+        # level are disjoint. The direct faces of a level are filled together,
+        # one fillPoly per layer and colour (far cones: a few calls for all of them).
+        reach = np.concatenate([low - 1.5, high + 1.5], axis=1)
+        meets = (
+            (reach[:, None, 0] < reach[None, :, 2])
+            & (reach[None, :, 0] < reach[:, None, 2])
+            & (reach[:, None, 1] < reach[None, :, 3])
+            & (reach[None, :, 1] < reach[:, None, 3])
+        )
+        later, earlier = np.nonzero(np.tril(meets, k=-1))
+        level = [0] * len(solid_first)
+        for i, j in zip(later.tolist(), earlier.tolist(), strict=True):
+            # Row-major: every j of solid i comes after all pairs of earlier solids.
+            level[i] = max(level[i], level[j] + 1)
+        batch_of = np.array(level, dtype=np.int64)
+        levels = max(level) + 1
+        sampled_at: list[list[int]] = [[] for _ in range(levels)]
+        for i in np.flatnonzero(sampled).tolist():
+            sampled_at[level[i]].append(i)
+        steps = [step for b in range(levels) for step in [(False, b)] + [(True, i) for i in sampled_at[b]]]
+
+        # Direct faces by (level, layer, colour): each group one fillPoly.
+        solid_at = np.repeat(np.arange(len(solid_first)), solid_last - solid_first)  # by position
+        direct = np.flatnonzero(~sampled[solid_at])
+        groups: dict[int, list[tuple[tuple[float, ...], list[npt.NDArray[np.int32]]]]] = {}
+        if len(direct):
+            source = sort[direct]
+            is_plain = source < n_plain
+            fixed: list[npt.NDArray[np.int32]] = [np.empty((0, 2), np.int32)] * len(direct)
+            plain_at = np.flatnonzero(is_plain)
+            if len(plain_at):
+                inset = _inset(plain_px[source[plain_at]], _AA_DILATION_PX)
+                plain_fixed = np.rint(inset * float(1 << _SHIFT)).astype(np.int32)
+                for q, f in zip(plain_at.tolist(), plain_fixed, strict=True):
+                    fixed[q] = f
+            other_at = np.flatnonzero(~is_plain).tolist()
+            for q, f in zip(
+                other_at, _inset_fixed([other_px[int(source[q]) - n_plain] for q in other_at]), strict=True
+            ):
+                fixed[q] = f
+            solid_of = solid_at[direct]
+            face = drawn_ids[direct]
+            keys = np.lexsort((scene.color_ids[face], solids.layers[face], batch_of[solid_of]))
+            key_b = batch_of[solid_of][keys].tolist()
+            key_l = solids.layers[face][keys].tolist()
+            key_c = scene.color_ids[face][keys].tolist()
+            previous = None
+            for q, b, layer, c in zip(keys.tolist(), key_b, key_l, key_c, strict=True):
+                if (b, layer, c) != previous:
+                    groups.setdefault(b, []).append((scene.palette[c], []))
+                    previous = (b, layer, c)
+                groups[b][-1][1].append(fixed[q])
+        for is_sampled, index in steps:
+            if is_sampled:
+                a, b = int(solid_first[index]), int(solid_last[index])
+                faces = drawn_ids[a:b].tolist()
+                _fill_supersampled(
+                    image,
+                    [outline(p) for p in range(a, b)],
+                    [scene.palette[int(scene.color_ids[f])] for f in faces],
+                    low[index],
+                    high[index],
+                )
             else:
-                for k in range(a, b):
-                    cv2.fillPoly(image, [fixed[k]], colors[k], cv2.LINE_AA, _SHIFT)
+                for color, outlines in groups.get(index, []):
+                    cv2.fillPoly(image, outlines, color, cv2.LINE_AA, _SHIFT)
 
     def _sensor(self, view: EyeView, image: Image, sequence: int) -> Image:
         sensor = self.sensor
@@ -1037,32 +1309,53 @@ class SceneRenderer:
         if view.noise_bank is not None:
             h, w = out.shape[:2]
             dy, dx = int(offset[0]), int(offset[1])
-            cv2.addWeighted(out, 1.0, view.noise_bank[dy : dy + h, dx : dx + w], 1.0, -128.0, dst=out)
+            up, down = view.noise_bank
+            cv2.add(out, up[dy : dy + h, dx : dx + w], dst=out)
+            cv2.subtract(out, down[dy : dy + h, dx : dx + w], dst=out)
         return out
 
 
-def _outlines(model: CameraModel, polygons: FloatArray) -> list[FloatArray]:
-    """Pixel outlines (K', 2) of (F, K, 3) optical-frame polygons (in front of the camera).
+def _outlines(model: CameraModel, polygons: list[FloatArray]) -> list[FloatArray]:
+    """Pixel outlines (K', 2) of (K, 3) optical-frame polygons (in front of the camera).
 
     Each face's edges are cut into as many equal pieces as its longest
     projected edge needs for chords of at most ``_MAX_CHORD_PX``, so that the
-    lens's bending of straight edges is drawn.
+    lens's bending of straight edges is drawn. Two ``cv2.projectPoints`` calls
+    in all: the corners, then every cut.
     """
-    count, corners = polygons.shape[0], polygons.shape[1]
-    corner_px = _project(model, polygons.reshape(-1, 3)).reshape(count, corners, 2)
-    edge = corner_px - np.roll(corner_px, -1, axis=1)
-    longest = np.sqrt((edge**2).sum(axis=2).max(axis=1))
-    pieces = np.clip(np.ceil(longest / _MAX_CHORD_PX), 1, _MAX_EDGE_PIECES).astype(np.int64)
-    out: list[FloatArray] = [corner_px[k] for k in range(count)]
-    for m in np.unique(pieces[pieces > 1]).tolist():
-        group = np.flatnonzero(pieces == m)
-        poly = polygons[group]
-        nxt = np.roll(poly, -1, axis=1)
-        f = (np.arange(m) / m)[None, None, :, None]
-        pts = poly[:, :, None, :] * (1.0 - f) + nxt[:, :, None, :] * f  # (G, K, m, 3)
-        px = _project(model, pts.reshape(-1, 3)).reshape(len(group), corners * m, 2)
-        for k, outline in zip(group.tolist(), px, strict=True):
-            out[k] = outline
+    if not polygons:
+        return []
+    by_size: dict[int, list[int]] = {}
+    for k, p in enumerate(polygons):
+        by_size.setdefault(len(p), []).append(k)
+    out: list[FloatArray] = [np.empty((0, 2))] * len(polygons)
+    stacks = [(group, np.stack([polygons[k] for k in group])) for group in by_size.values()]
+    corner_px = _project(model, np.concatenate([stack.reshape(-1, 3) for _, stack in stacks]))
+    cuts: list[tuple[list[int], int, FloatArray]] = []
+    start = 0
+    for group, stack in stacks:
+        count, corners = stack.shape[0], stack.shape[1]
+        px = corner_px[start : start + count * corners].reshape(count, corners, 2)
+        start += count * corners
+        edge = px - _rolled(px, 1)
+        longest = np.sqrt((edge**2).sum(axis=2).max(axis=1))
+        pieces = np.clip(np.ceil(longest / _MAX_CHORD_PX), 1, _MAX_EDGE_PIECES).astype(np.int64)
+        for i, k in enumerate(group):
+            out[k] = px[i]
+        for m in np.unique(pieces[pieces > 1]).tolist():
+            sub = np.flatnonzero(pieces == m)
+            poly = stack[sub]
+            f = (np.arange(m) / m)[None, None, :, None]
+            pts = poly[:, :, None, :] * (1.0 - f) + _rolled(poly, 1)[:, :, None, :] * f  # (G, K, m, 3)
+            cuts.append(([group[i] for i in sub.tolist()], corners * m, pts.reshape(-1, 3)))
+    if cuts:
+        cut_px = _project(model, np.concatenate([pts for _, _, pts in cuts]))
+        start = 0
+        for members, length, _ in cuts:
+            block = cut_px[start : start + len(members) * length].reshape(len(members), length, 2)
+            start += len(members) * length
+            for k, outline in zip(members, block, strict=True):
+                out[k] = outline
     return out
 
 

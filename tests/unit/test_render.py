@@ -21,9 +21,11 @@ from avapp.sim.cameras import RigRenderer, SimStereoCamera, make_sim_cameras, re
 from avapp.sim.render import (
     IDEAL_SENSOR,
     R2G_STYLE,
+    ConeLayout,
     SceneRenderer,
     SceneStyle,
     SensorStyle,
+    cone_solids,
     render_eye,
     visibility_order,
     with_plain_floor,
@@ -467,3 +469,77 @@ def test_make_sim_cameras_gives_one_camera_per_pair_and_motion_blur_from_the_las
     front.grab()
     start = front._exposure_start(replace(scenario.start, x_m=scenario.start.x_m + 0.05), 0.05)
     assert start is not None and start.x_m == pytest.approx(scenario.start.x_m + 0.04)
+
+
+# --- cones where the world has them ---------------------------------------------------------------
+
+
+def cone_mask(camera: CameraModel, layout: ConeLayout | None, cones: list[tuple[float, float]]) -> Image:
+    """Pixels a cone changes in ``camera``'s image of a plain grey floor, with the cones at ``layout``."""
+    style = with_plain_floor(R2G_STYLE, (128, 128, 128))
+    renderer = SceneRenderer(make_scenario(cones=cones), seed=0, style=style, sensor=IDEAL_SENSOR)
+    empty = render_eye(SceneRenderer(make_scenario(), seed=0, style=style, sensor=IDEAL_SENSOR), camera, ORIGIN)
+    image = renderer.render(renderer.eye(camera), ORIGIN, cones=layout)
+    changed: Image = (np.abs(image.astype(np.int16) - empty.astype(np.int16)).max(axis=2) > 8).astype(np.uint8)
+    return changed
+
+
+def test_the_scenario_layout_renders_as_without_one_and_a_moved_cone_moves() -> None:
+    camera = front_eye()
+    spots = [(0.6, 0.03), (0.9, -0.15)]
+    standing = cone_mask(camera, None, spots)
+    assert np.array_equal(cone_mask(camera, ConeLayout.of(spots), spots), standing)
+    moved = cone_mask(camera, ConeLayout.of([(0.6, 0.03), (0.9, 0.15)]), spots)
+    old = camera.project(np.array([[0.9, -0.15, 0.03]])).pixels[0]
+    new = camera.project(np.array([[0.9, 0.15, 0.03]])).pixels[0]
+    assert standing[round(old[1]), round(old[0])] and not moved[round(old[1]), round(old[0])]
+    assert moved[round(new[1]), round(new[0])] and not standing[round(new[1]), round(new[0])]
+
+
+def test_a_knocked_cone_lies_on_its_side_where_the_world_has_it() -> None:
+    camera = front_eye()
+    spot = [(0.6, 0.0)]
+    up = cone_mask(camera, None, spot)
+    # Knocked over with its tip to the car's left: lower and wider in the image than standing.
+    down = cone_mask(camera, ConeLayout.of(spot, knocked=[True], yaw_rad=[math.pi / 2]), spot)
+    up_rows, up_cols = np.nonzero(up)
+    down_rows, down_cols = np.nonzero(down)
+    assert down_rows.min() > up_rows.min() + 3
+    assert np.ptp(down_cols) > np.ptp(up_cols) + 5
+    # Inside the projection of its box: the footprint (70 mm along the tip) up to its top.
+    solids = cone_solids(R2G_STYLE, ConeLayout.of(spot, knocked=[True], yaw_rad=[math.pi / 2]))
+    top = float(solids.heights[0])
+    assert R2G_STYLE.cone_base_m * 0.9 < top < R2G_STYLE.cone_height_m
+    corners = np.array([[x, y, z] for x, y in solids.footprints[0] for z in (0.0, top)])
+    px = camera.project(corners).pixels
+    assert down_cols.min() >= px[:, 0].min() - 1.0 and down_cols.max() <= px[:, 0].max() + 1.0
+    assert down_rows.min() >= px[:, 1].min() - 1.0 and down_rows.max() <= px[:, 1].max() + 1.0
+    # Still a cone: orange with the white band, on its side.
+    style = with_plain_floor(R2G_STYLE, (128, 128, 128))
+    renderer = SceneRenderer(make_scenario(cones=spot), seed=0, style=style, sensor=IDEAL_SENSOR)
+    image = renderer.render(
+        renderer.eye(camera), ORIGIN, cones=ConeLayout.of(spot, knocked=[True], yaw_rad=[math.pi / 2])
+    )
+    white = (image.min(axis=2) > 190).sum()
+    assert orange_pixels(image) > 50 and white > 10
+
+
+def test_a_cone_layout_with_mismatched_flags_is_refused() -> None:
+    with pytest.raises(ValueError, match="2 positions but 2 yaws and 1 knocked"):
+        ConeLayout.of([(0.0, 0.0), (1.0, 0.0)], knocked=[True], yaw_rad=[0.0, 0.0])
+    with pytest.raises(ValueError, match="non-finite"):
+        ConeLayout.of([(math.nan, 0.0)])
+
+
+def test_the_stereo_camera_reads_the_cone_source_with_each_frame() -> None:
+    rig_renderer, scenario = cone_track_small()
+    here = ConeLayout.of(scenario.cones_xy)
+    gone = ConeLayout.of(np.asarray(scenario.cones_xy) + 100.0)
+    layouts = iter([here, gone])
+    camera = SimStereoCamera(rig_renderer, "front", lambda: (scenario.start, 0.0), cone_source=lambda: next(layouts))
+    first, second = camera.grab(), camera.grab()
+    np.testing.assert_array_equal(first.image, rig_renderer.render_pair("front", scenario.start, sequence=0))
+    np.testing.assert_array_equal(
+        second.image, rig_renderer.render_pair("front", scenario.start, sequence=1, cones=gone)
+    )
+    assert not np.array_equal(second.image, rig_renderer.render_pair("front", scenario.start, sequence=1))
