@@ -58,7 +58,6 @@ SERVO_STEP_S = 0.05
 # struct js_event (linux/joystick.h): u32 time_ms, s16 value, u8 type, u8 number.
 JS_EVENT = struct.Struct("<IhBB")
 JS_EVENT_BUTTON, JS_EVENT_AXIS, JS_EVENT_INIT = 0x01, 0x02, 0x80
-DEFAULT_GAMEPADS = ("/dev/avapp-gamepad", "/dev/input/js0")
 
 
 @dataclass(frozen=True)
@@ -504,7 +503,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seconds", type=float, default=2.0, metavar="S", help="frames counted per camera (default 2)")
     parser.add_argument("--wait", type=float, default=3.0, metavar="S", help="for a camera's first frame (default 3)")
     parser.add_argument("--model", type=Path, metavar="PATH", help="detector ONNX model (default: the shipped one)")
-    parser.add_argument("--gamepad", metavar="PATH", help=f"joystick device (default: {' or '.join(DEFAULT_GAMEPADS)})")
+    parser.add_argument("--gamepad", metavar="PATH", help="joystick device (default: gamepad.device)")
     parser.add_argument("--config", type=Path, metavar="PATH", help="config file on top of the typed defaults")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a key")
     return parser
@@ -520,8 +519,7 @@ def main(argv: Sequence[str]) -> int:
                 folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="avapp-smoke-")))
                 devices = sim_devices(config, folder, stack, args.gamepad)
             else:
-                pad = args.gamepad or next((p for p in DEFAULT_GAMEPADS if os.path.exists(p)), DEFAULT_GAMEPADS[0])
-                devices = car_devices(config, pad)
+                devices = car_devices(config, args.gamepad or config.gamepad.device)
             try:
                 checks = asyncio.run(run_checks(devices, args, config))
             finally:
