@@ -323,14 +323,18 @@ class SmokeDevices:
     rates: dict[str, float]
     gamepad: str
     vehicle: VehicleParams
+    # Run after the devices are closed (the VESC emulator behind the sim's driver).
+    after_close: Callable[[], None] | None = None
 
     def close(self) -> None:
-        for device in (self.motor, self.servo, *self.cameras.values()):
-            if not isinstance(device, str):
-                try:
-                    device.close()
-                except Exception as error:  # one failing close must not keep the others open
-                    print(f"avapp smoke: close failed: {_one_line(error)}", file=sys.stderr)
+        closers = [d.close for d in (self.motor, self.servo, *self.cameras.values()) if not isinstance(d, str)]
+        if self.after_close is not None:
+            closers.append(self.after_close)
+        for close in closers:
+            try:
+                close()
+            except Exception as error:  # one failing close must not keep the others open
+                print(f"avapp smoke: close failed: {_one_line(error)}", file=sys.stderr)
 
 
 def _build(make: Callable[[], T]) -> T | str:
@@ -387,8 +391,11 @@ def sim_gamepad(folder: Path, stack: ExitStack) -> str:
     return str(path)
 
 
-def sim_devices(config: Config, folder: Path, stack: ExitStack, gamepad: str | None) -> SmokeDevices:
-    """The simulator's motor and servo on a world kept in real time; file cameras of rendered frames."""
+def sim_devices(
+    config: Config, folder: Path, stack: ExitStack, gamepad: str | None, *, emulator: bool = False
+) -> SmokeDevices:
+    """The simulator's motor and servo on a world kept in real time (or the car's VESC driver on the
+    VESC emulator over a pty, ``emulator``); file cameras of rendered frames."""
     import cv2
 
     from avapp.camera import load_rig, write_rig
@@ -417,8 +424,26 @@ def sim_devices(config: Config, folder: Path, stack: ExitStack, gamepad: str | N
         max_duty=config.safety.max_duty,
         sync=lambda: plant.advance_to(time.monotonic() - origin_s),
     )
-    motor = _build(lambda: sim_motor(config.drivers, shared))
-    servo = _build(lambda: sim_servo(config.drivers, shared))
+    motor: MotorController | str
+    servo: SteeringServo | str
+    after_close: Callable[[], None] | None = None
+    if emulator:
+        try:
+            emulated: Any = importlib.import_module("avapp.sim.vesc_emulator")
+        except ImportError:
+            raise ConfigError("--vesc emulator: the VESC emulator is not in this build") from None
+        opened = _build(
+            lambda: emulated.open_emulated_vesc(
+                world, vehicle, config.drivers, sync=shared.sync, max_duty=config.safety.max_duty
+            )
+        )
+        if isinstance(opened, str):
+            motor = servo = opened
+        else:
+            motor, servo, after_close = opened
+    else:
+        motor = _build(lambda: sim_motor(config.drivers, shared))
+        servo = _build(lambda: sim_servo(config.drivers, shared))
     # Each fitted camera replays frames rendered along the start of the route at the
     # render size; a camera configured as a file keeps its file (a recorded drive).
     size = (config.sim.cameras.render_width_px, config.sim.cameras.render_height_px)
@@ -445,7 +470,7 @@ def sim_devices(config: Config, folder: Path, stack: ExitStack, gamepad: str | N
     cameras_config = replace(config.cameras, rig=str(rig_file), **entries)  # type: ignore[arg-type]
     cameras, sizes, rates = _cameras(replace(config, cameras=cameras_config))
     pad = gamepad if gamepad is not None else sim_gamepad(folder, stack)
-    return SmokeDevices(motor, servo, cameras, sizes, rates, pad, vehicle)
+    return SmokeDevices(motor, servo, cameras, sizes, rates, pad, vehicle, after_close)
 
 
 # --- the command --------------------------------------------------------------------------
@@ -497,6 +522,9 @@ def _duty(text: str) -> float:
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="avapp smoke", description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--sim", action="store_true", help="the same checks on simulated devices")
+    parser.add_argument(
+        "--vesc", choices=("emulator",), help="with --sim: the car's VESC driver on the VESC emulator (a pty)"
+    )
     parser.add_argument("--spin", action="store_true", help="also spin the motor at low duty (wheels off the ground!)")
     parser.add_argument("--duty", type=_duty, default=0.06, help="duty of the spin (default 0.06)")
     parser.add_argument("--spin-seconds", type=float, default=1.0, metavar="S", help="length of the spin (default 1)")
@@ -517,7 +545,9 @@ def main(argv: Sequence[str]) -> int:
         with ExitStack() as stack:
             if args.sim:
                 folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="avapp-smoke-")))
-                devices = sim_devices(config, folder, stack, args.gamepad)
+                devices = sim_devices(config, folder, stack, args.gamepad, emulator=args.vesc == "emulator")
+            elif args.vesc is not None:
+                raise ConfigError("--vesc is for the simulator: add --sim")
             else:
                 devices = car_devices(config, args.gamepad or config.gamepad.device)
             try:

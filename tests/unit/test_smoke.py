@@ -123,3 +123,17 @@ def test_the_detector_check_loads_and_times_a_model_or_says_why_not(tmp_path: Pa
     broken.write_bytes(b"not a model")
     result = check_detector(broken)
     assert result.ok is False and result.detail.startswith("detector: broken.onnx: ") and "\n" not in result.detail
+
+
+def test_smoke_through_the_car_vesc_driver_on_the_emulator(capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("avapp.sim.vesc_emulator", reason="the VESC emulator is not in this build")
+    only_front = [arg for name in ("rear", "left", "right") for arg in ("--set", f"cameras.{name}.driver=none")]
+    assert main(["smoke", "--sim", "--vesc", "emulator", *SMALL, *only_front]) == 0
+    rows = _rows(capsys.readouterr().out)
+    assert rows["motor controller"][0] == "PASS" and rows["motor controller"][1].startswith("firmware 6.")
+    assert rows["servo sweep"][0] == "PASS"
+
+
+def test_vesc_emulator_without_sim_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["smoke", "--vesc", "emulator"]) == 2
+    assert capsys.readouterr().err == "avapp smoke: --vesc is for the simulator: add --sim\n"
