@@ -202,6 +202,22 @@ class DriversConfig(Settings):
         max=100.0,
         help="the brake current the VESC applies on that timeout (timeout_brake_current; 0 A = coast)",
     )
+    vesc_low_battery_v: float = setting(
+        9.9,
+        unit="V",
+        min=0.0,
+        help="VESC input voltage below which the battery counts as low, a motor fault (3-cell LiPo: 3.3 V a cell)",
+    )
+    vesc_max_fet_temp_c: float = setting(
+        80.0,
+        unit="degC",
+        help="VESC MOSFET temperature above which the motor counts as faulted (the firmware derates from 85)",
+    )
+    vesc_max_motor_temp_c: float = setting(
+        80.0,
+        unit="degC",
+        help="motor temperature above which the motor counts as faulted (the firmware derates from 85)",
+    )
 
 
 @dataclass(frozen=True, kw_only=True)

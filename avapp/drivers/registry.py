@@ -19,8 +19,8 @@ from avapp.errors import ConfigError
 # kind -> driver name -> "module:factory". The VESC, V4L2/CSI camera and
 # joystick drivers register here.
 DRIVERS: dict[str, dict[str, str]] = {
-    "motor": {},
-    "servo": {},
+    "motor": {"vesc": "avapp.drivers.vesc.driver:vesc_motor"},
+    "servo": {"vesc": "avapp.drivers.vesc.driver:vesc_servo"},
     "camera": {
         "v4l2": "avapp.drivers.cameras:v4l2_camera",
         "csi": "avapp.drivers.cameras:csi_camera",

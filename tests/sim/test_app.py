@@ -232,9 +232,9 @@ def test_list_scenarios(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_the_car_without_its_drivers_names_the_missing_device(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main([]) == 2
+    assert main(["--set", "drivers.motor=stepper"]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "drivers.motor" in err and "vesc" in err
+    assert len(err.splitlines()) == 1 and "drivers.motor" in err and "stepper" in err
 
 
 @pytest.mark.parametrize(

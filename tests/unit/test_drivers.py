@@ -42,8 +42,8 @@ def test_sim_factories_build_the_twins_on_the_shared_world() -> None:
 
 
 def test_car_registry_names_a_driver_missing_from_this_build() -> None:
-    with pytest.raises(ConfigError, match=r"drivers.motor = 'vesc': no such motor driver in this build"):
-        driver_factory("motor", "vesc")
+    with pytest.raises(ConfigError, match=r"drivers.motor = 'stepper': no such motor driver in this build"):
+        driver_factory("motor", "stepper")
     with pytest.raises(ConfigError, match="unknown device kind"):
         driver_factory("teleporter", "x")
 

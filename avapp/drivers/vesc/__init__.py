@@ -1,0 +1,1 @@
+"""The VESC motor controller over USB serial: protocol (pure), link (the port), driver (the devices)."""
