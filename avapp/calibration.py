@@ -162,7 +162,8 @@ def calibrate(
             flags = cv2.CALIB_RATIONAL_MODEL if model == "rational" else 0
             obj32 = [o.astype(np.float32) for o in obj]
             img32 = [i.astype(np.float32) for i in img]
-            _, k, d, rvecs, tvecs = cv2.calibrateCamera(obj32, img32, image_size, None, None, flags=flags)
+            calibrate_camera: Any = cv2.calibrateCamera  # OpenCV 4's stubs refuse the None guesses
+            _, k, d, rvecs, tvecs = calibrate_camera(obj32, img32, image_size, None, None, flags=flags)
             # OpenCV 5 returns 14 coefficients for the rational model (the last six zero).
             dist = np.asarray(d, dtype=np.float64).reshape(-1)[: 8 if model == "rational" else 5]
     except cv2.error as error:

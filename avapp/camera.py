@@ -213,7 +213,7 @@ class CameraModel:
         # r_d = r N(s) / D(s), s = r^2: d r_d / dr has the sign of
         # (N + 2 s N') D - 2 s N D' (for D = 1: 1 + 3 k1 s + 5 k2 s^2 + 7 k3 s^3), and the
         # model also ends where D reaches 0.
-        poly = np.polynomial.polynomial
+        poly: Any = np.polynomial.polynomial  # untyped in numpy 1.26
         num = np.array([1.0, k1, k2, k3])
         den = np.array([1.0, k4, k5, k6])
         s_num = poly.polymulx(poly.polyder(num))
@@ -563,7 +563,7 @@ def _check_model(
     if lens == "fisheye":
         if d.shape != (FISHEYE_DISTORTION_SIZE,) or not np.all(np.isfinite(d)):
             return "distortion_coefficients", "a fisheye lens has 4 finite numbers [k1 k2 k3 k4]"
-    elif d.shape not in ((n,) for n in DISTORTION_SIZES) or not np.all(np.isfinite(d)):
+    elif d.ndim != 1 or d.size not in DISTORTION_SIZES or not np.all(np.isfinite(d)):
         return "distortion_coefficients", "must be 5 finite numbers [k1 k2 p1 p2 k3] or 8 (rational model)"
     if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
         return "T_base_camera", "must be a finite 4x4 matrix"
@@ -580,7 +580,8 @@ def _real_roots(coefficients: FloatArray) -> list[float]:
     trimmed = np.trim_zeros(np.asarray(coefficients, dtype=np.float64), "b")
     if len(trimmed) < 2:
         return []
-    return [float(r.real) for r in np.polynomial.polynomial.polyroots(trimmed) if abs(r.imag) < 1e-12]
+    poly: Any = np.polynomial.polynomial  # untyped in numpy 1.26
+    return [float(r.real) for r in poly.polyroots(trimmed) if abs(r.imag) < 1e-12]
 
 
 def _flat(error: BaseException) -> str:

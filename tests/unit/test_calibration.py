@@ -8,16 +8,19 @@ from typing import Any
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 import pytest
 
 from avapp.calibration import (
     Board,
     Detection,
     base_from_floor_board,
+    board_field_deg,
     calibrate,
     calibrate_stereo,
     camera_pose_from_board,
     detect,
+    lens_limit_deg,
     main,
     parse_pattern,
     pose_angles_deg,
@@ -49,7 +52,7 @@ def right_views() -> list[Detection]:
     return [detect(path, BOARD) for path in RIGHT]
 
 
-def _published() -> tuple[np.ndarray, float]:
+def _published() -> tuple[npt.NDArray[np.float64], float]:
     storage = cv2.FileStorage(str(DATA / "left_intrinsics.yml"), cv2.FILE_STORAGE_READ)
     try:
         return np.asarray(storage.getNode("camera_matrix").mat()), storage.getNode("avg_reprojection_error").real()
@@ -57,7 +60,7 @@ def _published() -> tuple[np.ndarray, float]:
         storage.release()
 
 
-def _corners(views: list[Detection]) -> list[np.ndarray]:
+def _corners(views: list[Detection]) -> list[npt.NDArray[np.float64]]:
     return [v.corners for v in views if v.corners is not None]
 
 
@@ -141,7 +144,9 @@ def test_cli_calibrates_writes_the_camera_file_and_names_a_missing_board(
     assert camera.dist_coeffs.shape == (5,)
 
 
-def test_cli_writes_the_rational_model(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_writes_the_rational_model(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], left_views: list[Detection]
+) -> None:
     out = tmp_path / "left.yaml"
     args = ["--pattern", "9x6", "--square", "0.025", "--model", "rational", "--out", str(out), *LEFT]
     code = main(args)
@@ -149,10 +154,29 @@ def test_cli_writes_the_rational_model(tmp_path: Path, capsys: pytest.CaptureFix
     assert code == 0, err
     camera = read_camera_file(out)
     assert camera.dist_coeffs.shape == (8,)
-    # Thirteen views do not pin down k4-k6: the fit has a near pole-zero pair 16 degrees off axis
-    # where its radial function folds back by about a pixel, and the command says so.
-    assert "the rational fit folds 16.0 deg off axis, inside the boards' 29.4 deg" in err
+    # Thirteen views do not pin k4-k6 down (a near pole-zero pair about 16 degrees off axis):
+    # whether the fit folds inside the boards' field depends on the OpenCV build (5.1: at 16.0
+    # degrees; 4.11: not), and the command says so exactly when it does.
+    fit = calibrate(BOARD.object_points(), _corners(left_views), (640, 480), "rational")
+    folds_in_field = lens_limit_deg(fit) < board_field_deg(BOARD.object_points(), fit)
+    assert ("inside the boards'" in err) == folds_in_field
+    assert camera.max_field_radius == pytest.approx(math.tan(math.radians(lens_limit_deg(fit))))
+
+
+def test_a_lens_that_folds_inside_its_field_is_found() -> None:
+    # The rational fit of the left samples by OpenCV 5.1: its radial factor's numerator and
+    # denominator nearly vanish together at r = 0.288, where r_d turns back by about a pixel.
+    d = [-24.2098889, 147.181824, 0.00182524411, -0.000360159195, -7.84715165, -23.935163, 140.541153, 32.2829169]
+    k = np.array([[536.024, 0.0, 342.852], [0.0, 535.876, 235.734], [0.0, 0.0, 1.0]])
+    camera = CameraModel("left", 640, 480, k, np.array(d), np.eye(4))
     assert math.degrees(math.atan(camera.max_field_radius)) == pytest.approx(16.0, abs=0.1)
+    with pytest.raises(ValueError, match="folds"):
+        camera.pixel_rays()
+    r = np.linspace(0.28, 0.295, 20001)
+    s = r * r
+    r_d = r * (1 + s * (d[0] + s * (d[1] + s * d[4]))) / (1 + s * (d[5] + s * (d[6] + s * d[7])))
+    first_fall = r[np.argmax(np.diff(r_d) < 0.0)]
+    assert first_fall == pytest.approx(camera.max_field_radius, abs=1e-4)
 
 
 def test_cli_stereo_writes_opencvs_names(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -188,7 +212,9 @@ def test_floor_board_corners_give_back_the_cameras_pose() -> None:
     assert (yaw, pitch, roll) == pytest.approx(tuple(math.degrees(a) for a in (0.3, 0.2, 0.1)))
 
 
-def _render_floor_board(camera: CameraModel, board: Board, base_from_board: np.ndarray) -> np.ndarray:
+def _render_floor_board(
+    camera: CameraModel, board: Board, base_from_board: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     """A grayscale image of a chessboard (one square of white margin) lying on a grey floor."""
     rays = camera.pixel_rays().reshape(-1, 3) @ camera.base_from_camera[:3, :3].T
     origin = camera.position_m
@@ -296,7 +322,9 @@ def test_cli_writes_the_fisheye_model_and_the_file_reads_back_as_that_lens(
     np.testing.assert_allclose(camera.undistort_pixels(pixels), points[:, :2] / points[:, 2:], atol=1e-7)
     with pytest.raises(ValueError, match="folds"):
         camera.pixel_rays()
-    valid = CameraModel("fish", 640, 480, camera.camera_matrix, [0.02, -0.005, 0.001, 0.0], np.eye(4), "fisheye")
+    valid = CameraModel(
+        "fish", 640, 480, camera.camera_matrix, np.array([0.02, -0.005, 0.001, 0.0]), np.eye(4), "fisheye"
+    )
     rays = valid.pixel_rays()
     assert rays.shape == (480, 640, 3)
     assert valid.field_of_view_deg()[0] > 60.0
@@ -322,7 +350,8 @@ def test_a_stereo_fit_that_runs_away_is_exit_2_and_writes_nothing(
     args = ["--pattern", "9x6", "--square", "0.025", "--model", "rational", "--out", str(out)]
     assert main([*args, "--stereo", *LEFT, "--right", *RIGHT]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "diverged" in err[0] and "folds 16.0 deg" in err[0]
+    # Measured: pair RMS 3.8e17 px (OpenCV 5.1), 8.3e15 px (4.11) against the eyes' 0.4 px.
+    assert len(err) == 1 and "diverged" in err[0]
     assert not out.exists()
 
 

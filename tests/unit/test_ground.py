@@ -7,6 +7,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 import pytest
 
 from avapp.camera import CameraModel, load_rig, mount_pose, rvec_tvec
@@ -27,8 +28,8 @@ def _camera(
 
 
 def _study_level_camera(
-    u: np.ndarray, v: np.ndarray, *, f_px: float, cx: float, cy: float, camera_height_m: float
-) -> tuple[np.ndarray, np.ndarray]:
+    u: npt.NDArray[np.float64], v: npt.NDArray[np.float64], *, f_px: float, cx: float, cy: float, camera_height_m: float
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """The study's inverse perspective projection (seed-method.md), written out.
 
     Image axes of the study: x to the left and y up from the principal point,
@@ -42,7 +43,9 @@ def _study_level_camera(
     return big_y * x / y, -big_y * f_px / y  # X (right), Z (forward)
 
 
-def _boxes_around(pixels: np.ndarray, half_w: float = 12.0, half_h: float = 18.0) -> np.ndarray:
+def _boxes_around(
+    pixels: npt.NDArray[np.float64], half_w: float = 12.0, half_h: float = 18.0
+) -> npt.NDArray[np.float64]:
     return np.column_stack([pixels[:, 0] - half_w, pixels[:, 1] - half_h, pixels[:, 0] + half_w, pixels[:, 1] + half_h])
 
 
@@ -84,7 +87,7 @@ def test_pitch_and_roll_are_used_where_the_level_formula_fails() -> None:
     centres = np.column_stack([truth, np.full(len(truth), CONE_HEIGHT_M / 2.0)])
     rvec, tvec = rvec_tvec(camera.camera_from_base)
     px, _ = cv2.projectPoints(centres.reshape(-1, 1, 3), rvec, tvec, camera.camera_matrix, camera.dist_coeffs)
-    pixels = px.reshape(-1, 2)
+    pixels = np.asarray(px, dtype=np.float64).reshape(-1, 2)
     assert camera.project(centres).visible.all()
     cones = cones_from_boxes(camera, _boxes_around(pixels), cone_height_m=CONE_HEIGHT_M)
     np.testing.assert_allclose(cones.position_m, truth, atol=1e-6)
@@ -93,7 +96,7 @@ def test_pitch_and_roll_are_used_where_the_level_formula_fails() -> None:
     assert np.max(np.hypot(*(level - truth).T)) > 0.2  # what ignoring the pitch would cost
 
 
-def _r2g_cases(seed: int = 11) -> list[tuple[CameraModel, np.ndarray]]:
+def _r2g_cases(seed: int = 11) -> list[tuple[CameraModel, npt.NDArray[np.float64]]]:
     """Per r2g eye, cone positions (N, 2) within 2 m whose whole cone is in the eye's valid view."""
     rng = np.random.default_rng(seed)
     ring = np.linspace(0.0, 2.0 * math.pi, 48, endpoint=False)
@@ -109,7 +112,7 @@ def _r2g_cases(seed: int = 11) -> list[tuple[CameraModel, np.ndarray]]:
     return out
 
 
-def _cone_points(p: np.ndarray, ring: np.ndarray) -> np.ndarray:
+def _cone_points(p: npt.NDArray[np.float64], ring: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     base = np.column_stack([p[0] + CONE_BASE_RADIUS_M * np.cos(ring), p[1] + CONE_BASE_RADIUS_M * np.sin(ring)])
     top = np.column_stack([p[0] + CONE_TOP_RADIUS_M * np.cos(ring), p[1] + CONE_TOP_RADIUS_M * np.sin(ring)])
     return np.vstack(
@@ -124,7 +127,9 @@ def test_cone_centres_rendered_through_the_r2g_eyes_come_back_where_they_were() 
         centres = np.column_stack([truth, np.full(len(truth), CONE_HEIGHT_M / 2.0)])
         rvec, tvec = rvec_tvec(camera.camera_from_base)
         px, _ = cv2.projectPoints(centres.reshape(-1, 1, 3), rvec, tvec, camera.camera_matrix, camera.dist_coeffs)
-        cones = cones_from_boxes(camera, _boxes_around(px.reshape(-1, 2)), cone_height_m=CONE_HEIGHT_M)
+        cones = cones_from_boxes(
+            camera, _boxes_around(np.asarray(px, dtype=np.float64).reshape(-1, 2)), cone_height_m=CONE_HEIGHT_M
+        )
         assert cones.valid.all()
         np.testing.assert_allclose(cones.position_m, truth, atol=1e-6, err_msg=camera.name)
         total += len(truth)
