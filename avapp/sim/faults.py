@@ -11,23 +11,37 @@ Where a fault acts:
 - the simulated VESC (``avapp.sim.drivers``): ``vesc_disconnect``,
   ``vesc_garbage``, ``telemetry_nan``, ``servo_write_failure``;
 - the app's nodes, through the platform's node wrapper (``wrap_node``):
-  ``estimator_nan``, ``estimator_frozen``, ``loop_stall``.
+  ``estimator_nan``, ``estimator_frozen``, ``loop_stall``; the node that
+  publishes ``cones`` (truth perception, or a detector): ``detector_exception``,
+  ``cones_hidden``; the node that publishes ``gamepad``: ``gamepad_loss``;
+- the cameras, behind each camera node (``FaultyCamera``): ``camera_dropout``,
+  ``camera_frozen``, ``camera_black``, ``camera_corrupt``, on every camera or,
+  with the camera's name appended (``camera_dropout_front``), on one;
+- the sim gamepad itself: ``SimGamepad(..., dropouts=plan.gamepad_dropouts())``
+  disconnects it over the ``gamepad_loss`` windows (and re-arms after them);
+- the process's wall clock (``FaultEvents``): ``wall_clock_jump``.
 
 ``avapp --list-faults`` prints the table.
 """
 
 from __future__ import annotations
 
+import asyncio
 import math
 import time
-from collections.abc import Sequence
+import zlib
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-from avapp.errors import ConfigError
+import numpy as np
+import numpy.typing as npt
+
+from avapp.drivers.base import Camera, CameraFrame
+from avapp.errors import ConfigError, DriverOperationError
 from avapp.messages import AppEvent, VehicleState
 from avapp.runtime import Inputs, Node, Outputs, Rate
-from avapp.topics import EVENTS, VEHICLE_STATE
+from avapp.topics import CONES, EVENTS, VEHICLE_STATE
 
 
 @dataclass(frozen=True)
@@ -65,8 +79,51 @@ FAULTS: dict[str, FaultSpec] = {
             "the event loop stalls for the fault's duration (default 0.5 s): no node but the plant runs; "
             "in real time the loop is blocked for real",
         ),
+        FaultSpec(
+            "camera_dropout",
+            "cameras",
+            "every camera's reads fail, as when the USB device is gone (camera_dropout_front, _rear, _left, "
+            "_right: that camera only)",
+        ),
+        FaultSpec(
+            "camera_frozen",
+            "cameras",
+            "frames repeat the image of the fault's start with fresh stamps (camera_frozen_CAMERA: one camera)",
+        ),
+        FaultSpec("camera_black", "cameras", "frames are black, with fresh stamps (camera_black_CAMERA: one camera)"),
+        FaultSpec(
+            "camera_corrupt",
+            "cameras",
+            "MJPEG frames arrive truncated or with a burst of garbage bytes: the decoder gives a garbled image, "
+            "or a read error where nothing decodes (camera_corrupt_CAMERA: one camera)",
+        ),
+        FaultSpec(
+            "detector_exception",
+            "perception",
+            "the node that publishes cones raises at its first step once the injection is in the log: the app "
+            "stops as after any node's crash (the end of the run is the fault's end)",
+        ),
+        FaultSpec("cones_hidden", "perception", "the node that publishes cones reports no cones, with fresh stamps"),
+        FaultSpec(
+            "gamepad_loss",
+            "gamepad",
+            "the driver's pad is disconnected: the gamepad topic says connected = false, sticks neutral, no "
+            "buttons (the sim gamepad takes the windows as its dropouts)",
+        ),
+        FaultSpec(
+            "wall_clock_jump",
+            "wall clock",
+            f"the process's wall clock (time.time, time.time_ns) steps by {-3600:+d} s at the fault's start and "
+            "back at its end, as an NTP step would: the app times everything on its monotonic clock",
+        ),
     )
 }
+
+# Camera faults act on every camera, or with a camera's name appended on that one.
+CAMERA_FAULTS = ("camera_dropout", "camera_frozen", "camera_black", "camera_corrupt")
+CAMERA_NAMES = ("front", "rear", "left", "right")  # the pairs of the shipped rigs
+# A wall-clock jump steps the wall clock by this much (s): backwards, the harder case.
+WALL_CLOCK_JUMP_S = -3600.0
 
 # A stall without a stated duration lasts this long (s).
 DEFAULT_STALL_S = 0.5
@@ -94,9 +151,24 @@ class FaultWindow:
         return f"{self.name} from {self.start_s:g} s to {end}"
 
 
+def fault_spec(name: str) -> FaultSpec | None:
+    """The fault ``name`` names (a camera fault with a camera appended names the camera fault)."""
+    if name in FAULTS:
+        return FAULTS[name]
+    base, _, camera = name.rpartition("_")
+    if base in CAMERA_FAULTS and camera in CAMERA_NAMES:
+        return FAULTS[base]
+    return None
+
+
 def check_window(window: FaultWindow, where: str) -> FaultWindow:
-    if window.name not in FAULTS:
-        raise ConfigError(f"{where}: unknown fault {window.name!r} (avapp --list-faults: {', '.join(FAULTS)})")
+    if fault_spec(window.name) is None:
+        known = ", ".join(FAULTS)
+        cameras = "|".join(CAMERA_NAMES)
+        raise ConfigError(
+            f"{where}: unknown fault {window.name!r} (avapp --list-faults: {known}; "
+            f"camera faults also as NAME_{{{cameras}}})"
+        )
     if not (math.isfinite(window.start_s) and window.start_s >= 0):
         raise ConfigError(f"{where}: fault start must be a finite time >= 0 s, got {window.start_s!r}")
     if window.duration_s is not None and not (math.isfinite(window.duration_s) and window.duration_s > 0):
@@ -125,6 +197,7 @@ class FaultPlan:
         self.real_time = real_time
         self._names = frozenset(w.name for w in self.windows)
         self.stalls_done: set[int] = set()  # windows whose real-time stall has happened
+        self.announced: set[int] = set()  # windows whose injection is in the log (FaultEvents)
 
     def __bool__(self) -> bool:
         return bool(self.windows)
@@ -138,12 +211,40 @@ class FaultPlan:
                 return w
         return None
 
+    def announced_active(self, name: str, now_s: float) -> bool:
+        """Whether ``name`` holds now and its injection has been logged (for faults that end the run)."""
+        return any(w.name == name and w.active(now_s) and i in self.announced for i, w in enumerate(self.windows))
+
+    def camera_fault(self, kind: str, camera: str, now_s: float) -> bool:
+        """Whether camera fault ``kind`` holds for ``camera`` now (on every camera, or on that one)."""
+        return self.active(kind, now_s) or self.active(f"{kind}_{camera}", now_s)
+
+    def _has_camera_faults(self) -> bool:
+        return any(w.name.startswith(CAMERA_FAULTS) for w in self.windows)
+
+    def gamepad_dropouts(self) -> list[tuple[float, float]]:
+        """The ``gamepad_loss`` windows as (start_s, duration_s), for ``SimGamepad(dropouts=...)``."""
+        return [(w.start_s, w.end_s - w.start_s) for w in self.windows if w.name == "gamepad_loss"]
+
     def wrap_node(self, node: Node) -> Node:
-        """The app's node with the faults that act on it (the node itself when none do)."""
-        if node.name == "estimator" and self._names & {"estimator_nan", "estimator_frozen"}:
-            return EstimatorFault(node, self)
-        if "loop_stall" in self._names:
-            return StallFault(node, self)
+        """The node with the faults that act on it (the node itself when none do).
+
+        Several may: the estimator's or the perception's fault inside, a
+        loop stall outside. A camera node keeps its identity and reads its
+        camera through a ``FaultyCamera``.
+        """
+        names = self._names
+        if node.name == "estimator" and names & {"estimator_nan", "estimator_frozen"}:
+            node = EstimatorFault(node, self)
+        if CONES in node.outputs and names & {"detector_exception", "cones_hidden"}:
+            node = PerceptionFault(node, self)
+        if "gamepad_loss" in names and any(spec.name == "gamepad" for spec in node.outputs):
+            node = GamepadFault(node, self)
+        camera = getattr(node, "camera", None)
+        if isinstance(camera, Camera) and not isinstance(camera, FaultyCamera) and self._has_camera_faults():
+            node = CameraFault(node, self, camera)
+        if "loop_stall" in names:
+            node = StallFault(node, self)
         return node
 
 
@@ -157,6 +258,7 @@ class FaultEvents(Node):
     def __init__(self, plan: FaultPlan) -> None:
         self.plan = plan
         self._active: set[int] = set()
+        self.wall_clock = WallClockJump()
 
     def step(self, inputs: Inputs, now_s: float) -> Outputs:
         del inputs
@@ -165,12 +267,53 @@ class FaultEvents(Node):
             if on != (index in self._active):
                 if on:
                     self._active.add(index)
+                    self.plan.announced.add(index)
                 else:
                     self._active.discard(index)
+                    self.plan.announced.discard(index)
                 kind = "injected" if on else "cleared"
+                detail = f"{kind}: {window.describe()}"
+                if window.name == "wall_clock_jump":
+                    step_s = WALL_CLOCK_JUMP_S if on else -WALL_CLOCK_JUMP_S
+                    self.wall_clock.shift(step_s)
+                    detail += f"; the wall clock stepped by {step_s:+g} s"
                 # One event per tick: a second change shows on the next tick, 10 ms later.
-                return {EVENTS: AppEvent(now_s, "fault", window.name, f"{kind}: {window.describe()}")}
+                return {EVENTS: AppEvent(now_s, "fault", window.name, detail)}
         return {}
+
+    def close(self) -> None:
+        self.wall_clock.restore()
+
+
+class WallClockJump:
+    """Steps the process's wall clock (``time.time``, ``time.time_ns``) by an offset until restored.
+
+    Only Python's wall-clock calls see it (the system clock is the
+    machine's, not the run's): the app reads ``time.monotonic`` for all its
+    timing, and the wall clock only to name the run directory and stamp log lines.
+    """
+
+    def __init__(self) -> None:
+        self.offset_s = 0.0
+        self._real: tuple[Callable[[], float], Callable[[], int]] | None = None
+
+    def shift(self, step_s: float) -> None:
+        if self._real is None:
+            self._real = (time.time, time.time_ns)
+        real_s, real_ns = self._real
+        self.offset_s += step_s
+        offset_s, offset_ns = self.offset_s, round(self.offset_s * 1e9)
+        setattr(time, "time", lambda: real_s() + offset_s)  # noqa: B010 (the module attribute is the clock)
+        setattr(time, "time_ns", lambda: real_ns() + offset_ns)  # noqa: B010
+        if self.offset_s == 0.0:
+            self.restore()
+
+    def restore(self) -> None:
+        if self._real is not None:
+            setattr(time, "time", self._real[0])  # noqa: B010
+            setattr(time, "time_ns", self._real[1])  # noqa: B010
+            self._real = None
+        self.offset_s = 0.0
 
 
 class _Wrapper(Node):
@@ -188,6 +331,133 @@ class _Wrapper(Node):
 
     def close(self) -> None:
         self.inner.close()
+
+    def __getattr__(self, name: str) -> Any:
+        # Whatever else the node offers (the app and tests look nodes up by name).
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+
+async def _inner_step(node: Node, inputs: Inputs, now_s: float) -> Outputs | None:
+    result: Any = node.step(inputs, now_s)
+    if hasattr(result, "__await__"):
+        result = await result
+    return result  # type: ignore[no-any-return]
+
+
+class InjectedFault(RuntimeError):
+    """What an injected ``detector_exception`` raises."""
+
+
+class PerceptionFault(_Wrapper):
+    """The node that publishes ``cones`` raises (``detector_exception``) or sees none (``cones_hidden``)."""
+
+    async def step(self, inputs: Inputs, now_s: float) -> Outputs | None:
+        # Once the injection is logged: the crash ends the run at once.
+        if self.plan.announced_active("detector_exception", now_s):
+            raise InjectedFault(f"{self.name}: the detector raised (injected detector_exception at {now_s:g} s)")
+        result = await _inner_step(self.inner, inputs, now_s)
+        if result and CONES in result and self.plan.active("cones_hidden", now_s):
+            result = {**result, CONES: replace(result[CONES], cones=())}
+        return result
+
+
+class GamepadFault(_Wrapper):
+    """The node that publishes ``gamepad`` reports the pad disconnected while ``gamepad_loss`` holds."""
+
+    async def step(self, inputs: Inputs, now_s: float) -> Outputs | None:
+        result = await _inner_step(self.inner, inputs, now_s)
+        if not (result and self.plan.active("gamepad_loss", now_s)):
+            return result
+        return {
+            spec: (
+                replace(message, steer=0.0, throttle=0.0, buttons=(), connected=False)
+                if spec.name == "gamepad"
+                else message
+            )
+            for spec, message in result.items()
+        }
+
+
+class CameraFault(_Wrapper):
+    """A camera node reading its camera through a ``FaultyCamera`` that knows the step's time."""
+
+    def __init__(self, inner: Node, plan: FaultPlan, camera: Camera) -> None:
+        super().__init__(inner, plan)
+        self.faulty = FaultyCamera(camera, plan)
+        setattr(inner, "camera", self.faulty)  # noqa: B010 (the node reads self.camera)
+
+    async def step(self, inputs: Inputs, now_s: float) -> Outputs | None:
+        self.faulty.now_s = now_s
+        return await _inner_step(self.inner, inputs, now_s)
+
+
+class FaultyCamera(Camera):
+    """A camera as the camera faults leave it; ``now_s`` is the run's time of the next read.
+
+    Dropout: the read fails at once (the device is gone). Frozen: the image
+    of the window's first frame again, with each frame's stamp and number.
+    Black: a black image. Corrupt: the frame as a driver decodes its MJPEG
+    after a USB transfer went wrong, off the event loop (``corrupt_jpeg``).
+    """
+
+    def __init__(self, inner: Camera, plan: FaultPlan) -> None:
+        super().__init__(inner.name)
+        self.inner = inner
+        self.plan = plan
+        self.now_s = 0.0
+        self._held: npt.NDArray[Any] | None = None
+
+    async def read(self) -> CameraFrame:
+        now_s, name = self.now_s, self.name
+        if self.plan.camera_fault("camera_dropout", name, now_s):
+            raise DriverOperationError(f"camera {name}: no frames, the device dropped out")
+        frame = await self.inner.read()
+        if self.plan.camera_fault("camera_frozen", name, now_s):
+            if self._held is None:
+                self._held = frame.image
+            return replace(frame, image=self._held)
+        self._held = None
+        if self.plan.camera_fault("camera_black", name, now_s):
+            return replace(frame, image=np.zeros_like(frame.image))
+        if self.plan.camera_fault("camera_corrupt", name, now_s):
+            image = frame.image
+            seed = [zlib.crc32(name.encode()), frame.sequence]
+            garbled = await asyncio.get_running_loop().run_in_executor(None, lambda: corrupt_jpeg(image, seed))
+            if garbled is None:
+                raise DriverOperationError(f"camera {name}: frame {frame.sequence}: corrupt MJPEG, nothing decodes")
+            return replace(frame, image=garbled)
+        return frame
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def corrupt_jpeg(image: npt.NDArray[Any], seed: Sequence[int], *, quality: int = 80) -> npt.NDArray[Any] | None:
+    """``image`` through a broken MJPEG transfer: encoded, then cut short (half the frames) or
+    overwritten by a burst of random bytes in its scan data, then decoded as a driver would
+    (None where nothing decodes). Deterministic for ``seed``."""
+    import cv2
+
+    rng = np.random.default_rng(list(seed))
+    ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        return None
+    data = bytearray(encoded.tobytes())
+    scan = data.find(b"\xff\xda") + 2  # start of scan: what follows is entropy-coded image data
+    scan = max(scan, 2)
+    if rng.random() < 0.5:
+        data = data[: int(scan + (len(data) - scan) * rng.uniform(0.1, 0.8))]
+    else:
+        at = int(rng.integers(scan, max(scan + 1, len(data) - 66)))
+        burst = int(rng.integers(8, 64))
+        data[at : at + burst] = rng.integers(0, 256, size=burst, dtype=np.uint8).tobytes()
+    decoded = cv2.imdecode(np.frombuffer(bytes(data), dtype=np.uint8), cv2.IMREAD_COLOR)
+    if decoded is None or decoded.shape != image.shape:
+        return None
+    out: npt.NDArray[Any] = decoded
+    return out
 
 
 class EstimatorFault(_Wrapper):

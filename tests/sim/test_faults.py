@@ -7,18 +7,28 @@ pin the injection itself (and the simulated VESC's command timeout).
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
+import cv2
+import numpy as np
 import pytest
 
+from avapp.camera import load_rig
+from avapp.drivers.gamepad import GamepadNode
 from avapp.main import main
+from avapp.pipeline.path import Path as Route
 from avapp.runlog import read_messages
-from avapp.sim.faults import FAULTS, FaultPlan, FaultWindow, parse_fault
+from avapp.runtime import Inputs, Node, Outputs, Rate
+from avapp.sim.faults import FAULTS, FaultPlan, FaultWindow, GamepadFault, corrupt_jpeg, parse_fault
+from avapp.sim.gamepad import DriverView, RouteFollower, SimGamepad
+from avapp.sim.render import SceneRenderer
 from avapp.sim.scenario import load_scenario
 from avapp.sim.vehicle_model import MotorMode
 from avapp.sim.world import SimWorld
@@ -43,7 +53,8 @@ def _in_window(item: Any) -> bool:
     return bool(START_S <= item.log_time_s < START_S + DURATION_S)
 
 
-@pytest.mark.parametrize("name", sorted(FAULTS))
+# A detector exception ends the run at its start (test_a_detector_exception_stops_the_car_...).
+@pytest.mark.parametrize("name", sorted(set(FAULTS) - {"detector_exception"}))
 def test_every_fault_shows_its_start_and_end_in_the_run_log(tmp_path: Path, name: str) -> None:
     log = _run(tmp_path, f"{name}@{START_S}+{DURATION_S}")
     faults = _events(log, "fault")
@@ -155,6 +166,8 @@ def test_a_2_s_stall_in_real_time_the_car_rolls_on_until_the_vesc_timeout(tmp_pa
         ("vesc_disconnect", FaultWindow("vesc_disconnect", 0.0, None)),
         ("vesc_disconnect@3", FaultWindow("vesc_disconnect", 3.0, None)),
         ("loop_stall@2.5+0.2", FaultWindow("loop_stall", 2.5, 0.2)),
+        ("camera_dropout_front@1+0.5", FaultWindow("camera_dropout_front", 1.0, 0.5)),
+        ("camera_corrupt", FaultWindow("camera_corrupt", 0.0, None)),
     ],
 )
 def test_fault_syntax(text: str, window: FaultWindow) -> None:
@@ -175,6 +188,8 @@ def test_a_plan_knows_what_holds_when() -> None:
         ["--sim", "--fault", "vesc_disconnect@soon"],
         ["--sim", "--fault", "vesc_disconnect@1+0"],
         ["--sim", "--fault", "vesc_disconnect@-1"],
+        ["--sim", "--fault", "camera_dropout_roof@1"],  # no such camera
+        ["--sim", "--fault", "vesc_disconnect_front@1"],  # not a camera fault
         ["--fault", "vesc_disconnect"],  # the car has no injectable faults
     ],
 )
@@ -219,3 +234,201 @@ def test_nan_telemetry_stops_the_car_and_the_run_recovers(tmp_path: Path) -> Non
     stops = [e for e in events if e.kind == "gate" and "non_finite_telemetry" in e.detail]
     assert stops and stops[0].stamp_s == START_S
     assert app.summary is not None and app.summary["route_completed"] and app.summary["collisions"] == 0
+
+
+# --- perception ---------------------------------------------------------------------------------
+
+
+def test_cones_hidden_empties_the_cones_topic_with_fresh_stamps(tmp_path: Path) -> None:
+    log = _run(tmp_path, f"cones_hidden@{START_S}+{DURATION_S}")
+    cones = [m for m in log if m.topic == "cones"]
+    inside = [m.message for m in cones if _in_window(m)]
+    assert len(inside) >= 5 and all(c.cones == () for c in inside)
+    assert [c.stamp_s for c in inside] == sorted({c.stamp_s for c in inside})
+    assert all(m.message.cones for m in cones if START_S - 1.0 <= m.log_time_s < START_S)  # cones in view before
+    assert any(m.message.cones for m in cones if m.log_time_s >= START_S + DURATION_S)  # and after
+
+
+def test_a_detector_exception_stops_the_car_as_a_crash(tmp_path: Path) -> None:
+    """The node that publishes cones raises: the app stops as after any crash, braking."""
+    app = sim_app(tmp_path, duration_s=5.0, faults=(f"detector_exception@{START_S}+{DURATION_S}",))
+    assert asyncio.run(app.run()) == 1
+    log = list(read_messages(tmp_path / "log.mcap"))
+    (injected,) = _events(log, "fault")
+    assert (injected.source, injected.stamp_s) == ("detector_exception", START_S)
+    (crash,) = _events(log, "crash")
+    assert crash.source == "truth_perception" and "injected detector_exception" in crash.detail
+    assert [e.detail for e in _events(log, "stop")] == ["error"]
+    assert crash.stamp_s == pytest.approx(START_S + 0.01)  # the perception's next tick
+    assert not [m for m in log if m.topic == "cones" and m.log_time_s > START_S]
+    assert app.summary is not None and app.summary["exit_reason"] == "error"
+
+
+# --- cameras ------------------------------------------------------------------------------------
+
+CAMERAS_ON = (
+    "sim.cameras.enabled=true",
+    "sim.cameras.render_width_px=160",
+    "sim.cameras.render_height_px=90",
+    "drivers.camera_rate_hz=10",
+)
+CAM_START_S, CAM_DURATION_S = 0.5, 0.5
+
+
+def _camera_run(tmp_path: Path, *faults: str) -> list[Any]:
+    app = sim_app(tmp_path, duration_s=1.5, overrides=CAMERAS_ON, faults=faults)
+    assert asyncio.run(app.run()) == 0
+    return list(read_messages(tmp_path / "log.mcap"))
+
+
+def _frames(log: list[Any], camera: str) -> list[Any]:
+    return [m for m in log if m.topic == f"camera_{camera}"]
+
+
+def _in_camera_window(item: Any) -> bool:
+    return bool(CAM_START_S <= item.log_time_s < CAM_START_S + CAM_DURATION_S - 1e-9)
+
+
+def _decode(frame: Any) -> Any:
+    return cv2.imdecode(np.frombuffer(frame.message.data, np.uint8), cv2.IMREAD_COLOR)
+
+
+def test_one_camera_drops_out_one_freezes_one_goes_black_one_is_corrupt(tmp_path: Path) -> None:
+    window = f"@{CAM_START_S}+{CAM_DURATION_S}"
+    log = _camera_run(
+        tmp_path,
+        f"camera_dropout_front{window}",
+        f"camera_frozen_rear{window}",
+        f"camera_black_left{window}",
+        f"camera_corrupt_right{window}",
+    )
+    assert sorted(e.source for e in _events(log, "fault")) == sorted(
+        2 * ["camera_dropout_front", "camera_frozen_rear", "camera_black_left", "camera_corrupt_right"]
+    )
+    # Front: no frames in the window, a device fault at its start, recovered at its end.
+    front = _frames(log, "front")
+    assert not [m for m in front if _in_camera_window(m)]
+    assert [m.log_time_s for m in front if not _in_camera_window(m)] == pytest.approx(
+        [0.0, 0.1, 0.2, 0.3, 0.4, 1.0, 1.1, 1.2, 1.3, 1.4, 1.5]
+    )
+    faults = [e for e in _events(log, "device_fault") if e.source == "camera_front"]
+    assert [(e.stamp_s, "dropped out" in e.detail) for e in faults] == [(CAM_START_S, True)]
+    recovered = [e for e in _events(log, "device_recovered") if e.source == "camera_front"]
+    assert [e.stamp_s for e in recovered] == pytest.approx([CAM_START_S + CAM_DURATION_S])
+    # Rear: the same image throughout the window, with fresh stamps and numbers.
+    rear = [m for m in _frames(log, "rear") if _in_camera_window(m)]
+    assert len(rear) == 5 and len({m.message.data for m in rear}) == 1
+    assert [m.message.stamp_s for m in rear] == pytest.approx([0.5, 0.6, 0.7, 0.8, 0.9])
+    assert [m.message.sequence for m in rear] == [5, 6, 7, 8, 9]
+    before = next(m for m in _frames(log, "rear") if m.log_time_s == pytest.approx(0.4))
+    assert before.message.data != rear[0].message.data  # noise and exposure change frame to frame
+    # Left: black frames (JPEG leaves them within a level of zero).
+    left = [m for m in _frames(log, "left") if _in_camera_window(m)]
+    assert len(left) == 5 and all(int(_decode(m).max()) <= 2 for m in left)
+    assert all(float(_decode(m).mean()) > 20.0 for m in _frames(log, "left") if not _in_camera_window(m))
+    # Right: every frame in the window is either garbled or a read error.
+    right = [m for m in _frames(log, "right") if _in_camera_window(m)]
+    errors = [e for e in _events(log, "device_fault") if e.source == "camera_right"]
+    assert all("corrupt MJPEG" in e.detail for e in errors)
+    clean = next(m for m in _frames(log, "right") if m.log_time_s == pytest.approx(0.4))
+    for frame in right:
+        difference = np.abs(_decode(frame).astype(np.int16) - _decode(clean).astype(np.int16))
+        assert float(difference.mean()) > 3.0  # far beyond frame-to-frame noise
+    assert right or errors
+
+
+def test_every_camera_drops_out(tmp_path: Path) -> None:
+    log = _camera_run(tmp_path, f"camera_dropout@{CAM_START_S}+{CAM_DURATION_S}")
+    for camera in ("front", "rear", "left", "right"):
+        frames = _frames(log, camera)
+        assert frames and not [m for m in frames if _in_camera_window(m)], camera
+    assert sorted(e.source for e in _events(log, "device_fault")) == [
+        "camera_front",
+        "camera_left",
+        "camera_rear",
+        "camera_right",
+    ]
+
+
+def test_corrupt_mjpeg_decodes_garbled_or_not_at_all() -> None:
+    scenario = load_scenario("cone-track")
+    renderer = SceneRenderer(scenario, seed=0)
+    image = renderer.render(renderer.eye(load_rig("r2g").eyes[0].scaled(320, 180)), scenario.start)
+    results = [corrupt_jpeg(image, [7, k]) for k in range(12)]
+    assert [r is None for r in results] == [r is None for r in (corrupt_jpeg(image, [7, k]) for k in range(12))]
+    garbled = [r for r in results if r is not None]
+    assert garbled and len(garbled) < len(results)  # both happen
+    for r in garbled:
+        assert r.shape == image.shape and float(np.abs(r.astype(np.int16) - image).mean()) > 3.0
+
+
+# --- gamepad ------------------------------------------------------------------------------------
+
+
+def test_gamepad_loss_disconnects_the_pad_node_and_the_sim_gamepad() -> None:
+    plan = FaultPlan([FaultWindow("gamepad_loss", 1.0, 0.5)])
+    assert plan.gamepad_dropouts() == [(1.0, 0.5)]
+    driver = RouteFollower(Route([(0.0, 0.0), (20.0, 0.0)]), wheelbase_m=0.26, max_steer_rad=0.4, target_speed_mps=1.5)
+
+    def pad(dropouts: list[tuple[float, float]]) -> SimGamepad:
+        return SimGamepad(driver, view=lambda: DriverView(2.0, 0.3, 0.0, 1.0), clock=lambda: 0.0, dropouts=dropouts)
+
+    # The sim gamepad honours the windows itself (and re-arms after them) ...
+    honouring = pad(plan.gamepad_dropouts())
+    assert honouring.snapshot(0.9).connected and not honouring.snapshot(1.2).connected
+    assert honouring.snapshot(1.5).connected and honouring.arm_times_s[1] > 1.5
+    # ... and the gamepad node reports any pad disconnected through the fault.
+    node = plan.wrap_node(GamepadNode(pad([]).snapshot))
+    assert isinstance(node, GamepadFault) and node.name == "gamepad"
+
+    def sample(now_s: float) -> Any:
+        result = asyncio.run(node.step(Inputs.__new__(Inputs), now_s))
+        assert result is not None
+        return next(iter(result.values()))
+
+    assert sample(0.9).connected and sample(1.5).connected
+    lost = sample(1.2)
+    assert (lost.connected, lost.steer, lost.throttle, lost.buttons, lost.stamp_s) == (False, 0.0, 0.0, (), 1.2)
+
+
+# --- the wall clock -----------------------------------------------------------------------------
+
+
+def test_a_wall_clock_jump_is_seen_by_the_wall_clock_and_changes_nothing_else(tmp_path: Path) -> None:
+    class WallProbe(Node):
+        name = "wall_probe"
+        trigger = Rate(10.0)
+
+        def __init__(self) -> None:
+            self.seen: list[tuple[float, float]] = []
+
+        def step(self, inputs: Inputs, now_s: float) -> Outputs:
+            self.seen.append((now_s, time.time() - time.monotonic()))
+            return {}
+
+    def run(out: Path, *faults: str) -> tuple[WallProbe, bytes]:
+        app = sim_app(out, duration_s=4.0, faults=faults)
+        probe = WallProbe()
+        app.add_node(probe)
+        assert asyncio.run(app.run()) == 0
+        return probe, (out / "trajectory.csv").read_bytes()
+
+    probe, jumped = run(tmp_path / "jump", "wall_clock_jump@1+2")
+    offsets = dict(probe.seen)
+    base = offsets[0.5]
+    assert offsets[1.5] - base == pytest.approx(-3600.0, abs=1.0)
+    assert offsets[3.5] - base == pytest.approx(0.0, abs=1.0)
+    assert abs(time.time() - time.monotonic() - base) < 60.0  # restored after the run
+    (injected, cleared) = _events(list(read_messages(tmp_path / "jump" / "log.mcap")), "fault")
+    assert "stepped by -3600 s" in injected.detail and "stepped by +3600 s" in cleared.detail
+    _, plain = run(tmp_path / "plain")
+    assert jumped == plain
+
+
+def test_a_wall_clock_jump_in_real_time_keeps_the_loop_on_time(tmp_path: Path) -> None:
+    app = sim_app(tmp_path, duration_s=1.5, fast=False, faults=("wall_clock_jump@0.5+0.5",))
+    assert asyncio.run(app.run()) == 0
+    assert app.summary is not None and app.summary["exit_reason"] != "error"
+    stamps = [m.log_time_s for m in read_messages(tmp_path / "log.mcap", topics=["control_command"])]
+    periods = [b - a for a, b in itertools.pairwise(stamps)]
+    assert stamps[-1] > 1.4 and max(periods) < 0.1  # the control loop ran on through both steps
