@@ -54,6 +54,7 @@ from avapp.drivers.gamepad import (
     rumble_effect,
 )
 from avapp.errors import ConfigError
+from avapp.safety.modes import ACTIONS
 
 T = TypeVar("T")
 REST = -32767  # joydev's value of a released trigger
@@ -182,6 +183,30 @@ def test_each_pad_decodes_sticks_triggers_and_buttons(name: str) -> None:
         assert state(js(5, 1, JS_EVENT_BUTTON, number), js(6, 0, JS_EVENT_BUTTON, number)).buttons == set()
     for number, label in BUTTON_LABELS.get(name, {}).items():
         assert mapping.button_names[number] == label
+
+
+def test_every_mapping_binds_every_action_to_its_own_button() -> None:
+    for name, mapping in MAPPINGS.items():
+        actions = [action for action, _ in mapping.buttons]
+        numbers = [number for _, number in mapping.buttons]
+        assert sorted(actions) == sorted(ACTIONS), name
+        assert len(set(numbers)) == len(numbers) and max(numbers) < len(mapping.button_names), name
+        assert len({mapping.steer_axis, mapping.throttle_axis, mapping.brake_axis}) == 3, name
+        assert mapping.button("arm") is not None and mapping.button("jump") is None
+
+
+@given(
+    st.sampled_from(sorted(MAPPINGS)),
+    st.lists(st.tuples(st.integers(-32768, 32767), st.integers(0, 255), st.integers(0, 20)), max_size=60),
+    st.floats(0.0, 0.49),
+)
+def test_any_event_stream_decodes_within_range(name: str, events: list[tuple[int, int, int]], deadzone: float) -> None:
+    raw = RawPad()
+    for value, type_, number in events:
+        raw.apply(JsEvent(0, value, type_, number))
+    state = decode_pad(raw, MAPPINGS[name], deadzone=deadzone, stamp_s=0.0)
+    assert -1.0 <= state.steer <= 1.0 and -1.0 <= state.throttle <= 1.0
+    assert state.buttons <= set(ACTIONS)
 
 
 def test_a_trigger_counts_only_once_seen_at_rest() -> None:
