@@ -16,9 +16,18 @@ writes (``M1 D1 M2 D2 R T R1 R2 P1 P2 Q``). The check of the rectification is
 the mean ``|y_left - y_right|`` of the matched corners after rectification.
 
 A camera's pose on the car (``--extrinsics --rig RIG --eye NAME --board-pose
-X,Y,YAW IMAGE``): a chessboard laid flat on the floor with its first corner at
-(X, Y) in base_link and its rows along YAW; ``cv2.solvePnP`` gives the board
-in the camera, and the eye's ``T_base_camera`` in the rig is replaced.
+X,Y,YAW_DEG IMAGE``): a chessboard laid flat on the floor with its first
+corner at (X, Y) in base_link and its rows along YAW_DEG; ``cv2.solvePnP``
+gives the camera's pose, and the eye's ``T_base_camera`` in the rig is
+replaced (the rig folder ``--out``, else the rig's own). The first corner's
+pixel is printed so that it can be checked against the board on the floor
+(OpenCV may number a board from either end). ``--cones CSV`` instead takes
+cones at measured places: one row ``u_px,v_px,x_m,y_m,z_m`` per cone, its box
+centre's pixel and that point in base_link (z: half the cone's height).
+
+The fisheye fit is written with ``distortion_model: fisheye`` (see
+``avapp.camera``). A fit whose radial function turns back inside the boards'
+field or the image (too few views for its coefficients) is one warning line.
 
 Board frame (OpenCV's object points): corner (i, j) at (i s, j s, 0), i along
 a row (COLS corners), j down the columns (ROWS corners); z = x cross y points
@@ -44,7 +53,16 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from avapp.camera import CameraModel, Rig, StereoPair, load_rig, rig_path, write_camera_file, write_rig
+from avapp.camera import (
+    CameraModel,
+    Rig,
+    StereoPair,
+    invert_pose,
+    load_rig,
+    rig_path,
+    write_camera_file,
+    write_rig,
+)
 from avapp.errors import AvappError, ConfigError
 
 FloatArray = npt.NDArray[np.float64]
@@ -365,45 +383,87 @@ def base_from_floor_board(x_m: float, y_m: float, yaw_rad: float, z_m: float = 0
     return pose
 
 
-def camera_pose_from_board(
-    corners_px: FloatArray, board: Board, camera: CameraModel, base_from_board: FloatArray
+def camera_pose_from_points(
+    pixels: FloatArray, points_base: FloatArray, camera: CameraModel
 ) -> tuple[FloatArray, float]:
-    """``base_from_camera`` from a board's corners seen by ``camera`` (its intrinsics), and the RMS (px).
+    """``base_from_camera`` from N >= 4 points at known base_link positions seen at ``pixels`` by
+    ``camera`` (its intrinsics), and the reprojection RMS (px).
 
-    Raises ``ConfigError`` when solvePnP fails or the pose puts the camera below the floor.
+    Raises ``ConfigError`` when solvePnP finds no pose or puts the camera at or below the points.
     """
-    obj = board.object_points()
+    # solvePnP wants contiguous (N, 1, k) arrays.
+    pixels = np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 2)
+    points = np.ascontiguousarray(points_base, dtype=np.float64).reshape(-1, 3)
+    if len(points) < 4 or len(points) != len(pixels):
+        raise ConfigError(f"extrinsics: needs at least 4 points with a pixel each, got {len(points)} / {len(pixels)}")
     if camera.lens_model == "fisheye":
-        # solvePnP knows pinhole lenses: give it the corners undistorted, through an ideal lens.
-        image_points = camera.undistort_pixels(corners_px)
+        # solvePnP knows pinhole lenses: give it the pixels undistorted, through an ideal lens.
+        image_points = camera.undistort_pixels(pixels)
         matrix, dist = np.eye(3), np.zeros(5)
     else:
-        image_points, matrix, dist = corners_px, camera.camera_matrix, camera.dist_coeffs
-    ok, rvec, tvec = cv2.solvePnP(
-        obj.reshape(-1, 1, 3), image_points.reshape(-1, 1, 2), matrix, dist, flags=cv2.SOLVEPNP_ITERATIVE
-    )
+        image_points, matrix, dist = pixels, camera.camera_matrix, camera.dist_coeffs
+    try:
+        ok, rvec, tvec = cv2.solvePnP(
+            points.reshape(-1, 1, 3), image_points.reshape(-1, 1, 2), matrix, dist, flags=cv2.SOLVEPNP_ITERATIVE
+        )
+    except cv2.error as error:
+        raise ConfigError(f"extrinsics: solvePnP failed: {_flat(error)}") from None
     if not ok:
-        raise ConfigError("extrinsics: solvePnP found no pose for the board")
+        raise ConfigError("extrinsics: solvePnP found no pose for the points")
     rvec = np.asarray(rvec, dtype=np.float64).reshape(3)
     tvec = np.asarray(tvec, dtype=np.float64).reshape(3)
     rotation, _ = cv2.Rodrigues(rvec)
-    camera_from_board = np.eye(4)
-    camera_from_board[:3, :3] = np.asarray(rotation, dtype=np.float64)
-    camera_from_board[:3, 3] = tvec
-    base_from_camera = base_from_board @ np.linalg.inv(camera_from_board)
-    # Orthonormalize what the inverse left (a file check wants R^T R = I to 1e-5).
+    camera_from_base = np.eye(4)
+    camera_from_base[:3, :3] = np.asarray(rotation, dtype=np.float64)
+    camera_from_base[:3, 3] = tvec
+    base_from_camera = invert_pose(camera_from_base)
+    # Orthonormalize what rounding left (a file check wants R^T R = I to 1e-5).
     u, _, vt = np.linalg.svd(base_from_camera[:3, :3])
     base_from_camera[:3, :3] = u @ vt
-    base_from_camera[3] = (0.0, 0.0, 0.0, 1.0)
     model = "fisheye" if camera.lens_model == "fisheye" else "standard"
-    residual = project_points(obj, rvec, tvec, camera.camera_matrix, camera.dist_coeffs, model) - corners_px
+    residual = project_points(points, rvec, tvec, camera.camera_matrix, camera.dist_coeffs, model) - pixels
     rms = math.sqrt(float(np.mean(np.sum(residual**2, axis=1))))
-    if base_from_camera[2, 3] <= base_from_board[2, 3]:
+    if base_from_camera[2, 3] <= float(np.max(points[:, 2])):
         raise ConfigError(
-            f"extrinsics: the pose puts the camera {base_from_camera[2, 3]:.3f} m high, not above the board: "
-            "is the board's first corner where --board-pose says?"
+            f"extrinsics: the pose puts the camera {base_from_camera[2, 3]:.3f} m high, not above the points: "
+            "are the positions and the pixels in the same order and frame?"
         )
     return base_from_camera, rms
+
+
+def camera_pose_from_board(
+    corners_px: FloatArray, board: Board, camera: CameraModel, base_from_board: FloatArray
+) -> tuple[FloatArray, float]:
+    """``base_from_camera`` from a board's corners seen by ``camera``, the board at ``base_from_board``."""
+    obj = board.object_points()
+    points = obj @ base_from_board[:3, :3].T + base_from_board[:3, 3]
+    return camera_pose_from_points(corners_px, points, camera)
+
+
+def read_cone_points(path: str | Path) -> tuple[FloatArray, FloatArray]:
+    """Pixels (N, 2) and base_link points (N, 3) from a CSV with a header ``u_px,v_px,x_m,y_m,z_m``:
+    each row a cone's reference pixel (its box centre) and that point's place on the car's floor
+    (z: half the cone's height for a box centre)."""
+    file = os.fspath(path)
+    try:
+        lines = Path(file).read_text().splitlines()
+    except OSError as error:
+        raise ConfigError(f"{file}: {error.strerror or error}") from None
+    want = ["u_px", "v_px", "x_m", "y_m", "z_m"]
+    rows = [line for line in lines if line.strip() and not line.lstrip().startswith("#")]
+    if not rows or [c.strip() for c in rows[0].split(",")] != want:
+        raise ConfigError(f"{file}: line 1: expected the header {','.join(want)}")
+    values = []
+    for number, line in enumerate(rows[1:], start=2):
+        try:
+            row = [float(c) for c in line.split(",")]
+        except ValueError:
+            row = []
+        if len(row) != 5 or not all(math.isfinite(v) for v in row):
+            raise ConfigError(f"{file}: row {number}: expected five numbers {','.join(want)}, got {line.strip()!r}")
+        values.append(row)
+    table = np.array(values, dtype=np.float64).reshape(-1, 5)
+    return np.ascontiguousarray(table[:, :2]), np.ascontiguousarray(table[:, 2:])
 
 
 def with_eye_pose(rig: Rig, eye_name: str, base_from_camera: FloatArray) -> Rig:
@@ -469,8 +529,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Calibrate a camera, a stereo pair or a camera's pose on the car from chessboard images.",
     )
     parser.add_argument("images", nargs="*", metavar="IMAGES", help="chessboard images of one camera")
-    parser.add_argument("--pattern", required=True, metavar="COLSxROWS", help="inner corners per row x per column")
-    parser.add_argument("--square", required=True, type=_positive, metavar="METRES", help="square side, m")
+    parser.add_argument("--pattern", metavar="COLSxROWS", help="chessboard inner corners per row x per column")
+    parser.add_argument("--square", type=_positive, metavar="METRES", help="chessboard square side, m")
     parser.add_argument("--out", type=Path, metavar="FILE", help="camera file, pair file, or rig folder to write")
     parser.add_argument("--model", choices=MODELS, default="standard", help="lens model written (default standard)")
     parser.add_argument("--name", help="eye name in the camera file (default: the file's stem)")
@@ -481,6 +541,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eye", help="eye name in the rig (for --extrinsics)")
     parser.add_argument("--board-pose", type=_board_pose, metavar="X,Y,YAW_DEG[,Z]",
                         help="the floor board's first corner in base_link and its rows' direction")  # fmt: skip
+    parser.add_argument("--cones", type=Path, metavar="CSV",
+                        help="for --extrinsics instead of a board: u_px,v_px,x_m,y_m,z_m per cone")  # fmt: skip
     return parser
 
 
@@ -617,28 +679,42 @@ def _stereo(args: argparse.Namespace, board: Board) -> int:
     return 0
 
 
-def _extrinsics(args: argparse.Namespace, board: Board) -> int:
-    if args.rig is None or args.eye is None or args.board_pose is None:
-        raise ConfigError("--extrinsics needs --rig RIG, --eye NAME and --board-pose X,Y,YAW_DEG[,Z]")
-    if len(args.images) != 1:
-        raise ConfigError(f"--extrinsics takes one image of the board on the floor, got {len(args.images)}")
+def _extrinsics(args: argparse.Namespace) -> int:
+    if args.rig is None or args.eye is None:
+        raise ConfigError("--extrinsics needs --rig RIG and --eye NAME")
+    board_pose: tuple[float, float, float, float] | None = args.board_pose
+    board: Board | None = None
+    if args.cones is None:
+        if board_pose is None:
+            raise ConfigError("--extrinsics needs --board-pose X,Y,YAW_DEG[,Z] (or --cones CSV)")
+        if len(args.images) != 1:
+            raise ConfigError(f"--extrinsics takes one image of the board on the floor, got {len(args.images)}")
+        board = _board(args)
+    elif args.images or board_pose is not None:
+        raise ConfigError("--extrinsics --cones CSV takes no image and no --board-pose")
     rig = load_rig(args.rig)
     camera = next((e for e in rig.eyes if e.name == args.eye), None)
     if camera is None:
         raise ConfigError(
             f"--eye: rig {rig.name!r} has no eye {args.eye!r} (eyes: {', '.join(e.name for e in rig.eyes)})"
         )
-    found = detect(args.images[0], board)
-    if found.corners is None:
-        raise ConfigError(f"{found.path}: {found.problem}")
-    if found.image_size != (camera.width_px, camera.height_px):
-        w, h = found.image_size or (0, 0)
-        raise ConfigError(f"{found.path}: {w}x{h} px, but eye {camera.name!r} is {camera.width_px}x{camera.height_px}")
-    x, y, yaw, z = args.board_pose
-    pose, rms = camera_pose_from_board(found.corners, board, camera, base_from_floor_board(x, y, yaw, z))
+    if board is None or board_pose is None:
+        pixels, points = read_cone_points(args.cones)
+        pose, rms = camera_pose_from_points(pixels, points, camera)
+        _say(f"{camera.name}: {len(points)} cones, reprojection RMS {rms:.3f} px")
+    else:
+        found = detect(args.images[0], board)
+        if found.corners is None:
+            raise ConfigError(f"{found.path}: {found.problem}")
+        if found.image_size != (camera.width_px, camera.height_px):
+            w, h = found.image_size or (0, 0)
+            size = f"{camera.width_px}x{camera.height_px}"
+            raise ConfigError(f"{found.path}: {w}x{h} px, but eye {camera.name!r} is {size}")
+        x, y, yaw, z = board_pose
+        pose, rms = camera_pose_from_board(found.corners, board, camera, base_from_floor_board(x, y, yaw, z))
+        first = found.corners[0]
+        _say(f"{camera.name}: first corner at pixel ({first[0]:.1f}, {first[1]:.1f}), reprojection RMS {rms:.3f} px")
     yaw_deg, pitch_deg, roll_deg = pose_angles_deg(pose)
-    first = found.corners[0]
-    _say(f"{camera.name}: first corner at pixel ({first[0]:.1f}, {first[1]:.1f}), reprojection RMS {rms:.3f} px")
     _say(
         f"  position x {pose[0, 3]:+.4f} y {pose[1, 3]:+.4f} z {pose[2, 3]:.4f} m; "
         f"yaw {yaw_deg:+.2f} pitch down {pitch_deg:+.2f} roll {roll_deg:+.2f} deg"
@@ -662,14 +738,22 @@ def _flat(error: BaseException) -> str:
     return " ".join(str(error).split())[:300]
 
 
+def _board(args: argparse.Namespace) -> Board:
+    if args.pattern is None or args.square is None:
+        raise ConfigError("a chessboard needs --pattern COLSxROWS and --square METRES")
+    cols, rows = parse_pattern(args.pattern)
+    return Board(cols, rows, args.square)
+
+
 def main(argv: Sequence[str]) -> int:
     """``avapp calibrate ...``; the exit code."""
     try:
         args = build_parser().parse_args(list(argv))
-        cols, rows = parse_pattern(args.pattern)
-        board = Board(cols, rows, args.square)
         if args.extrinsics:
-            return _extrinsics(args, board)
+            return _extrinsics(args)
+        if args.cones is not None:
+            raise ConfigError("--cones goes with --extrinsics")
+        board = _board(args)
         if args.stereo:
             return _stereo(args, board)
         if args.right:

@@ -366,3 +366,56 @@ def test_a_fisheye_cameras_pose_from_floor_board_corners() -> None:
     found, rms = camera_pose_from_board(pixels, board, camera, base_from_board)
     np.testing.assert_allclose(found, pose, atol=1e-6)
     assert rms < 1e-4
+
+
+def _cone_csv(path: Path, camera: CameraModel, noise_px: float) -> None:
+    rng = np.random.default_rng(21)
+    points = np.array([[0.3, 0.0], [0.6, 0.4], [1.0, -0.3], [0.5, -0.45], [1.4, 0.5], [0.8, 0.05]])
+    # The side eye looks along -y: turn the layout to its side of the car.
+    points = points @ np.array([[0.0, -1.0], [1.0, 0.0]])
+    centres = np.column_stack([points, np.full(len(points), 0.035)])
+    rvec, tvec = rvec_tvec(camera.camera_from_base)
+    px, _ = cv2.projectPoints(centres.reshape(-1, 1, 3), rvec, tvec, camera.camera_matrix, camera.dist_coeffs)
+    pixels = np.asarray(px, dtype=np.float64).reshape(-1, 2) + rng.normal(0.0, noise_px, (len(points), 2))
+    assert camera.project(centres).visible.all()
+    rows = [f"{u:.4f},{v:.4f},{x:.4f},{y:.4f},{z:.4f}" for (u, v), (x, y, z) in zip(pixels, centres, strict=True)]
+    path.write_text("# cone centres in the right_left eye\nu_px,v_px,x_m,y_m,z_m\n" + "\n".join(rows) + "\n")
+
+
+@pytest.mark.parametrize(("noise_px", "position_m", "angle_deg"), [(0.0, 1e-4, 0.01), (0.5, 0.01, 0.5)])
+def test_cli_extrinsics_from_cones_at_known_places(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], noise_px: float, position_m: float, angle_deg: float
+) -> None:
+    camera = load_rig("r2g").pair("right").left
+    csv = tmp_path / "cones.csv"
+    _cone_csv(csv, camera, noise_px)
+    out = tmp_path / "rig"
+    code = main(["--extrinsics", "--rig", "r2g", "--eye", "right_left", "--cones", str(csv), "--out", str(out)])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "right_left: 6 cones" in captured.out
+    found = read_rig(out / "rig.yaml").pair("right").left.base_from_camera
+    assert np.max(np.abs(found[:3, 3] - camera.base_from_camera[:3, 3])) < position_m
+    cos = (np.trace(found[:3, :3].T @ camera.base_from_camera[:3, :3]) - 1.0) / 2.0
+    assert math.degrees(math.acos(min(1.0, cos))) < angle_deg
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("u,v,x,y,z\n1,2,3,4,5\n", "line 1: expected the header u_px,v_px,x_m,y_m,z_m"),
+        ("u_px,v_px,x_m,y_m,z_m\n1,2,3,4\n", "row 2: expected five numbers"),
+        ("u_px,v_px,x_m,y_m,z_m\n1,2,3,4,nan\n", "row 2: expected five numbers"),
+        ("u_px,v_px,x_m,y_m,z_m\n1,2,3,4,0\n5,6,7,8,0\n", "needs at least 4 points"),
+    ],
+)
+def test_a_bad_cone_file_is_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, message: str
+) -> None:
+    csv = tmp_path / "cones.csv"
+    csv.write_text(text)
+    out = tmp_path / "rig"
+    assert main(["--extrinsics", "--rig", "r2g", "--eye", "right_left", "--cones", str(csv), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not out.exists()
