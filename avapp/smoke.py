@@ -115,6 +115,7 @@ async def check_camera(
             if time.monotonic() >= deadline_s:
                 return Check(name, False, _one_line(error))
             await asyncio.sleep(0.05)
+    first = frame
     stamps = [frame.stamp_s]
     shapes = {frame.image.shape}
     end_s = time.monotonic() + seconds
@@ -125,7 +126,10 @@ async def check_camera(
             shapes.add(frame.image.shape)
     except (AvappError, TimeoutError) as error:
         return Check(name, False, f"lost after {len(stamps)} frames: {_one_line(error)}")
-    fps = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 1 and stamps[-1] > stamps[0] else 0.0
+    # The device's rate: frames captured (sequence numbers) over their capture times, so that
+    # frames a slow reader skipped still count; the reader's drops are reported beside it.
+    span_s = frame.stamp_s - first.stamp_s
+    fps = (frame.sequence - first.sequence) / span_s if span_s > 0.0 else 0.0
     detail = f"{width}x{height} (both eyes), {fps:.1f} fps of {rate_hz:g}"
     if isinstance(camera, ThreadedCamera):
         stats = camera.stats()

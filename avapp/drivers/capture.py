@@ -137,26 +137,34 @@ class ThreadedCamera(Camera, ABC):
             if not opened:
                 try:
                     self._open()
-                except DriverError as error:
-                    self._set_fault(str(error))
+                except Exception as error:  # a backend's own error (cv2.error, OSError) is a fault too
+                    self._set_fault(self._line(error))
+                    self._close_device()
                     self._stop.wait(self.reconnect_s)
                     continue
                 opened = True
                 self._set_fault(None)
             try:
                 image, capture_mono_s = self._grab()
-            except DriverError as error:
+            except Exception as error:  # the thread must outlive any device error
                 if self._stop.is_set():
                     break
-                self._set_fault(str(error))
-                self._close_device()
-                opened = False
                 with self._lock:
                     self._reconnects += 1
+                self._set_fault(self._line(error))
+                self._close_device()
+                opened = False
                 self._stop.wait(self.reconnect_s)
                 continue
             self._post(image, capture_mono_s)
         self._close_device()
+
+    def _line(self, error: Exception) -> str:
+        """A driver error's own line; anything else named with the camera and its device."""
+        if isinstance(error, DriverError):
+            return str(error)
+        text = " ".join(str(error).split())[:200]
+        return f"camera {self.name}: {self.device}: {type(error).__name__}: {text}"
 
     def _set_fault(self, text: str | None) -> None:
         with self._lock:

@@ -184,12 +184,16 @@ def test_file_cameras_replay_video_images_and_run_log_frames(tmp_path: Path) -> 
         camera = FileCamera("front", source, frame_rate_hz=200.0, size=size)
         try:
             frames = _run(_frames(camera, 5))  # 3 frames, then the replay starts over
+            dropped = camera.stats().dropped
             _, left, right = _run(camera.read_eyes())
         finally:
             camera.close()
         levels = [int(f.image[0, 0, 0]) for f in frames]
-        # Exact for lossless sources; the MJPG video within its compression error.
-        assert np.allclose(levels, [10, 20, 30, 10, 20], atol=3), (kind, levels)
+        # Frame k of the source, k = sequence mod 3 (a reader that falls behind skips frames,
+        # each counted as dropped). Exact for lossless sources; MJPG within its compression error.
+        expected = [10 + 10 * (f.sequence % 3) for f in frames]
+        assert np.allclose(levels, expected, atol=3), (kind, levels, expected)
+        assert dropped >= frames[-1].sequence + 1 - len(frames)
         assert [f.stamp_s for f in frames] == sorted(f.stamp_s for f in frames)
         assert left.shape == right.shape == (EYE_H, EYE_W, 3) and left.mean() < 100 < right.mean()
 
@@ -226,3 +230,37 @@ def test_cameras_are_built_by_registered_driver_with_the_rig_size(tmp_path: Path
     with pytest.raises(ConfigError, match=r"cameras.rear: rig 'mini' has no pair 'rear'"):
         build_cameras(CamerasConfig(rig=str(rig), rear=CameraDeviceConfig(driver="file", device=str(video))))
     assert os.path.exists(video)
+
+
+class _Scripted(ThreadedCamera):
+    """A backend whose frames carry scripted capture times; a RuntimeError after them."""
+
+    def __init__(self, gaps: list[int]) -> None:
+        super().__init__("front", device="scripted", frame_rate_hz=100.0, reconnect_s=30.0)
+        self.t0_s = time.monotonic() - 0.5
+        self.slots = iter(np.cumsum(gaps))
+
+    def _open(self) -> None:
+        pass
+
+    def _grab(self) -> tuple[np.ndarray, float]:
+        slot = next(self.slots, None)
+        if slot is None:
+            raise RuntimeError("the backend broke")
+        time.sleep(0.002)
+        return _frame(int(slot)), self.t0_s + 0.01 * float(slot)
+
+    def _close_device(self) -> None:
+        pass
+
+
+def test_counters_count_missed_and_dropped_frames_and_any_backend_error_is_a_fault_line() -> None:
+    camera = _Scripted([0, 1, 1, 3, 1])  # slots 0, 1, 2, 5, 6: two frames missed
+    try:
+        fault = _run(_fault(camera))
+        stats = camera.stats()
+    finally:
+        camera.close()
+    assert fault == "camera front: scripted: RuntimeError: the backend broke"
+    assert (stats.captured, stats.missed, stats.reconnects) == (5, 2, 1)
+    assert stats.delivered + stats.dropped == stats.captured  # every frame read or replaced
