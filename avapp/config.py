@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from avapp.configload import Settings, apply_overrides, build, invalid, read_toml, render_toml, section, setting
-from avapp.drivers.gamepad import GamepadSettings
 from avapp.drivers.cameras import CamerasConfig
+from avapp.drivers.gamepad import GamepadSettings
 from avapp.errors import ConfigError
 from avapp.pipeline.prediction import PredictionConfig
 from avapp.profiles import CONTROL_PROFILES, PROFILES, SECTION_NOTES
