@@ -728,9 +728,9 @@ def make_solids(scenario: Scenario, style: SceneStyle, cones: ConeLayout | None 
     return _join([cone_solids(style, cones or ConeLayout.of(scenario.cones_xy)), static_solids(scenario, style)], style)
 
 
-def cone_solids(style: SceneStyle, cones: ConeLayout) -> Solids:
-    """The cones of a layout as drawable solids (standing ones first)."""
-    standing, lying = _cone_templates(style)
+def cone_solids(style: SceneStyle, cones: ConeLayout, templates: tuple[Solids, Solids] | None = None) -> Solids:
+    """The cones of a layout as drawable solids (standing ones first); ``templates``: ``_cone_templates(style)``."""
+    standing, lying = templates if templates is not None else _cone_templates(style)
     up = ~cones.knocked
     return _join(
         [
@@ -942,8 +942,10 @@ class _Drawable:
         spread = solids.footprints - centres[:, None, :]
         radius = np.hypot(spread[:, :, 0], spread[:, :, 1]).max(axis=1, initial=0.0)
         sphere = np.hypot(radius, solids.heights / 2.0)
-        palette, color_ids = np.unique(solids.colors.reshape(-1, 3), axis=0, return_inverse=True)
-        colors = [tuple(float(v) for v in c) for c in palette]
+        # Whole levels, as cv2 rounds a fill colour: faces that look alike share a fill.
+        q = np.clip(np.rint(solids.colors), 0, 255).astype(np.int64).reshape(-1, 3)
+        packed, color_ids = np.unique((q[:, 0] << 16) | (q[:, 1] << 8) | q[:, 2], return_inverse=True)
+        colors = [(float(v >> 16), float((v >> 8) & 255), float(v & 255)) for v in packed.tolist()]
         return _Drawable(solids, centres, radius, sphere, color_ids.reshape(-1).astype(np.int64), colors)
 
 
@@ -968,6 +970,7 @@ class SceneRenderer:
         extent = _scenario_extent(scenario, self.style)
         self.texture = make_floor_texture(scenario, self.style.floor, extent, self.seed)
         self._static = static_solids(scenario, self.style)
+        self._cone_templates = _cone_templates(self.style)
         self._standing = _Drawable.of(
             _join([cone_solids(self.style, ConeLayout.of(scenario.cones_xy)), self._static], self.style)
         )
@@ -986,7 +989,8 @@ class SceneRenderer:
             cached = self._layout_cache.get(key)
         if cached is not None:
             return cached
-        drawable = _Drawable.of(_join([cone_solids(self.style, cones), self._static], self.style))
+        cone_part = cone_solids(self.style, cones, self._cone_templates)
+        drawable = _Drawable.of(_join([cone_part, self._static], self.style))
         with self._atlas_lock:
             self._layout_cache[key] = drawable
             while len(self._layout_cache) > _LAYOUT_CACHE:
