@@ -264,11 +264,23 @@ def check_gamepad(path: str, timeout_s: float = 1.0) -> Check:
     return Check("gamepad", True, f"{path}: {len(axes)} axes, {len(buttons)} buttons")
 
 
-def default_model() -> Path | None:
-    """The detector model shipped with the package, where this build has one."""
+def configured_model(config: Config) -> Path | None:
+    """The detector model of ``[detector]`` where this build has that section, else the shipped one.
+
+    None (the check is skipped) when no model is configured or the shipped one is not in this build.
+    """
+    detector: Any = getattr(config, "detector", None)
+    if detector is not None:
+        if getattr(detector, "kind", "onnx") != "onnx" or (detector.model == "shipped" and not _shipped_model()):
+            return None
+        return Path(detector.model_path())
+    return _shipped_model()
+
+
+def _shipped_model() -> Path | None:
     try:
-        detector: Any = importlib.import_module("avapp.pipeline.detector")
-        path = Path(detector.shipped_model_path())
+        module: Any = importlib.import_module("avapp.pipeline.detector")
+        path = Path(module.shipped_model_path())
     except (ImportError, AttributeError):
         return None
     return path if path.is_file() else None
@@ -277,7 +289,11 @@ def default_model() -> Path | None:
 def check_detector(model: Path | None) -> Check:
     """Load the model with ONNX Runtime (GPU providers first) and time one batch of camera-sized input."""
     if model is None:
-        return Check("detector", None, "no model configured (--model PATH): not checked")
+        return Check(
+            "detector",
+            None,
+            "no model to load (none configured with --model or detector.model, none shipped): not checked",
+        )
     if not model.is_file():
         return Check("detector", False, f"detector: {model}: no such file")
     import numpy as np
@@ -506,7 +522,7 @@ async def run_checks(devices: SmokeDevices, args: argparse.Namespace, config: Co
     else:
         checks.append(await check_spin(devices.motor, args.duty, args.spin_seconds, timeout_s))
     checks.append(check_gamepad(devices.gamepad))
-    model = args.model if args.model is not None else default_model()
+    model = args.model if args.model is not None else configured_model(config)
     checks.append(await asyncio.get_running_loop().run_in_executor(None, check_detector, model))
     return checks
 
@@ -534,7 +550,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--spin-seconds", type=float, default=1.0, metavar="S", help="length of the spin (default 1)")
     parser.add_argument("--seconds", type=float, default=2.0, metavar="S", help="frames counted per camera (default 2)")
     parser.add_argument("--wait", type=float, default=3.0, metavar="S", help="for a camera's first frame (default 3)")
-    parser.add_argument("--model", type=Path, metavar="PATH", help="detector ONNX model (default: the shipped one)")
+    parser.add_argument("--model", type=Path, metavar="PATH", help="detector ONNX model (default: detector.model)")
     parser.add_argument("--gamepad", metavar="PATH", help="joystick device (default: gamepad.device)")
     parser.add_argument("--config", type=Path, metavar="PATH", help="config file on top of the typed defaults")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a key")
