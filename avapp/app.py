@@ -136,6 +136,8 @@ class App:
         wrap = self.parts.wrap_node
         self._nodes: list[Node] = [*self.parts.nodes, *(wrap(node) if wrap else node for node in own)]
         self._topics: list[TopicSpec[Any]] = [*ALL_TOPICS, *self.parts.topics, *(c.topic for c in cameras)]
+        for node in [*self.parts.nodes, *own]:
+            self._declare(node.declares)
         self.control_stats = PeriodStats("controller", CONTROL_COMMAND.period_s)
         self.exit_reason = "running"
         self.summary: dict[str, Any] | None = None
@@ -147,7 +149,12 @@ class App:
     def add_node(self, node: Node, *, topics: tuple[TopicSpec[Any], ...] = ()) -> None:
         """Add a node (and any topics it declares) before ``run()``: nothing else to edit."""
         self._nodes.append(node)
-        self._topics.extend(topics)
+        self._declare((*topics, *node.declares))
+
+    def _declare(self, topics: tuple[TopicSpec[Any], ...]) -> None:
+        # The same declaration twice is one topic; two different ones of one
+        # name are refused by the bus.
+        self._topics.extend(spec for spec in topics if spec not in self._topics)
 
     @property
     def nodes(self) -> list[Node]:

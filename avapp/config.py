@@ -18,6 +18,7 @@ from avapp.configload import Settings, apply_overrides, build, invalid, read_tom
 from avapp.drivers.cameras import CamerasConfig
 from avapp.drivers.gamepad import GamepadSettings
 from avapp.errors import ConfigError
+from avapp.pipeline.localization import LocalizationConfig
 from avapp.pipeline.prediction import PredictionConfig
 from avapp.profiles import CONTROL_PROFILES, PROFILES, SECTION_NOTES
 from avapp.profiles import ControlProfile as ControlProfile  # re-exported: the type of Config.control
@@ -135,9 +136,10 @@ class SimConfig(Settings):
     )
     estimator: str = setting(
         "truth",
-        choices=("truth", "odometry"),
+        choices=("truth", "odometry", "ekf"),
         help='state source: "truth" = simulator ground truth with white noise,'
-        ' "odometry" = dead reckoning from ERPM and steering (drifts)',
+        ' "odometry" = dead reckoning from ERPM and steering (drifts),'
+        ' "ekf" = wheel speed, steering and cones against the course\'s cone map (avapp/pipeline/localization.py)',
     )
     physics_substep_s: float = setting(
         0.0025,
@@ -250,6 +252,10 @@ class Config(Settings):
     )
     safety: SafetyConfig = field(
         default_factory=SafetyConfig, metadata=section("the safety gate between the controller and the actuators")
+    )
+    localization: LocalizationConfig = field(
+        default_factory=LocalizationConfig,
+        metadata=section('the "ekf" estimator: pose and velocities from wheel speed, steering and cones'),
     )
     prediction: PredictionConfig = field(
         default_factory=PredictionConfig,

@@ -182,6 +182,37 @@ class RunInfo:
 
 
 @dataclass(frozen=True, slots=True)
+class PoseEstimate:
+    """A localization estimate with its uncertainty (REP 105: pose in ``map``, and ``map -> odom``).
+
+    ``pose_cov`` is the upper triangle of the (x, y, yaw) covariance, row by
+    row: xx, xy, xyaw, yy, yyaw, yawyaw (m^2, m rad, rad^2). The sideslip and
+    the yaw rate are estimated, not measured; their standard deviations come
+    from the filter. ``map_to_odom_*`` is the correction that takes the
+    dead-reckoning pose (``odom``) to the map estimate.
+    """
+
+    stamp_s: float
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    pose_cov: tuple[float, float, float, float, float, float]
+    vx_mps: float
+    vy_mps: float
+    yaw_rate_radps: float
+    yaw_rate_std_radps: float
+    sideslip_rad: float
+    sideslip_std_rad: float
+    map_to_odom_x_m: float
+    map_to_odom_y_m: float
+    map_to_odom_yaw_rad: float
+    cones_matched: int  # in the last cone measurement fused
+    cones_rejected: int  # outside the association gate: false, unmapped or moved cones
+    measurements_replayed: int  # late measurements fused at their capture time, so far
+    frame_id: str = FRAME_MAP
+
+
+@dataclass(frozen=True, slots=True)
 class Route:
     """The route the car follows, a polyline in ``frame_id``; published once at start."""
 

@@ -27,6 +27,10 @@ keys never change meaning within a schema version:
 | control_overruns | count | control periods missed (an interval of k periods counts k - 1) |
 | realtime_factor | 1 | sim time / wall time |
 | gate_stops | count | times the safety gate left ENGAGED |
+| pose_rmse_m | m | position of the estimate (``vehicle_state``, at its stamp) against the simulator's truth, RMS |
+| yaw_rate_rmse_radps, sideslip_rmse_rad | rad/s, rad | the estimated yaw rate and sideslip against the truth, RMS |
+| odometry_only_rmse_m | m | the dead-reckoning twin (``odometry``) against the truth, RMS (null: none ran) |
+| pipeline_latency_ms | ms | p50, p95: ``cones`` capture to the next command; ``state`` stamp to command |
 | messages | count | messages in the run log, per topic |
 | exit_reason | - | route_completed, duration, signal, error, or killed (no end in the log) |
 
@@ -47,7 +51,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from avapp.messages import ActuatorCommand, AppEvent, ControlCommand, GateState, Route, RunInfo
+from avapp.messages import (
+    ActuatorCommand,
+    AppEvent,
+    ConeDetections,
+    ControlCommand,
+    GateState,
+    Route,
+    RunInfo,
+    VehicleState,
+)
 from avapp.pipeline.path import Path
 
 if TYPE_CHECKING:  # the simulator's message types load only to read a sim run
@@ -291,6 +304,76 @@ class _Rows:
 _PLOT_COLUMNS = (0, 1, 2, 3, 8, 9)
 
 
+class _EstimateErrors:
+    """The estimate and the dead-reckoning twin against the truth at their stamps; pipeline latencies."""
+
+    def __init__(self) -> None:
+        self._truth: dict[int, SimTruth] = {}
+        self._order: list[int] = []
+        self._errors: dict[str, list[float]] = {"vehicle_state": [], "odometry": []}
+        self._yaw_rate: list[float] = []
+        self._sideslip: list[float] = []
+        self._pending_cones: list[float] = []
+        self._state_stamp_s: float | None = None
+        self.cones_latency_s: list[float] = []
+        self.state_latency_s: list[float] = []
+
+    def truth(self, message: SimTruth) -> None:
+        key = round(message.stamp_s * 1e6)
+        self._truth[key] = message
+        self._order.append(key)
+        if len(self._order) > 400:  # a few seconds back is enough for any stamp
+            for old in self._order[:200]:
+                self._truth.pop(old, None)
+            del self._order[:200]
+
+    def estimate(self, topic: str, message: VehicleState) -> None:
+        if topic == "vehicle_state":
+            self._state_stamp_s = message.stamp_s
+        t = self._truth.get(round(message.stamp_s * 1e6))
+        if t is None or not (math.isfinite(message.x_m) and math.isfinite(message.y_m)):
+            return
+        self._errors[topic].append(math.hypot(message.x_m - t.x_m, message.y_m - t.y_m))
+        if topic == "vehicle_state" and math.isfinite(message.yaw_rate_radps):
+            self._yaw_rate.append(message.yaw_rate_radps - t.yaw_rate_radps)
+            if abs(t.vx_mps) > 0.1 and abs(message.vx_mps) > 0.1:
+                true_beta = math.atan2(t.vy_mps, t.vx_mps)
+                self._sideslip.append(math.atan2(message.vy_mps, message.vx_mps) - true_beta)
+
+    def cones(self, stamp_s: float) -> None:
+        self._pending_cones.append(stamp_s)
+
+    def command(self, log_time_s: float) -> None:
+        self.cones_latency_s.extend(log_time_s - stamp_s for stamp_s in self._pending_cones)
+        self._pending_cones.clear()
+        if self._state_stamp_s is not None:
+            self.state_latency_s.append(log_time_s - self._state_stamp_s)
+
+    def summary(self) -> dict[str, Any]:
+        def rms(values: list[float]) -> float | None:
+            return math.sqrt(sum(v * v for v in values) / len(values)) if values else None
+
+        def p50_p95_ms(values: list[float]) -> dict[str, float] | None:
+            if not values:
+                return None
+            ordered = sorted(values)
+            return {
+                name: round(ordered[min(len(ordered) - 1, int(q * len(ordered)))] * 1e3, 3)
+                for name, q in (("p50", 0.5), ("p95", 0.95))
+            }
+
+        return {
+            "pose_rmse_m": rms(self._errors["vehicle_state"]),
+            "yaw_rate_rmse_radps": rms(self._yaw_rate),
+            "sideslip_rmse_rad": rms(self._sideslip),
+            "odometry_only_rmse_m": rms(self._errors["odometry"]),
+            "pipeline_latency_ms": {
+                "cones": p50_p95_ms(self.cones_latency_s),
+                "state": p50_p95_ms(self.state_latency_s),
+            },
+        }
+
+
 def analyse(
     log_path: FsPath, *, course_margin_m: float | None = None, csv_path: FsPath | None = None
 ) -> RunReport:
@@ -309,15 +392,33 @@ def analyse(
     control_period_s = 0.01
     counts = {name: n for name, n in topic_counts(log_path).items() if n}
     # Only the topics the report needs: a node's own message types need not be importable here.
-    needed = ("sim_truth", "control_command", "actuator_command", "events", "run_info", "route", "sim_scene")
+    needed = (
+        "sim_truth",
+        "control_command",
+        "actuator_command",
+        "events",
+        "run_info",
+        "route",
+        "sim_scene",
+        "vehicle_state",
+        "odometry",
+        "cones",
+    )
+    estimates = _EstimateErrors()
     for item in read_messages(log_path, topics=needed):
         last_log_s = max(last_log_s, item.log_time_s)
         last_wall_s = max(last_wall_s, item.publish_time_s)
         message = item.message
         if item.topic == "sim_truth":
+            estimates.truth(message)
             if scorer is not None and (row := scorer.truth(message)) is not None:
                 rows.append(row)
+        elif item.topic in ("vehicle_state", "odometry"):
+            estimates.estimate(item.topic, message)
+        elif item.topic == "cones" and isinstance(message, ConeDetections):
+            estimates.cones(message.stamp_s)
         elif item.topic == "control_command":
+            estimates.command(item.log_time_s)
             control_stamps.append(item.log_time_s)
             if scorer is not None:
                 scorer.control(message, item.log_time_s)
@@ -373,6 +474,7 @@ def analyse(
         "control_overruns": overruns,
         "realtime_factor": last_log_s / last_wall_s if last_wall_s > 0 else math.inf,
         "gate_stops": s.gate_stops if s else 0,
+        **estimates.summary(),
         "messages": dict(sorted(counts.items())),
         "exit_reason": exit_reason,
     }

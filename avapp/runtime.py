@@ -111,6 +111,9 @@ class Node(ABC):
     inputs: tuple[TopicSpec[Any], ...] = ()
     feedback: tuple[TopicSpec[Any], ...] = ()
     outputs: tuple[TopicSpec[Any], ...] = ()
+    # Topics the node brings to the bus itself (declared next to it, not in
+    # the app's table): the app adds them when it adds the node.
+    declares: tuple[TopicSpec[Any], ...] = ()
     trigger: Trigger = Rate(100.0)
     # Record the interval between steps (the summary's control period).
     timed: bool = False

@@ -38,6 +38,9 @@ class Mission:
     top_speed_mps: float
     goal_tolerance_m: float
     duration_s: float  # the run ends after this long (s of the app's clock)
+    # The course's surveyed cones (M, 2), map frame, m: what "known map"
+    # localization matches against. Empty: none known.
+    cone_map_xy: Any = ()
 
 
 @dataclass(frozen=True)
@@ -76,7 +79,13 @@ def make_odometry(ctx: BuildContext) -> Node:
     return OdometryNode(OdometryEstimator(ctx.vehicle, ctx.mission.start))
 
 
-ESTIMATORS: dict[str, Callable[[BuildContext], Node]] = {"odometry": make_odometry}
+def make_ekf(ctx: BuildContext) -> Node:
+    from avapp.pipeline.localization import make_localization
+
+    return make_localization(ctx)
+
+
+ESTIMATORS: dict[str, Callable[[BuildContext], Node]] = {"odometry": make_odometry, "ekf": make_ekf}
 
 
 class ControllerNode(Node):

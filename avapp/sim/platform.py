@@ -224,6 +224,7 @@ class SimPlatform(Platform):
             top_speed_mps=top_speed,
             goal_tolerance_m=s.goal_tolerance_m,
             duration_s=duration,
+            cone_map_xy=s.cones_xy,
         )
 
     def build(self, ctx: BuildContext) -> Parts:

@@ -68,7 +68,10 @@ def test_boot_for_n_ticks_drives_and_records(tmp_path: Path) -> None:
 
 def test_run_log_holds_every_message_at_the_declared_rates(tmp_path: Path) -> None:
     duration_s = 3.0
-    assert main(["--sim", "--fast", "--duration", str(duration_s), "--out", str(tmp_path)]) == 0
+    # Ideal sensing: a late sensor's first message comes its latency after the
+    # start (tests/sim/test_latency.py checks those times).
+    argv = ["--sim", "--fast", "--duration", str(duration_s), "--set", 'sim.timing.profile="ideal"']
+    assert main([*argv, "--out", str(tmp_path)]) == 0
     counts = topic_counts(tmp_path / "log.mcap")
     periodic = [spec for spec in ALL_TOPICS if spec.rate_hz is not None] + [_sim_truth()]
     for spec in periodic:

@@ -1,0 +1,626 @@
+"""Localization against the cones: an EKF over pose and velocities that fuses late measurements at their capture time.
+
+State ``s = [x, y, yaw, vx, vy, r]``: the CG's pose in ``map`` and its
+velocities in ``base_link`` (m, rad, m/s, rad/s). The car measures neither
+its sideslip nor its yaw rate (no IMU by default); both come out of the
+process model, a single-track car with linear tyres steered by the angle the
+servo reaches (the commands sent, through the servo's lag and slew limit),
+corrected by what is measured:
+
+- **wheel speed** from the VESC's ERPM (``h = vx``, its noise grows with
+  speed to cover tyre slip), at the telemetry's rate;
+- **cones** in ``base_link`` at the camera's capture stamp, matched to a cone
+  map by nearest neighbour under a Mahalanobis gate (``h = R(yaw)^T (m - p)``).
+
+**Late measurements.** A cone observation arrives 50-150 ms after its
+exposure. The filter keeps a checkpoint of its state after every step and a
+log of every measurement by capture time; a measurement older than the
+filter's time is inserted in the log, the filter goes back to the last
+checkpoint before it and runs forward again through every input and
+measurement since, so it is fused exactly as if it had come on time
+(``tests/unit/test_localization.py`` checks that equivalence).
+
+**Data association.** Each observation is matched to the nearest map cone
+in Mahalanobis distance (its innovation covariance ``H P H^T + R``), one map
+cone per observation, greedily by distance; one farther than the gate
+(chi-square, 2 degrees of freedom) is not used: a false detection, a cone
+missing from the map, or a knocked cone. The counts are published.
+
+Everything is pure: time is passed in, nothing reads a clock.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
+
+from avapp.configload import Settings, setting
+from avapp.messages import FRAME_MAP, PoseEstimate, VehicleState
+from avapp.pipeline.estimation import OdometryEstimator
+from avapp.pipeline.odometry import speed_from_erpm
+from avapp.runtime import Inputs, Node, Outputs, Rate
+from avapp.topics import ACTUATOR_COMMAND, CONES, MOTOR_TELEMETRY, VEHICLE_STATE, TopicSpec
+from avapp.vehicle import VehicleParams
+
+if TYPE_CHECKING:
+    from avapp.pipeline.nodes import BuildContext
+
+Vector = npt.NDArray[np.float64]
+Matrix = npt.NDArray[np.float64]
+
+X, Y, YAW, VX, VY, R = range(6)
+N_STATE = 6
+_G_MPS2 = 9.81
+# Below this speed slip angles are ill-defined: the velocities relax to the kinematic car's.
+_KINEMATIC_BELOW_MPS = 0.3
+_KINEMATIC_RELAX_S = 0.02
+
+
+@dataclass(frozen=True, kw_only=True)
+class LocalizationConfig(Settings):
+    accel_noise_mps2: float = setting(3.0, unit="m/s^2", above=0.0, help="process noise: unmodelled acceleration")
+    lateral_noise_mps2: float = setting(
+        0.5, unit="m/s^2", above=0.0, help="process noise: lateral dynamics the tyre model misses"
+    )
+    yaw_accel_noise_radps2: float = setting(
+        3.0, unit="rad/s^2", above=0.0, help="process noise: yaw dynamics the tyre model misses"
+    )
+    wheel_speed_noise_mps: float = setting(0.03, unit="m/s", above=0.0, help="wheel speed std at standstill")
+    wheel_slip_fraction: float = setting(0.03, unit="1", min=0.0, help="wheel speed std per m/s (tyre slip)")
+    cone_noise_m: float = setting(0.01, unit="m", above=0.0, help="cone position std at zero range")
+    cone_noise_per_m: float = setting(
+        0.03, unit="m/m", min=0.0, help="cone position std per m of range, when perception gives none"
+    )
+    gate_chi2: float = setting(
+        9.21, unit="1", above=0.0, help="association gate: squared Mahalanobis distance (9.21 = 99 %, 2 dof)"
+    )
+    history_s: float = setting(
+        0.5, unit="s", above=0.0, max=5.0, help="how late a measurement may come and still be fused"
+    )
+    initial_position_std_m: float = setting(0.05, unit="m", above=0.0, help="start pose uncertainty")
+    initial_yaw_std_rad: float = setting(0.03, unit="rad", above=0.0, help="start heading uncertainty")
+
+
+@dataclass(frozen=True, slots=True)
+class ConeObservation:
+    """One cone seen at a capture: its position in ``base_link`` (m) and its 2x2 covariance (m^2)."""
+
+    x_m: float
+    y_m: float
+    cov_m2: tuple[float, float, float]  # var_x, cov_xy, var_y
+
+
+@dataclass(slots=True)
+class _Measurement:
+    time_s: float
+    seq: int  # arrival order, so that equal times keep it
+    kind: str  # "wheel" or "cones"
+    wheel_speed_mps: float = 0.0
+    cones: tuple[ConeObservation, ...] = ()
+    fused: bool = False  # once: a replay fuses it again without counting it again
+
+
+@dataclass(slots=True)
+class _Checkpoint:
+    time_s: float
+    state: Vector
+    cov: Matrix
+    steer_rad: float  # the steering angle reached at time_s (servo model)
+    command_rad: float  # the command in force from time_s
+
+
+@dataclass(frozen=True, slots=True)
+class Association:
+    """What the last cone measurement did: matched map cones, and observations left out."""
+
+    time_s: float
+    matched: tuple[tuple[int, int], ...]  # (observation index, map cone index)
+    rejected: int
+
+
+@dataclass(slots=True)
+class _Counters:
+    cone_updates: int = 0
+    matched: int = 0
+    rejected: int = 0
+    too_late: int = 0
+    replays: int = 0
+    last: Association | None = None
+
+
+class ConeEkf:
+    """The filter. ``advance(now_s, command_rad)`` each tick; ``add_wheel_speed`` and ``add_cones`` as they come."""
+
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        config: LocalizationConfig,
+        cone_map_xy: npt.ArrayLike,
+        *,
+        start_xy_yaw: tuple[float, float, float],
+        start_s: float = 0.0,
+    ) -> None:
+        self.vehicle = vehicle
+        self.config = config
+        self.cone_map_xy = np.asarray(cone_map_xy, dtype=float).reshape(-1, 2)
+        state = np.zeros(N_STATE)
+        state[X], state[Y], state[YAW] = start_xy_yaw
+        cov = np.diag(
+            [
+                config.initial_position_std_m**2,
+                config.initial_position_std_m**2,
+                config.initial_yaw_std_rad**2,
+                0.05**2,
+                0.02**2,
+                0.05**2,
+            ]
+        )
+        self._checkpoints: list[_Checkpoint] = [_Checkpoint(start_s, state, cov, 0.0, 0.0)]
+        self._measurements: list[_Measurement] = []
+        self._seq = 0
+        self.counters = _Counters()
+        mu_g = vehicle.tire_friction_coeff * _G_MPS2
+        self._max_fy_front_n = mu_g * vehicle.mass_kg * vehicle.cg_to_rear_m / vehicle.wheelbase_m
+        self._max_fy_rear_n = mu_g * vehicle.mass_kg * vehicle.cg_to_front_m / vehicle.wheelbase_m
+
+    # -- what the filter knows -------------------------------------------------
+
+    @property
+    def time_s(self) -> float:
+        return self._checkpoints[-1].time_s
+
+    @property
+    def state(self) -> Vector:
+        return np.array(self._checkpoints[-1].state, dtype=np.float64)
+
+    @property
+    def cov(self) -> Matrix:
+        return np.array(self._checkpoints[-1].cov, dtype=np.float64)
+
+    @property
+    def steer_rad(self) -> float:
+        return self._checkpoints[-1].steer_rad
+
+    # -- inputs ------------------------------------------------------------------
+
+    def advance(self, now_s: float, command_rad: float) -> None:
+        """Predict to ``now_s`` (fusing the measurements due meanwhile); ``command_rad`` holds from now on."""
+        if now_s > self._checkpoints[-1].time_s:
+            self._run(now_s)
+        self._checkpoints[-1].command_rad = command_rad if math.isfinite(command_rad) else 0.0
+        self._trim(now_s)
+
+    def set_command(self, stamp_s: float, command_rad: float) -> None:
+        """The steering command the servo got at ``stamp_s``: from the checkpoint at that time on.
+
+        A command stamped at a checkpoint's time changes that checkpoint's
+        command and replays the steps after it; one between checkpoints holds
+        from the next one.
+        """
+        command_rad = command_rad if math.isfinite(command_rad) else 0.0
+        times = [c.time_s for c in self._checkpoints]
+        k = bisect.bisect_left(times, stamp_s - 1e-9)
+        if k >= len(times) or self._checkpoints[k].command_rad == command_rad:
+            if k >= len(times):
+                self._checkpoints[-1].command_rad = command_rad
+            return
+        self._checkpoints[k].command_rad = command_rad
+        if k < len(times) - 1:
+            self._replay_from(k)
+
+    def add_wheel_speed(self, time_s: float, speed_mps: float) -> None:
+        if math.isfinite(speed_mps):
+            self._add(_Measurement(time_s, self._next_seq(), "wheel", wheel_speed_mps=speed_mps))
+
+    def add_cones(self, time_s: float, cones: Sequence[ConeObservation]) -> None:
+        if cones:
+            self._add(_Measurement(time_s, self._next_seq(), "cones", cones=tuple(cones)))
+
+    # -- the machinery ---------------------------------------------------------
+    # A checkpoint at t holds the estimate with every logged measurement up to
+    # t fused; its command holds from t to the next checkpoint.
+
+    def _next_seq(self) -> int:
+        self._seq += 1
+        return self._seq
+
+    def _add(self, measurement: _Measurement) -> None:
+        times = [c.time_s for c in self._checkpoints]
+        if measurement.time_s <= times[0]:
+            self.counters.too_late += 1
+            return
+        keys = [(m.time_s, m.seq) for m in self._measurements]
+        self._measurements.insert(bisect.bisect_right(keys, (measurement.time_s, measurement.seq)), measurement)
+        if measurement.time_s > times[-1]:
+            return  # fused when the filter gets there
+        # Late: back to the last checkpoint before it, then forward again
+        # through the same steps with the same commands.
+        self.counters.replays += 1
+        self._replay_from(bisect.bisect_left(times, measurement.time_s) - 1)
+
+    def _replay_from(self, k: int) -> None:
+        """Recompute every checkpoint after ``k`` through the same steps and commands."""
+        redo = self._checkpoints[k + 1 :]
+        del self._checkpoints[k + 1 :]
+        for old in redo:
+            self._run(old.time_s)
+            self._checkpoints[-1].command_rad = old.command_rad
+
+    def _run(self, until_s: float) -> None:
+        """From the last checkpoint to ``until_s``: predict to each measurement in between, fuse it."""
+        base = self._checkpoints[-1]
+        state, cov, steer, command = base.state, base.cov, base.steer_rad, base.command_rad
+        t_s = base.time_s
+        keys = [(m.time_s, m.seq) for m in self._measurements]
+        i = bisect.bisect_right(keys, (t_s, math.inf))
+        while i < len(self._measurements) and self._measurements[i].time_s <= until_s:
+            m = self._measurements[i]
+            state, cov, steer = self._predict(state, cov, steer, command, m.time_s - t_s)
+            t_s = m.time_s
+            state, cov = self._update(state, cov, m)
+            i += 1
+        state, cov, steer = self._predict(state, cov, steer, command, until_s - t_s)
+        self._checkpoints.append(_Checkpoint(until_s, state, cov, steer, command))
+
+    def _trim(self, now_s: float) -> None:
+        times = [c.time_s for c in self._checkpoints]
+        cut = bisect.bisect_left(times, now_s - self.config.history_s) - 1
+        if cut > 0:
+            del self._checkpoints[:cut]
+            # Older measurements are in every kept checkpoint already.
+            oldest_s = self._checkpoints[0].time_s
+            drop = bisect.bisect_right([m.time_s for m in self._measurements], oldest_s)
+            del self._measurements[:drop]
+
+    # -- model -----------------------------------------------------------------
+
+    def _predict(
+        self, state: Vector, cov: Matrix, steer: float, command: float, dt_s: float
+    ) -> tuple[Vector, Matrix, float]:
+        if dt_s <= 0.0:
+            return state, cov, steer
+        p = self.vehicle
+        c = self.config
+        speed = max(abs(float(state[VX])), _KINEMATIC_BELOW_MPS)
+        fastest = (p.cornering_stiffness_front_n_per_rad + p.cornering_stiffness_rear_n_per_rad) / (p.mass_kg * speed)
+        fastest = max(fastest, 1.0 / _KINEMATIC_RELAX_S)
+        steps = max(1, math.ceil(dt_s * fastest / 0.5 - 1e-9))
+        h = dt_s / steps
+        target = max(-p.max_steer_rad, min(p.max_steer_rad, command))
+        lag = -math.expm1(-h / p.steer_time_constant_s)
+        max_change = p.max_steer_rate_radps * h
+        for _ in range(steps):
+            steer = steer + max(-max_change, min(max_change, (target - steer) * lag))
+            jac = self._jacobian(state, steer, h)
+            state = self._f(state, steer, h)
+            cov = jac @ cov @ jac.T
+        q = np.zeros(N_STATE)
+        q[VX] = (c.accel_noise_mps2 * dt_s) ** 2
+        q[VY] = (c.lateral_noise_mps2 * dt_s) ** 2
+        q[R] = (c.yaw_accel_noise_radps2 * dt_s) ** 2
+        cov = cov + np.diag(q)
+        return state, 0.5 * (cov + cov.T), steer
+
+    def _derivatives(self, s: Vector, steer: float) -> tuple[float, float]:
+        """d(vy)/dt and d(r)/dt."""
+        p = self.vehicle
+        vx, vy, r = float(s[VX]), float(s[VY]), float(s[R])
+        if abs(vx) < _KINEMATIC_BELOW_MPS:
+            r_kin = vx * math.tan(steer) / p.wheelbase_m
+            return (p.cg_to_rear_m * r_kin - vy) / _KINEMATIC_RELAX_S, (r_kin - r) / _KINEMATIC_RELAX_S
+        cos_d, sin_d = math.cos(steer), math.sin(steer)
+        vy_front = vy + p.cg_to_front_m * r
+        alpha_f = math.atan2(-vx * sin_d + vy_front * cos_d, abs(vx * cos_d + vy_front * sin_d))
+        alpha_r = math.atan2(vy - p.cg_to_rear_m * r, abs(vx))
+        fy_f = max(-self._max_fy_front_n, min(self._max_fy_front_n, -p.cornering_stiffness_front_n_per_rad * alpha_f))
+        fy_r = max(-self._max_fy_rear_n, min(self._max_fy_rear_n, -p.cornering_stiffness_rear_n_per_rad * alpha_r))
+        vy_dot = (fy_f * cos_d + fy_r) / p.mass_kg - vx * r
+        r_dot = (p.cg_to_front_m * fy_f * cos_d - p.cg_to_rear_m * fy_r) / p.yaw_inertia_kgm2
+        return vy_dot, r_dot
+
+    def _lateral_jacobian(
+        self, s: Vector, steer: float
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """d(vy_dot, r_dot) / d(vx, vy, r) of ``_derivatives``, in the small-slip form.
+
+        An axle at its friction limit passes no slip change on (its force is
+        clipped); the kinematic blend below ``_KINEMATIC_BELOW_MPS`` has its own.
+        """
+        p = self.vehicle
+        vx, vy, r = float(s[VX]), float(s[VY]), float(s[R])
+        if abs(vx) < _KINEMATIC_BELOW_MPS:
+            k = math.tan(steer) / (p.wheelbase_m * _KINEMATIC_RELAX_S)
+            tau = 1.0 / _KINEMATIC_RELAX_S
+            return (p.cg_to_rear_m * k, -tau, 0.0), (k, 0.0, -tau)
+        lf, lr = p.cg_to_front_m, p.cg_to_rear_m
+        cos_d, sin_d = math.cos(steer), math.sin(steer)
+        vy_front = vy + lf * r
+        alpha_f = math.atan2(-vx * sin_d + vy_front * cos_d, abs(vx * cos_d + vy_front * sin_d))
+        alpha_r = math.atan2(vy - lr * r, abs(vx))
+        cf = p.cornering_stiffness_front_n_per_rad * cos_d
+        cr = p.cornering_stiffness_rear_n_per_rad
+        if abs(p.cornering_stiffness_front_n_per_rad * alpha_f) >= self._max_fy_front_n:
+            cf = 0.0
+        if abs(cr * alpha_r) >= self._max_fy_rear_n:
+            cr = 0.0
+        m, iz = p.mass_kg, p.yaw_inertia_kgm2
+        dvy = (
+            (cf * vy_front + cr * (vy - lr * r)) / (m * vx * vx) - r,
+            -(cf + cr) / (m * vx),
+            -(cf * lf - cr * lr) / (m * vx) - vx,
+        )
+        dr = (
+            (lf * cf * vy_front - lr * cr * (vy - lr * r)) / (iz * vx * vx),
+            -(lf * cf - lr * cr) / (iz * vx),
+            -(lf * lf * cf + lr * lr * cr) / (iz * vx),
+        )
+        return dvy, dr
+
+    def _f(self, s: Vector, steer: float, h: float) -> Vector:
+        yaw, vx, vy, r = float(s[YAW]), float(s[VX]), float(s[VY]), float(s[R])
+        vy_dot, r_dot = self._derivatives(s, steer)
+        cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
+        out: Vector = s.copy()
+        out[X] += (vx * cos_yaw - vy * sin_yaw) * h
+        out[Y] += (vx * sin_yaw + vy * cos_yaw) * h
+        out[YAW] += r * h
+        out[VY] += vy_dot * h
+        out[R] += r_dot * h
+        return out
+
+    def _jacobian(self, s: Vector, steer: float, h: float) -> Matrix:
+        yaw, vx, vy = float(s[YAW]), float(s[VX]), float(s[VY])
+        cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
+        jac = np.eye(N_STATE)
+        jac[X, YAW] = (-vx * sin_yaw - vy * cos_yaw) * h
+        jac[X, VX] = cos_yaw * h
+        jac[X, VY] = -sin_yaw * h
+        jac[Y, YAW] = (vx * cos_yaw - vy * sin_yaw) * h
+        jac[Y, VX] = sin_yaw * h
+        jac[Y, VY] = cos_yaw * h
+        jac[YAW, R] = h
+        (dvy_dvx, dvy_dvy, dvy_dr), (dr_dvx, dr_dvy, dr_dr) = self._lateral_jacobian(s, steer)
+        jac[VY, VX] += dvy_dvx * h
+        jac[VY, VY] += dvy_dvy * h
+        jac[VY, R] += dvy_dr * h
+        jac[R, VX] += dr_dvx * h
+        jac[R, VY] += dr_dvy * h
+        jac[R, R] += dr_dr * h
+        return jac
+
+    def _update(self, state: Vector, cov: Matrix, m: _Measurement) -> tuple[Vector, Matrix]:
+        if m.kind == "wheel":
+            c = self.config
+            std = c.wheel_speed_noise_mps + c.wheel_slip_fraction * abs(m.wheel_speed_mps)
+            h = np.zeros((1, N_STATE))
+            h[0, VX] = 1.0
+            innovation = np.array([m.wheel_speed_mps - state[VX]])
+            return _kalman(state, cov, h, innovation, np.array([[std**2]]))
+        return self._update_cones(state, cov, m)
+
+    def _update_cones(self, state: Vector, cov: Matrix, m: _Measurement) -> tuple[Vector, Matrix]:
+        first = not m.fused
+        m.fused = True
+        if first:
+            self.counters.cone_updates += 1
+        if not len(self.cone_map_xy):
+            if first:
+                self.counters.rejected += len(m.cones)
+            return state, cov
+        x, y, yaw = float(state[X]), float(state[Y]), float(state[YAW])
+        cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
+        dx = self.cone_map_xy[:, 0] - x
+        dy = self.cone_map_xy[:, 1] - y
+        pred_x = cos_yaw * dx + sin_yaw * dy
+        pred_y = -sin_yaw * dx + cos_yaw * dy
+        pose_cov = cov[:3, :3]
+        obs_xy = np.array([(o.x_m, o.y_m) for o in m.cones])
+        obs_cov = np.array([_obs_cov(o) for o in m.cones])
+        # Pairs that can pass the gate at all (within 1 m), then the
+        # Mahalanobis test on all of them at once.
+        near_obs, near_map = np.nonzero(
+            np.hypot(obs_xy[:, None, 0] - pred_x[None, :], obs_xy[:, None, 1] - pred_y[None, :]) < 1.0
+        )
+        candidates: list[tuple[float, int, int]] = []
+        if len(near_obs):
+            px, py = pred_x[near_map], pred_y[near_map]
+            h3 = np.zeros((len(near_obs), 2, 3))
+            h3[:, 0, 0], h3[:, 0, 1], h3[:, 0, 2] = -cos_yaw, -sin_yaw, py
+            h3[:, 1, 0], h3[:, 1, 1], h3[:, 1, 2] = sin_yaw, -cos_yaw, -px
+            s_cov = np.einsum("kab,bc,kdc->kad", h3, pose_cov, h3) + obs_cov[near_obs]
+            nu_x = obs_xy[near_obs, 0] - px
+            nu_y = obs_xy[near_obs, 1] - py
+            a_, b_, d_ = s_cov[:, 0, 0], s_cov[:, 0, 1], s_cov[:, 1, 1]
+            d2 = (d_ * nu_x * nu_x - 2 * b_ * nu_x * nu_y + a_ * nu_y * nu_y) / (a_ * d_ - b_ * b_)
+            for passed in np.flatnonzero(d2 <= self.config.gate_chi2):
+                candidates.append((float(d2[passed]), int(near_obs[passed]), int(near_map[passed])))
+        candidates.sort()
+        used_obs: set[int] = set()
+        used_map: set[int] = set()
+        pairs: list[tuple[int, int]] = []
+        for _, obs_index, map_index in candidates:
+            if obs_index in used_obs or map_index in used_map:
+                continue
+            used_obs.add(obs_index)
+            used_map.add(map_index)
+            pairs.append((obs_index, map_index))
+        rejected = len(m.cones) - len(pairs)
+        if first:
+            self.counters.matched += len(pairs)
+            self.counters.rejected += rejected
+        self.counters.last = Association(m.time_s, tuple(pairs), rejected)
+        if not pairs:
+            return state, cov
+        # One stacked update with every matched cone of the capture.
+        n = len(pairs)
+        h = np.zeros((2 * n, N_STATE))
+        nu = np.zeros(2 * n)
+        r_all = np.zeros((2 * n, 2 * n))
+        for k, (obs_index, map_index) in enumerate(pairs):
+            obs = m.cones[obs_index]
+            h[2 * k : 2 * k + 2, :3] = _cone_jacobian(
+                float(pred_x[map_index]), float(pred_y[map_index]), cos_yaw, sin_yaw
+            )
+            nu[2 * k] = obs.x_m - pred_x[map_index]
+            nu[2 * k + 1] = obs.y_m - pred_y[map_index]
+            r_all[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = _obs_cov(obs)
+        return _kalman(state, cov, h, nu, r_all)
+
+    def observation_from(
+        self, x_m: float, y_m: float, var: tuple[float, float, float] | None = None
+    ) -> ConeObservation:
+        """A cone observation with the configured range-dependent noise when perception gives no covariance."""
+        if var is not None and all(math.isfinite(v) for v in var) and var[0] > 0 and var[2] > 0:
+            return ConeObservation(x_m, y_m, var)
+        std = self.config.cone_noise_m + self.config.cone_noise_per_m * math.hypot(x_m, y_m)
+        return ConeObservation(x_m, y_m, (std**2, 0.0, std**2))
+
+
+def _obs_cov(obs: ConeObservation) -> Matrix:
+    vx, cxy, vy = obs.cov_m2
+    return np.array([[vx, cxy], [cxy, vy]])
+
+
+def _cone_jacobian(pred_x: float, pred_y: float, cos_yaw: float, sin_yaw: float) -> Matrix:
+    """d h / d (x, y, yaw) for h = R(yaw)^T (m - p)."""
+    return np.array([[-cos_yaw, -sin_yaw, pred_y], [sin_yaw, -cos_yaw, -pred_x]])
+
+
+def _kalman(state: Vector, cov: Matrix, h: Matrix, innovation: Vector, r: Matrix) -> tuple[Vector, Matrix]:
+    """The EKF update in Joseph form (keeps the covariance symmetric and positive)."""
+    s = h @ cov @ h.T + r
+    gain = np.linalg.solve(s, h @ cov).T
+    new_state = state + gain @ innovation
+    i_kh = np.eye(N_STATE) - gain @ h
+    new_cov = i_kh @ cov @ i_kh.T + gain @ r @ gain.T
+    return new_state, 0.5 * (new_cov + new_cov.T)
+
+
+# -- the node -------------------------------------------------------------------
+
+LOCALIZATION = TopicSpec(
+    "localization",
+    PoseEstimate,
+    100.0,
+    "estimator",
+    "pose in map with its covariance, estimated sideslip and yaw rate, map -> odom, association counts",
+)
+ODOMETRY = TopicSpec(
+    "odometry",
+    VehicleState,
+    100.0,
+    "estimator",
+    "dead reckoning on the same telemetry, in odom: what the car knows without cones",
+)
+
+
+class LocalizationNode(Node):
+    """The EKF on the motor telemetry, the cones and the steering sent; a dead-reckoning twin beside it."""
+
+    name = "estimator"
+    inputs = (MOTOR_TELEMETRY, CONES)
+    feedback = (ACTUATOR_COMMAND,)
+    outputs = (VEHICLE_STATE, LOCALIZATION, ODOMETRY)
+    declares = (LOCALIZATION, ODOMETRY)
+    assert VEHICLE_STATE.rate_hz is not None
+    trigger = Rate(VEHICLE_STATE.rate_hz)
+
+    def __init__(self, ekf: ConeEkf, odometry: OdometryEstimator) -> None:
+        self.ekf = ekf
+        self.odometry = odometry
+        self._telemetry_stamp_s = -math.inf
+        self._cones_stamp_s = -math.inf
+
+    def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        ekf = self.ekf
+        sent = inputs.latest(ACTUATOR_COMMAND)
+        if sent is not None:
+            # The servo got this command when the gate sent it (last tick).
+            ekf.set_command(sent.stamp_s, sent.steer_angle_rad)
+        telemetry = inputs.fresh(MOTOR_TELEMETRY)
+        if telemetry is not None and telemetry.stamp_s > self._telemetry_stamp_s:
+            self._telemetry_stamp_s = telemetry.stamp_s
+            ekf.add_wheel_speed(telemetry.stamp_s, speed_from_erpm(telemetry.erpm, self.odometry.vehicle.erpm_per_mps))
+        cones = inputs.latest(CONES)
+        if cones is not None and cones.stamp_s > self._cones_stamp_s:
+            self._cones_stamp_s = cones.stamp_s
+            ekf.add_cones(cones.stamp_s, [ekf.observation_from(c.x_m, c.y_m) for c in cones.cones])
+        ekf.advance(now_s, sent.steer_angle_rad if sent is not None else 0.0)
+        odom = self.odometry.step(telemetry, sent.steer_angle_rad if sent is not None else 0.0, now_s)
+        s, cov = ekf.state, ekf.cov
+        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(cov))):
+            # A diverged filter must not steer the car: the controller and the
+            # gate stop it on a non-finite state.
+            nan_state = VehicleState(now_s, *(math.nan,) * 6, frame_id=FRAME_MAP)
+            return {VEHICLE_STATE: nan_state, ODOMETRY: odom}
+        state = VehicleState(
+            stamp_s=now_s,
+            x_m=float(s[X]),
+            y_m=float(s[Y]),
+            yaw_rad=float(s[YAW]),
+            vx_mps=float(s[VX]),
+            vy_mps=float(s[VY]),
+            yaw_rate_radps=float(s[R]),
+            steer_angle_rad=ekf.steer_rad,
+            frame_id=FRAME_MAP,
+        )
+        beta, beta_std = _sideslip(s, cov)
+        # map -> odom: the transform T with T * odom_pose = map_pose.
+        dyaw = float(s[YAW]) - odom.yaw_rad
+        cos_d, sin_d = math.cos(dyaw), math.sin(dyaw)
+        last = ekf.counters.last
+        estimate = PoseEstimate(
+            stamp_s=now_s,
+            x_m=state.x_m,
+            y_m=state.y_m,
+            yaw_rad=state.yaw_rad,
+            pose_cov=(
+                float(cov[X, X]),
+                float(cov[X, Y]),
+                float(cov[X, YAW]),
+                float(cov[Y, Y]),
+                float(cov[Y, YAW]),
+                float(cov[YAW, YAW]),
+            ),
+            vx_mps=state.vx_mps,
+            vy_mps=state.vy_mps,
+            yaw_rate_radps=state.yaw_rate_radps,
+            yaw_rate_std_radps=math.sqrt(max(float(cov[R, R]), 0.0)),
+            sideslip_rad=beta,
+            sideslip_std_rad=beta_std,
+            map_to_odom_x_m=state.x_m - (cos_d * odom.x_m - sin_d * odom.y_m),
+            map_to_odom_y_m=state.y_m - (sin_d * odom.x_m + cos_d * odom.y_m),
+            map_to_odom_yaw_rad=dyaw,
+            cones_matched=len(last.matched) if last else 0,
+            cones_rejected=last.rejected if last else 0,
+            measurements_replayed=ekf.counters.replays,
+        )
+        return {VEHICLE_STATE: state, LOCALIZATION: estimate, ODOMETRY: odom}
+
+
+def _sideslip(s: Vector, cov: Matrix) -> tuple[float, float]:
+    """beta = atan2(vy, vx) and its std by first-order propagation."""
+    vx, vy = float(s[VX]), float(s[VY])
+    speed2 = vx * vx + vy * vy
+    if speed2 < 1e-6:
+        return 0.0, 0.0
+    grad = np.array([-vy / speed2, vx / speed2])
+    var = float(grad @ cov[np.ix_([VX, VY], [VX, VY])] @ grad)
+    return math.atan2(vy, vx), math.sqrt(max(var, 0.0))
+
+
+def make_localization(ctx: BuildContext) -> Node:
+    start = ctx.mission.start
+    ekf = ConeEkf(
+        ctx.vehicle,
+        ctx.config.localization,
+        np.asarray(ctx.mission.cone_map_xy, dtype=float).reshape(-1, 2),
+        start_xy_yaw=(start.x_m, start.y_m, start.yaw_rad),
+    )
+    return LocalizationNode(ekf, OdometryEstimator(ctx.vehicle, start))
