@@ -110,6 +110,7 @@ class VescLink:
 
     def start(self) -> None:
         """Open the port and check the firmware, or raise ``DriverInitError`` with one line."""
+        self._note_loop()
         self._thread = threading.Thread(target=self._run, name=f"vesc-link {self.port}", daemon=True)
         self._thread.start()
         self._first_attempt.wait()
@@ -158,6 +159,7 @@ class VescLink:
         fault = self._fault
         if fault is not None:
             raise DriverOperationError(fault)
+        self._note_loop()
         if payload[0] in RESETS_TIMEOUT:
             self._last_reset_s = time.monotonic()
         with self._lock:
@@ -166,8 +168,7 @@ class VescLink:
 
     async def get_values(self) -> bytes:
         """The payload of the next COMM_GET_VALUES reply (a keep-alive goes first when one is due)."""
-        loop = asyncio.get_running_loop()
-        self.loop = loop
+        loop = self.loop = asyncio.get_running_loop()
         fault = self._fault
         if fault is not None:
             raise DriverOperationError(fault)
@@ -186,6 +187,11 @@ class VescLink:
             self._outgoing.append(request(CommandId.GET_VALUES))
         self._wake()
         return await future
+
+    def _note_loop(self) -> None:
+        """Remember the caller's event loop (an emulated VESC runs its world work there)."""
+        with contextlib.suppress(RuntimeError):  # called outside a loop (closing after the run)
+            self.loop = asyncio.get_running_loop()
 
     # --- the I/O thread -----------------------------------------------------------------------
 
