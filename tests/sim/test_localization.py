@@ -7,9 +7,16 @@ Bounds from the localization issue, r2g on cone-track.
 
 from __future__ import annotations
 
+import asyncio
+import json
+import math
+from pathlib import Path
+from typing import Any
+
 import pytest
 
-from tests.sim.conftest import RunSim
+from avapp.runlog import read_messages
+from tests.sim.conftest import RunSim, sim_app
 
 EKF = ('sim.estimator="ekf"',)
 
@@ -32,3 +39,24 @@ def test_an_extra_100_ms_of_camera_latency_still_drives_clean(run_sim: RunSim, c
     assert s["route_completed"] and s["collisions"] == 0
     assert s["pose_rmse_m"] <= 0.03
     assert s["pipeline_latency_ms"]["cones"]["p50"] >= 180.0
+
+
+def test_two_seconds_without_cones_stay_bounded_and_recover(tmp_path: Path) -> None:
+    """Dead reckoning on the filter's model while blind; the first cones pull it back."""
+    app = sim_app(tmp_path, "cone-track", overrides=EKF, faults=("cones_hidden@5+2",))
+    assert asyncio.run(app.run()) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["route_completed"] and summary["collisions"] == 0
+    truth: dict[int, Any] = {}
+    errors: list[tuple[float, float]] = []
+    for m in read_messages(tmp_path / "log.mcap", ["sim_truth", "vehicle_state"]):
+        key = round(m.message.stamp_s * 1e6)
+        if m.topic == "sim_truth":
+            truth[key] = m.message
+        elif (t := truth.get(key)) is not None:
+            errors.append((m.message.stamp_s, math.hypot(m.message.x_m - t.x_m, m.message.y_m - t.y_m)))
+    blind = [e for t, e in errors if 5.0 <= t <= 7.0]
+    after = [e for t, e in errors if 8.0 <= t <= 10.0]
+    assert len(blind) > 150 and len(after) > 150
+    assert max(blind) <= 0.05
+    assert max(after) <= 0.03  # recovered within 1 s of the cones' return
