@@ -799,17 +799,25 @@ def visibility_order(footprints: FloatArray, viewpoint_xy: FloatArray) -> list[i
     over_hi = np.minimum(hi[:, None], gap + hi[None, :])
     overlap = np.triu(over_hi > over_lo, k=1)
     ii, jj = np.nonzero(overlap)
+    by_distance = np.argsort(-distance, kind="stable")
+    if len(ii) == 0:
+        return [int(i) for i in by_distance]
+    psi = theta[ii] + 0.5 * (over_lo[ii, jj] + over_hi[ii, jj])
+    ray = np.column_stack([np.cos(psi), np.sin(psi)])
+    i_farther = _ray_entry(rel[ii], ray) > _ray_entry(rel[jj], ray)
+    fars = np.where(i_farther, ii, jj)
+    nears = np.where(i_farther, jj, ii)
+    rank = np.empty(n, dtype=np.int64)
+    rank[by_distance] = np.arange(n)
+    if np.all(rank[fars] < rank[nears]):
+        # Distance order keeps every pair: it is what the sort below gives (its
+        # farthest free solid is always the farthest left).
+        return [int(i) for i in by_distance]
     before: list[list[int]] = [[] for _ in range(n)]  # before[a]: solids drawn after a
     indegree = [0] * n
-    if len(ii):
-        psi = theta[ii] + 0.5 * (over_lo[ii, jj] + over_hi[ii, jj])
-        ray = np.column_stack([np.cos(psi), np.sin(psi)])
-        entry_i = _ray_entry(rel[ii], ray)
-        entry_j = _ray_entry(rel[jj], ray)
-        for a, b, ea, eb in zip(ii.tolist(), jj.tolist(), entry_i.tolist(), entry_j.tolist(), strict=True):
-            far, near = (a, b) if ea > eb else (b, a)
-            before[far].append(near)
-            indegree[near] += 1
+    for far, near in zip(fars.tolist(), nears.tolist(), strict=True):
+        before[far].append(near)
+        indegree[near] += 1
     # Kahn's algorithm, farthest first among the free ones (deterministic).
     heap = [(-distance[i], i) for i in range(n) if indegree[i] == 0]
     heapq.heapify(heap)
