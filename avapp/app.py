@@ -258,6 +258,8 @@ class App:
                 tuple(float(y) for y in ys),
                 self.mission.goal_tolerance_m,
                 self.mission.top_speed_mps,
+                laps=self.mission.laps,
+                lap_length_m=self.mission.lap_length_m,
             )
             bus.publish(ROUTE, route, now_s)
             for spec, message in self.parts.once:

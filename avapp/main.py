@@ -60,6 +60,13 @@ def _seed(text: str) -> int:
     return value
 
 
+def _laps(text: str) -> int:
+    value = _seed(text)
+    if not 1 <= value <= 1000:
+        raise argparse.ArgumentTypeError(f"must be 1..1000, got {value}")
+    return value
+
+
 def _pose(text: str) -> Pose2D:
     try:
         x, y, yaw = (float(part) for part in text.split(","))
@@ -79,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--duration", type=_positive_float, metavar="S", help="stop after S seconds of run time")
     parser.add_argument("--seed", type=_seed, help="random seed (default: sim.seed)")
     parser.add_argument("--top-speed", type=_positive_float, metavar="MPS", help="top speed, over the scenario's (m/s)")
+    parser.add_argument("--laps", type=_laps, metavar="N", help="drive a closed course N times (simulator; default 1)")
     parser.add_argument("--start", type=_pose, metavar="X,Y,YAW", help="start pose in the simulator (m, m, rad)")
     parser.add_argument("--out", type=FsPath, metavar="DIR", help="run directory (default: logging.run_dir/NAME-TIME)")
     parser.add_argument("--controller", choices=CONTROLLER_CHOICES, help="lateral controller (default: app.controller)")
@@ -181,6 +189,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             top_speed_mps=args.top_speed,
             start=args.start,
             faults=tuple(args.fault),
+            laps=args.laps or 1,
         )
         if options.out_dir is not None:
             from avapp.app import check_out_dir

@@ -222,6 +222,8 @@ class Route:
     goal_tolerance_m: float
     top_speed_mps: float
     frame_id: str = FRAME_MAP
+    laps: int = 1  # times round a closed course the route goes
+    lap_length_m: float = 0.0  # one lap's length, closing stretch included (0: not a lap course)
 
 
 @dataclass(frozen=True, slots=True)

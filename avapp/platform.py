@@ -47,6 +47,7 @@ class RunOptions:
     top_speed_mps: float | None = None  # None: the scenario's, else the config's
     start: Pose2D | None = None  # sim only: None = the scenario's start pose
     faults: tuple[str, ...] = ()  # sim only: --fault NAME[@T_S[+DUR_S]] texts
+    laps: int = 1  # sim only: times round a closed course
 
 
 @dataclass

@@ -14,7 +14,8 @@ keys never change meaning within a schema version:
 | scenario, vehicle, controller, feedforward, seed | - | what was run (feedforward: null for pure pursuit) |
 | success | bool | route completed, no collision, and the CTE never beyond the course's margin |
 | route_completed | bool | the car reached the route end within the goal tolerance |
-| lap_time_s | s | sim time from start to route completion (null if not completed) |
+| lap_time_s | s | sim time from start to route completion (null if not completed); all laps with --laps |
+| laps | count | laps of a closed course completed (the route's laps once completed; 0 on an open route not completed) |
 | duration_s | s | sim time the run lasted |
 | route_length_m | m | length of the route |
 | cte_rms_m, cte_max_m | m | true cross-track error to the route, RMS and max of abs, up to completion |
@@ -91,21 +92,24 @@ TRAJECTORY_COLUMNS = (
 
 
 class Completion:
-    """Whether the car has reached the end of the route (shared by the referee and the report)."""
+    """Whether the car has reached the end of the route (shared by the referee and the report).
+
+    The car's place on the route is tracked tick by tick (a hinted projection
+    from the route start), so that a course driven several times, whose laps
+    lie on top of each other, is done only at the end of the last lap.
+    """
 
     def __init__(self, route: Path, goal_tolerance_m: float) -> None:
         self.route = route
         self.goal_tolerance_m = goal_tolerance_m
         self.completed_at_s: float | None = None
-        self._hint: int | None = None
+        self.max_progress_m = 0.0
+        self._hint: int | None = 0
         self._end = route.point_at(route.length_m)
 
     def reached(self, x_m: float, y_m: float, now_s: float) -> bool:
-        """Whether the route is completed, projecting only near its end (the referee's cheap check)."""
+        """Whether the route is completed (the referee's check, once per tick)."""
         if self.completed_at_s is None:
-            if math.hypot(x_m - self._end[0], y_m - self._end[1]) > self.goal_tolerance_m:
-                self._hint = None  # far from the end: the next projection searches the whole route
-                return False
             self.update(x_m, y_m, now_s)
         return self.completed_at_s is not None
 
@@ -113,6 +117,7 @@ class Completion:
         """Project the car on the route; returns (cross-track error m, progress m)."""
         proj = self.route.project(x_m, y_m, hint_index=self._hint)
         self._hint = proj.index
+        self.max_progress_m = max(self.max_progress_m, proj.s_m)
         if self.completed_at_s is None:
             at_end = math.hypot(x_m - self._end[0], y_m - self._end[1]) <= self.goal_tolerance_m
             if at_end and proj.s_m >= self.route.length_m - self.goal_tolerance_m:
@@ -157,6 +162,11 @@ class Scorer:
     def completed_at_s(self) -> float | None:
         assert self._completion is not None
         return self._completion.completed_at_s
+
+    @property
+    def max_progress_m(self) -> float:
+        assert self._completion is not None
+        return self._completion.max_progress_m
 
     def control(self, message: ControlCommand, log_time_s: float) -> None:
         self._control = (log_time_s, message)
@@ -461,6 +471,7 @@ def analyse(
         "success": bool(completed and s is not None and s.collisions == 0 and within),
         "route_completed": completed,
         "lap_time_s": s.completed_at_s if s else None,
+        "laps": _laps_done(route_msg, s),
         "duration_s": s.last_t_s if s and rows.count else last_log_s,
         "route_length_m": s.route.length_m if s else None,
         "cte_rms_m": s.cte_rms_m if s else math.nan,
@@ -482,6 +493,16 @@ def analyse(
     if s is not None and route_msg is not None and rows.count:
         plot = _plot_data(route_msg, scene, rows, s, info, summary)
     return RunReport(summary, rows.count, plot)
+
+
+def _laps_done(route: Route | None, scorer: Scorer | None) -> int:
+    if route is None or scorer is None:
+        return 0
+    if scorer.completed_at_s is not None:
+        return route.laps
+    if route.lap_length_m <= 0.0:
+        return 0
+    return min(route.laps, int(scorer.max_progress_m // route.lap_length_m))
 
 
 def _plot_data(

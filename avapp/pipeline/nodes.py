@@ -41,6 +41,8 @@ class Mission:
     # The course's surveyed cones (M, 2), map frame, m: what "known map"
     # localization matches against. Empty: none known.
     cone_map_xy: Any = ()
+    laps: int = 1  # the route goes this many times round a closed course
+    lap_length_m: float = 0.0  # one lap, closing stretch included (0: not a lap course)
 
 
 @dataclass(frozen=True)

@@ -216,15 +216,22 @@ class SimPlatform(Platform):
     def mission(self) -> Mission:
         s = self.scenario
         top_speed = self.options.top_speed_mps if self.options.top_speed_mps is not None else s.top_speed_mps
-        duration = self.options.duration_s if self.options.duration_s is not None else s.max_duration_s
+        laps = self.options.laps
+        duration = self.options.duration_s if self.options.duration_s is not None else s.max_duration_s * laps
+        route_xy = s.laps_route_xy(laps)
+        lap_length_m = 0.0
+        if s.closed:
+            lap_length_m = s.route_length_m + float(np.hypot(*(s.route_xy[0] - s.route_xy[-1])))
         return Mission(
             name=s.name,
-            route_xy=s.route_xy,
+            route_xy=route_xy,
             start=Pose2D(s.start.x_m, s.start.y_m, s.start.yaw_rad),
             top_speed_mps=top_speed,
             goal_tolerance_m=s.goal_tolerance_m,
             duration_s=duration,
             cone_map_xy=s.cones_xy,
+            laps=laps,
+            lap_length_m=lap_length_m,
         )
 
     def build(self, ctx: BuildContext) -> Parts:
@@ -266,7 +273,7 @@ class SimPlatform(Platform):
         else:
             estimator = ESTIMATORS[config.sim.estimator](ctx)
         referee = RefereeNode(
-            Completion(Path(s.route_xy), s.goal_tolerance_m),
+            Completion(Path(ctx.mission.route_xy), s.goal_tolerance_m),
             duration_s=ctx.mission.duration_s,
             stopped_speed_mps=config.safety.stopped_speed_mps,
         )

@@ -15,6 +15,8 @@ File format (keys not listed here are errors)::
                                       # (default 0.05 for r2g, 0.5 for model3)
     margin_m = 0.18                   # optional, largest cross-track error the course
                                       # allows, m: a run succeeds only within it
+    closed = true                     # optional (default false): the route's end leads
+                                      # back to its start, so --laps N drives it N times
 
     [start]                           # optional; default: route start and heading
     x_m = 0.0
@@ -201,6 +203,8 @@ class Scenario:
     goal_tolerance_m: float
     route_spacing_m: float
     margin_m: float | None = None
+    # The route's end leads back to its start (a straight from end to start closes the lap).
+    closed: bool = False
     # (name, at_s, duration_s or None): faults injected in every run (avapp.sim.faults)
     faults: tuple[tuple[str, float, float | None], ...] = ()
 
@@ -208,6 +212,23 @@ class Scenario:
     def route_length_m(self) -> float:
         """Arc length of the route polyline, m."""
         return float(np.sum(np.hypot(*np.diff(self.route_xy, axis=0).T)))
+
+    def laps_route_xy(self, laps: int) -> FloatArray:
+        """The route driven ``laps`` times: each lap closed back to the start, the last one open.
+
+        A closed course's laps are joined by the straight from the route's end
+        to its start, resampled at ``route_spacing_m``.
+        """
+        if laps == 1:
+            return self.route_xy
+        if not self.closed:
+            raise ScenarioError(f"scenario {self.name!r}: --laps {laps}: the route is not a closed course")
+        start, end = self.route_xy[0], self.route_xy[-1]
+        gap_m = float(np.hypot(*(start - end)))
+        n = max(1, math.ceil(gap_m / self.route_spacing_m - 1e-9))
+        closing = end + (start - end) * (np.arange(1, n + 1) / n)[:, None]
+        lap = np.vstack([self.route_xy, closing[:-1]])  # the next lap begins at the start point
+        return np.vstack([*([lap] * (laps - 1)), self.route_xy])
 
 
 class _Reader:
@@ -266,6 +287,15 @@ class _Reader:
     def angle_rad(self, name: str, default: float | None = None) -> float:
         """An angle given in degrees (within +-``MAX_ANGLE_DEG``), in radians."""
         return math.radians(self.number(name, default, magnitude=MAX_ANGLE_DEG, unit="deg"))
+
+    def flag(self, name: str, default: bool) -> bool:
+        if name not in self.table:
+            self.used.add(name)
+            return default
+        value = self.raw(name)
+        if not isinstance(value, bool):
+            raise self.fail(name, f"expected true or false, got {type(value).__name__} {_show(value)}")
+        return value
 
     def string(self, name: str, default: str | None = None) -> str:
         if default is not None and name not in self.table:
@@ -490,6 +520,7 @@ def _load(path: Path) -> Scenario:
     goal_tolerance_m = top.number("goal_tolerance_m", positive=True)
     spacing_m = top.number("route_spacing_m", _DEFAULT_ROUTE_SPACING_M.get(vehicle, 0.05), at_least=MIN_ROUTE_SPACING_M)
     margin_m = top.number("margin_m", positive=True, magnitude=MAX_COORDINATE_M) if top.has("margin_m") else None
+    closed = top.flag("closed", False)
 
     route = top.subtable("route")
     # Arcs and splines are sampled finer than the output so that resampling
@@ -619,6 +650,7 @@ def _load(path: Path) -> Scenario:
         goal_tolerance_m=goal_tolerance_m,
         route_spacing_m=spacing_m,
         margin_m=margin_m,
+        closed=closed,
         faults=tuple(faults),
     )
     conflict = start_conflicts(scenario, body.body_length_m, body.body_width_m)

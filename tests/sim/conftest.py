@@ -40,9 +40,12 @@ def run_sim(tmp_path: Path) -> RunSim:
         overrides: tuple[str, ...] = (),
         duration_s: float | None = None,
         name: str = "run",
+        laps: int = 1,
     ) -> tuple[dict[str, Any], Path]:
         out = tmp_path / name
-        app = sim_app(out, scenario, overrides=overrides, duration_s=duration_s, seed=seed, controller=controller)
+        app = sim_app(
+            out, scenario, overrides=overrides, duration_s=duration_s, seed=seed, controller=controller, laps=laps
+        )
         assert asyncio.run(app.run()) == 0
         summary: dict[str, Any] = json.loads((out / "summary.json").read_text())
         return summary, out

@@ -22,9 +22,9 @@ EKF = ('sim.estimator="ekf"',)
 
 
 @pytest.mark.parametrize("controller", ["sliding", "pursuit"])
-def test_cone_track_on_the_ekf(run_sim: RunSim, controller: str) -> None:
-    s, _ = run_sim("cone-track", controller=controller, overrides=EKF)
-    assert s["route_completed"] and s["collisions"] == 0
+def test_three_laps_of_cone_track_on_the_ekf(run_sim: RunSim, controller: str) -> None:
+    s, _ = run_sim("cone-track", controller=controller, overrides=EKF, laps=3)
+    assert s["route_completed"] and s["laps"] == 3 and s["collisions"] == 0
     assert s["cte_rms_m"] <= 0.05
     assert s["pose_rmse_m"] <= 0.03
     assert s["pose_rmse_m"] * 5 <= s["odometry_only_rmse_m"]

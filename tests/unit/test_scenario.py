@@ -314,3 +314,17 @@ def test_town02_obstacles_clear_of_route() -> None:
     for wall in scenario.walls:
         segment = np.array([[wall.x1_m, wall.y1_m], [wall.x2_m, wall.y2_m]])
         assert np.min(point_to_polyline_m(fine, segment)) - wall.thickness_m / 2 >= 2.5
+
+
+def test_laps_of_a_closed_course_join_end_to_start() -> None:
+    track = load_scenario("cone-track")
+    assert track.closed
+    one = track.laps_route_xy(1)
+    three = track.laps_route_xy(3)
+    gap_m = float(np.hypot(*(one[0] - one[-1])))
+    steps_m = np.hypot(*np.diff(three, axis=0).T)
+    assert float(steps_m.sum()) == pytest.approx(3 * track.route_length_m + 2 * gap_m, rel=1e-9)
+    assert float(steps_m.max()) <= track.route_spacing_m + 1e-9  # no jump where the laps join
+    assert np.array_equal(three[-len(one) :], one)
+    with pytest.raises(ScenarioError, match="not a closed course"):
+        load_scenario("town02").laps_route_xy(2)
