@@ -45,7 +45,7 @@ import os
 import re
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -466,23 +466,28 @@ def read_cone_points(path: str | Path) -> tuple[FloatArray, FloatArray]:
     return np.ascontiguousarray(table[:, :2]), np.ascontiguousarray(table[:, 2:])
 
 
+def with_eye(rig: Rig, camera: CameraModel) -> Rig:
+    """``rig`` with the eye of ``camera``'s name replaced by it; raises ``ConfigError``."""
+    if camera.name not in [e.name for e in rig.eyes]:
+        names = ", ".join(e.name for e in rig.eyes)
+        raise ConfigError(f"--eye: rig {rig.name!r} has no eye {camera.name!r} (eyes: {names})")
+    try:
+        pairs = tuple(
+            StereoPair(pair.name, *(camera if eye.name == camera.name else eye for eye in pair.eyes))
+            for pair in rig.pairs
+        )
+    except ValueError as error:
+        raise ConfigError(f"rig {rig.name!r}: {error}") from None
+    return Rig(rig.name, pairs)
+
+
 def with_eye_pose(rig: Rig, eye_name: str, base_from_camera: FloatArray) -> Rig:
     """``rig`` with one eye's ``T_base_camera`` replaced."""
-    pairs: list[StereoPair] = []
-    found = False
-    for pair in rig.pairs:
-        eyes = []
-        for eye in pair.eyes:
-            if eye.name == eye_name:
-                found = True
-                eye = CameraModel(eye.name, eye.width_px, eye.height_px, eye.camera_matrix, eye.dist_coeffs,
-                                  base_from_camera, eye.lens_model)  # fmt: skip
-            eyes.append(eye)
-        pairs.append(StereoPair(pair.name, eyes[0], eyes[1]))
-    if not found:
+    eye = next((e for e in rig.eyes if e.name == eye_name), None)
+    if eye is None:
         names = ", ".join(e.name for e in rig.eyes)
         raise ConfigError(f"--eye: rig {rig.name!r} has no eye {eye_name!r} (eyes: {names})")
-    return Rig(rig.name, tuple(pairs))
+    return with_eye(rig, replace(eye, base_from_camera=base_from_camera))
 
 
 def pose_angles_deg(base_from_camera: FloatArray) -> tuple[float, float, float]:
@@ -537,8 +542,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--stereo", nargs="+", metavar="LEFT", help="left images of a stereo pair")
     parser.add_argument("--right", nargs="+", metavar="RIGHT", help="right images, in the order of --stereo")
     parser.add_argument("--extrinsics", action="store_true", help="a camera's pose from a board on the floor")
-    parser.add_argument("--rig", help="rig name or file (for --extrinsics)")
-    parser.add_argument("--eye", help="eye name in the rig (for --extrinsics)")
+    parser.add_argument("--rig", help="rig name or file: write the eye into it (--out: its folder, else in place)")
+    parser.add_argument("--eye", help="the eye's name in --rig")
     parser.add_argument("--board-pose", type=_board_pose, metavar="X,Y,YAW_DEG[,Z]",
                         help="the floor board's first corner in base_link and its rows' direction")  # fmt: skip
     parser.add_argument("--cones", type=Path, metavar="CSV",
@@ -630,13 +635,28 @@ def _warn_if_folding(object_points: FloatArray, fit: Calibration, eye: str = "")
 def _mono(args: argparse.Namespace, board: Board) -> int:
     if not args.images:
         raise ConfigError("no images given")
-    if args.out is None:
+    if (args.rig is None) != (args.eye is None):
+        raise ConfigError("--rig and --eye go together (the eye whose lens is calibrated, in that rig)")
+    rig = load_rig(args.rig) if args.rig is not None else None
+    if rig is not None and args.eye not in [e.name for e in rig.eyes]:
+        raise ConfigError(
+            f"--eye: rig {rig.name!r} has no eye {args.eye!r} (eyes: {', '.join(e.name for e in rig.eyes)})"
+        )
+    if args.out is None and rig is None:
         raise ConfigError("--out FILE: where to write the camera file")
     detections = _detect_all(args.images, board)
     good = [d for d in detections if d.corners is not None]
     size = _image_size(good)
     views = [d.corners for d in good if d.corners is not None]
     fit = _print_models(board.object_points(), views, [Path(d.path).name for d in good], size, args.model)
+    if rig is not None:
+        # The eye keeps its pose on the car; its lens is the new one.
+        old = next(e for e in rig.eyes if e.name == args.eye)
+        updated = with_eye(rig, camera_model(fit, old.name, old.base_from_camera))
+        out = args.out if args.out is not None else rig_path(args.rig).parent
+        _write(lambda: write_rig(updated, out), out)
+        _say(f"wrote eye {old.name!r} of rig {rig.name!r} to {out} ({args.model} model, RMS {fit.rms_px:.3f} px)")
+        return 0
     name = args.name or args.out.stem
     # The pose on the car comes from --extrinsics; until then the optical frame sits at base_link's origin.
     camera = camera_model(fit, name)

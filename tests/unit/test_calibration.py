@@ -33,6 +33,7 @@ from avapp.camera import (
     read_rig,
     rvec_tvec,
     write_camera_file,
+    write_rig,
 )
 from avapp.errors import ConfigError
 
@@ -419,3 +420,23 @@ def test_a_bad_cone_file_is_one_line_and_exit_2(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
     assert not out.exists()
+
+
+def test_cli_writes_a_calibrated_lens_into_a_rig_and_keeps_the_pose(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rig = load_rig("r2g").scaled(640, 480)
+    folder = tmp_path / "rig"
+    write_rig(rig, folder)
+    args = ["--pattern", "9x6", "--square", "0.025", "--rig", str(folder), "--eye", "front_left", *LEFT]
+    assert main(args) == 0, capsys.readouterr().err
+    written = read_rig(folder / "rig.yaml")
+    eye = written.pair("front").left
+    published, _ = _published()
+    np.testing.assert_allclose(eye.camera_matrix, published, rtol=0.01, atol=1e-9)
+    np.testing.assert_allclose(eye.base_from_camera, rig.pair("front").left.base_from_camera, atol=1e-12)
+    assert written.pair("front").right.same_as(rig.pair("front").right, tolerance=1e-9)
+    # The shipped rig's eyes are 1280 x 720: the samples' 640 x 480 lens does not fit its pair.
+    capsys.readouterr()
+    assert main(["--pattern", "9x6", "--square", "0.025", "--rig", "r2g", "--eye", "front_left", *LEFT]) == 2
+    assert "different image sizes" in capsys.readouterr().err.strip().splitlines()[-1]
