@@ -86,6 +86,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--duration", type=_positive_float, metavar="S", help="stop after S seconds of run time")
     parser.add_argument("--seed", type=_seed, help="random seed (default: sim.seed)")
     parser.add_argument("--top-speed", type=_positive_float, metavar="MPS", help="top speed, over the scenario's (m/s)")
+    parser.add_argument(
+        "--vesc",
+        choices=("sim", "emulator"),
+        default="sim",
+        help="simulator: sim devices, or the car's VESC serial driver on an emulated VESC over a pty",
+    )
     parser.add_argument("--laps", type=_laps, metavar="N", help="drive a closed course N times (simulator; default 1)")
     parser.add_argument("--start", type=_pose, metavar="X,Y,YAW", help="start pose in the simulator (m, m, rad)")
     parser.add_argument("--out", type=FsPath, metavar="DIR", help="run directory (default: logging.run_dir/NAME-TIME)")
@@ -190,6 +196,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             start=args.start,
             faults=tuple(args.fault),
             laps=args.laps or 1,
+            vesc=args.vesc,
         )
         if options.out_dir is not None:
             from avapp.app import check_out_dir

@@ -48,6 +48,7 @@ class RunOptions:
     start: Pose2D | None = None  # sim only: None = the scenario's start pose
     faults: tuple[str, ...] = ()  # sim only: --fault NAME[@T_S[+DUR_S]] texts
     laps: int = 1  # sim only: times round a closed course
+    vesc: str = "sim"  # sim only: "sim" devices, or the car's VESC driver on an "emulator" over a pty
 
 
 @dataclass

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Awaitable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field, replace
 from typing import Any, TypeVar
 
@@ -39,9 +39,11 @@ class Devices:
     servo: SteeringServo
     cameras: dict[str, Camera] = field(default_factory=dict)
     gamepad: Gamepad | None = None
+    # What the devices share (a serial link, an emulator behind it): closed after them.
+    shared_closers: list[Callable[[], None]] = field(default_factory=list)
 
     def close_all(self) -> list[str]:
-        """Close every device, each in its own ``try``; the errors, one line each."""
+        """Close every device, then what they share, each in its own ``try``; the errors, one line each."""
         errors: list[str] = []
         closers: list[tuple[str, Any]] = [("motor", self.motor), ("servo", self.servo)]
         closers += [(f"camera {name}", camera) for name, camera in self.cameras.items()]
@@ -52,6 +54,11 @@ class Devices:
                 device.close()
             except Exception as error:  # one failing close must not keep the others open
                 errors.append(f"{name}: {type(error).__name__}: {error}")
+        for close in self.shared_closers:
+            try:
+                close()
+            except Exception as error:
+                errors.append(f"shared link: {type(error).__name__}: {error}")
         return errors
 
 

@@ -258,11 +258,19 @@ class SimPlatform(Platform):
             telemetry_latency_s=timing.latency_s("telemetry_latency_s"),
             quantise_telemetry=timing.quantised,
         )
-        devices = Devices(
-            motor=sim_motor(config.drivers, shared),
-            servo=sim_servo(config.drivers, shared),
-            cameras=self._cameras(ctx, world) if config.sim.cameras.enabled else {},
-        )
+        if self.options.vesc == "emulator":
+            # The car's serial driver, speaking the VESC protocol over a pty
+            # to an emulator that drives the simulated motor and servo.
+            from avapp.sim.vesc_emulator import open_emulated_vesc
+
+            motor, servo, close_link = open_emulated_vesc(
+                world, ctx.vehicle, config.drivers, sync=shared.sync, max_duty=config.safety.max_duty
+            )
+            devices = Devices(motor=motor, servo=servo, shared_closers=[close_link])
+        else:
+            devices = Devices(motor=sim_motor(config.drivers, shared), servo=sim_servo(config.drivers, shared))
+        if config.sim.cameras.enabled:
+            devices.cameras = self._cameras(ctx, world)
         perception_seed, estimator_seed = np.random.SeedSequence(ctx.seed).spawn(2)
         perception = TruthConeSource(s.cones_xy, config.sim.truth_perception, np.random.default_rng(perception_seed))
         if config.sim.estimator == "truth":
