@@ -11,6 +11,8 @@ cores to itself ("cpu bnd"): the wall-clock rates fall below it whenever
 other processes share the machine. The goal is all eight eyes
 at >= 30 frames per second, i.e. <= 4.2 ms per eye image on two cores.
 The car drives the route: each frame is rendered at the next route pose.
+Last, the time to rebuild the solids when the world has moved a cone (a new
+``ConeLayout``, once per frame for all eyes while any cone moves).
 
     python -m benchmarks.render [--scenario cone-track] [--rig r2g] [--frames 40]
                                 [--sizes 1280x720,960x540,640x360] [--threads 2] [--opencv-threads N]
@@ -29,7 +31,7 @@ import numpy as np
 
 from avapp.camera import load_rig
 from avapp.sim.cameras import RigRenderer, render_rig
-from avapp.sim.render import SceneRenderer
+from avapp.sim.render import ConeLayout, SceneRenderer
 from avapp.sim.scenario import Pose2D, Scenario, load_scenario
 
 GOAL_RIG_FPS = 30.0
@@ -154,6 +156,13 @@ def main(argv: list[str] | None = None) -> int:
             f"{1.0 / threaded_s:8.1f} {cpu_s / eyes * 1e3:7.2f} {cpu_bound_fps:8.1f} "
             f"{atlas_ms:6.2f} {floor_ms:6.2f} {solids_ms:6.2f} {sensor_ms:6.2f}  {verdict}"
         )
+    cones = np.asarray(scenario.cones_xy, dtype=np.float64).reshape(-1, 2)
+    knocked = np.arange(len(cones)) % 5 == 0
+    t0 = time.perf_counter()
+    for k in range(args.frames):
+        renderer.drawable(ConeLayout.of(cones + 1e-4 * (k + 1), knocked, 0.01 * k * np.ones(len(cones))))
+    layout_ms = (time.perf_counter() - t0) / args.frames * 1e3
+    print(f"a moved cone layout ({len(cones)} cones, a fifth knocked over): {layout_ms:.2f} ms to rebuild the solids")
     return 0
 
 

@@ -953,7 +953,9 @@ class _Drawable:
         # Whole levels, as cv2 rounds a fill colour: faces that look alike share a fill.
         q = np.clip(np.rint(solids.colors), 0, 255).astype(np.int64).reshape(-1, 3)
         packed, color_ids = np.unique((q[:, 0] << 16) | (q[:, 1] << 8) | q[:, 2], return_inverse=True)
-        colors = [(float(v >> 16), float((v >> 8) & 255), float(v & 255)) for v in packed.tolist()]
+        colors: list[tuple[float, ...]] = [
+            (float(v >> 16), float((v >> 8) & 255), float(v & 255)) for v in packed.tolist()
+        ]
         return _Drawable(solids, centres, radius, sphere, color_ids.reshape(-1).astype(np.int64), colors)
 
 
