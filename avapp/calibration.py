@@ -342,6 +342,14 @@ def calibrate_stereo(
     )  # fmt: skip
 
 
+def same_numbering(left: FloatArray, right: FloatArray) -> FloatArray:
+    """``right``'s corners numbered as ``left``'s: findChessboardCorners may start a board from
+    either end, and two eyes side by side see it turned the same way, so a first-to-last
+    corner direction that turns round between them is a half-turn of the numbering."""
+    d_left, d_right = left[-1] - left[0], right[-1] - right[0]
+    return right[::-1].copy() if float(d_left @ d_right) < 0.0 else right
+
+
 def write_stereo_file(stereo: StereoCalibration, path: str | Path) -> None:
     """The pair's file with the names of OpenCV's stereo sample (M1 D1 M2 D2, R T R1 R2 P1 P2 Q)."""
     storage = cv2.FileStorage(os.fspath(path), cv2.FILE_STORAGE_WRITE)
@@ -685,6 +693,10 @@ def _stereo(args: argparse.Namespace, board: Board) -> int:
     size = _image_size([p[0] for p in pairs])
     lv = [p[0].corners for p in pairs if p[0].corners is not None]
     rv = [p[1].corners for p in pairs if p[1].corners is not None]
+    for i, (lf, rt) in enumerate(pairs):
+        rv[i] = same_numbering(lv[i], rv[i])
+        if rv[i] is not rt.corners:
+            _say(f"{rt.path}: board numbered from the other end than in {lf.path}; renumbered")
     stereo = calibrate_stereo(board.object_points(), lv, rv, size, args.model)
     _warn_if_folding(board.object_points(), stereo.left, " of the left eye")
     _warn_if_folding(board.object_points(), stereo.right, " of the right eye")

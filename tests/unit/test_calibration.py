@@ -24,6 +24,7 @@ from avapp.calibration import (
     main,
     parse_pattern,
     pose_angles_deg,
+    same_numbering,
 )
 from avapp.camera import (
     CameraModel,
@@ -440,3 +441,15 @@ def test_cli_writes_a_calibrated_lens_into_a_rig_and_keeps_the_pose(
     capsys.readouterr()
     assert main(["--pattern", "9x6", "--square", "0.025", "--rig", "r2g", "--eye", "front_left", *LEFT]) == 2
     assert "different image sizes" in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+def test_a_board_numbered_from_the_other_end_in_one_eye_is_renumbered(
+    left_views: list[Detection], right_views: list[Detection]
+) -> None:
+    left, right = _corners(left_views), _corners(right_views)
+    flipped = [c[::-1].copy() if i % 3 == 0 else c for i, c in enumerate(right)]
+    fixed = [same_numbering(lc, rc) for lc, rc in zip(left, flipped, strict=True)]
+    for a, b in zip(fixed, right, strict=True):
+        np.testing.assert_array_equal(a, b)
+    stereo = calibrate_stereo(BOARD.object_points(), left, fixed, (640, 480))
+    assert stereo.mean_vertical_px < 0.5
