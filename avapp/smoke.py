@@ -539,17 +539,30 @@ def _duty(text: str) -> float:
     return value
 
 
+def _seconds(text: str) -> float:
+    value = float(text)
+    if not 0.0 < value <= 60.0:
+        raise argparse.ArgumentTypeError(f"seconds in (0, 60], got {text}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="avapp smoke", description=(__doc__ or "").splitlines()[0])
+    parser = _Parser(prog="avapp smoke", description="Is every device of the car there and working? A pass/fail table.")
     parser.add_argument("--sim", action="store_true", help="the same checks on simulated devices")
     parser.add_argument(
         "--vesc", choices=("emulator",), help="with --sim: the car's VESC driver on the VESC emulator (a pty)"
     )
     parser.add_argument("--spin", action="store_true", help="also spin the motor at low duty (wheels off the ground!)")
     parser.add_argument("--duty", type=_duty, default=0.06, help="duty of the spin (default 0.06)")
-    parser.add_argument("--spin-seconds", type=float, default=1.0, metavar="S", help="length of the spin (default 1)")
-    parser.add_argument("--seconds", type=float, default=2.0, metavar="S", help="frames counted per camera (default 2)")
-    parser.add_argument("--wait", type=float, default=3.0, metavar="S", help="for a camera's first frame (default 3)")
+    parser.add_argument(
+        "--spin-seconds", type=_seconds, default=1.0, metavar="S", help="length of the spin (default 1)"
+    )
+    parser.add_argument(
+        "--seconds", type=_seconds, default=2.0, metavar="S", help="frames counted per camera (default 2)"
+    )
+    parser.add_argument(
+        "--wait", type=_seconds, default=3.0, metavar="S", help="for a camera's first frame (default 3)"
+    )
     parser.add_argument("--model", type=Path, metavar="PATH", help="detector ONNX model (default: detector.model)")
     parser.add_argument("--gamepad", metavar="PATH", help="joystick device (default: gamepad.device)")
     parser.add_argument("--config", type=Path, metavar="PATH", help="config file on top of the typed defaults")
