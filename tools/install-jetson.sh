@@ -91,11 +91,15 @@ run install -D -m 0644 "$REPO/systemd/99-avapp.rules" /etc/udev/rules.d/99-avapp
 run udevadm control --reload
 run udevadm trigger
 if [ ! -e /etc/avapp/config.toml ]; then
+    # The defaults, with the stable device names the udev rules give.
     run install -d -m 0755 /etc/avapp
     if [ "$DRY" = 1 ]; then
-        echo "+ $VENV/bin/python -m avapp.config > /etc/avapp/config.toml"
+        echo "+ $VENV/bin/python -m avapp.config | sed (udev names) > /etc/avapp/config.toml"
     else
-        "$VENV/bin/python" -m avapp.config > /etc/avapp/config.toml
+        "$VENV/bin/python" -m avapp.config \
+            | sed -e 's#^serial_port = "/dev/ttyACM0"#serial_port = "/dev/avapp-vesc"#' \
+                  -e 's#^device = "/dev/input/js0"#device = "/dev/avapp-gamepad"#' \
+            > /etc/avapp/config.toml
     fi
 fi
 UNIT=$WHEELS/avapp.service
@@ -106,5 +110,5 @@ run systemctl enable avapp.service
 if [ "$START" = 1 ]; then
     run systemctl restart avapp.service
 fi
-echo "install-jetson: done. Edit /etc/avapp/config.toml (drivers.serial_port = \"/dev/avapp-vesc\", the"
-echo "camera ports in /etc/udev/rules.d/99-avapp.rules), then: $VENV/bin/avapp smoke; systemctl start avapp"
+echo "install-jetson: done. Set the camera ports in /etc/udev/rules.d/99-avapp.rules and check"
+echo "/etc/avapp/config.toml, then: $VENV/bin/avapp smoke; systemctl start avapp"
