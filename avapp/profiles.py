@@ -31,73 +31,157 @@ class ControlProfile(Settings):
 
 # --- vehicles ----------------------------------------------------------------
 
-# R2-G 1:10 touring car kit with the front drive disconnected (rear drive).
-# Geometry from the kit: wheelbase 257 mm, track 170 mm, body 430 x 190 mm;
-# the LiPos and the Jetson put the CG slightly behind mid-wheelbase.
-# Cornering stiffness: f1tenth_gym's 1:10 car uses C_S = 4.718 (front) and
-# 5.4562 (rear) per unit of mu * normal load with mu = 1.0489; with our static
-# loads (9.3 N front, 10.3 N rear) that gives ~46 and ~59 N/rad per axle.
-# Yaw inertia: a 0.43 x 0.19 m box of 2 kg has 0.037 kg m^2; mass is
-# concentrated near the centre, so 0.03.
-# Motor: Maxon EC-4pole 30 (2 pole pairs) on a 3S pack runs ~7500 rpm
-# unloaded; with a 3.2:1 reduction and 32 mm wheel radius that is ~8 m/s.
-# Torque constant ~20 mNm/A -> 2 N per A at the tread -> ~1 m/s^2 per A.
+# R2-G 1:10 touring car kit with the front drive disconnected (rear drive),
+# the study's prototype (seed method: Maxon EC-4pole 30 24 V motor on a VESC,
+# 3S 2000 mAh LiPo). Sources, value by value:
+# - Geometry from the kit: wheelbase 257 mm, track 170 mm, body 430 x 190 mm;
+#   the LiPos and the Jetson put the CG slightly behind mid-wheelbase and
+#   about 35 mm above the floor (measured on the chassis drawing: the 6 mm
+#   plate, the packs on it, the Jetson above; an estimate).
+# - Yaw inertia: a 0.43 x 0.19 m box of 2 kg has 0.037 kg m^2; mass is
+#   concentrated near the centre, so 0.03.
+# - Tyres: cornering stiffness from f1tenth_gym's identified 1:10 car,
+#   C_S = 4.718 (front) and 5.4562 (rear) per unit of mu x load with
+#   mu = 1.0489; with our static loads (9.3 N front, 10.3 N rear) that is
+#   ~46 and ~59 N/rad per axle. Longitudinal slip stiffness 10x the rear load
+#   (Pacejka, Tire and Vehicle Dynamics, 3rd ed., ch. 1: 10-20x for rubber
+#   tyres). Magic formula shape C = 1.4 (sliding force 0.81 of the peak) and
+#   E = -2, about the most negative E whose curve never rises above its
+#   initial slope (by 1e-5 at most): the peak comes at 1.8x the slip where
+#   the initial stiffness would reach mu x load (0.36 rad at the front), and
+#   at f1tenth's clip point (0.21 rad) the curve gives 0.86 of the linear
+#   fit. Load
+#   sensitivity -0.1 (Pacejka's p_Dy2, typical -0.05..-0.2), equal roll
+#   stiffness front and rear (same springs), 20 ms suspension lag (assumed).
+# - Rolling resistance 0.03 (rubber RC tyres on a hard floor, assumed);
+#   drag area 0.5 x 0.19 m x 0.12 m.
+# - Motor: Maxon EC-4pole 30, 24 V winding: terminal resistance 0.102 ohm,
+#   torque constant 13.6 mNm/A (speed constant 704 rpm/V), rotor inertia
+#   33.3 g cm^2 (maxon catalogue data for the 200 W, 24 V motor; check
+#   against the datasheet of the motor fitted). On a 3S pack (11.1 V
+#   nominal) it runs 7800 rpm unloaded; with a 3.2:1 reduction and 32 mm
+#   wheel radius that is 8.2 m/s, written 8.0. Tread force 1.36 N/A.
+#   Drive inertia: rotor x 3.2^2 = 3.4e-5 kg m^2, two rear wheels (40 g at
+#   ~27 mm gyration radius) 5.8e-5, gears ~0.8e-5: 1.0e-4 kg m^2.
+# - VESC limits: motor current 20 A, battery current 15 A, brake current
+#   20 A (the VESC Tool defaults are higher; these suit the motor's 7.8 A
+#   continuous rating with short peaks). LiPo: 3 x 10 mOhm cells plus
+#   wiring, 0.04 ohm.
+# - Servo: the VESC's servo output sends a 50 Hz PWM frame
+#   (SERVO_OUT_RATE_HZ, vesc-protocol.md section 4); digital RC servos list a
+#   dead band of 1 us of pulse width (e.g. Savox SC-1258TG), 1 us = 0.001
+#   position = 1.5 mrad at the wheels here, so +-0.8 mrad; 5 ms from frame to
+#   motion (assumed); lag and slew as before.
 R2G = VehicleParams(
     name="r2g",
     wheelbase_m=0.257,
     cg_to_front_m=0.135,
     cg_to_rear_m=0.122,
+    cg_height_m=0.035,
     track_width_m=0.17,
     body_length_m=0.43,
     body_width_m=0.19,
     mass_kg=2.0,
     yaw_inertia_kgm2=0.03,
+    roll_stiffness_front_share=0.5,
+    load_transfer_time_constant_s=0.02,
     cornering_stiffness_front_n_per_rad=46.0,
     cornering_stiffness_rear_n_per_rad=59.0,
+    longitudinal_stiffness_rear_n=100.0,
     tire_friction_coeff=1.0,
+    tire_friction_long_coeff=1.0,
+    tire_shape_factor=1.4,
+    tire_curvature_factor=-2.0,
+    tire_load_sensitivity=-0.1,
+    rolling_resistance_coeff=0.03,
+    drag_area_m2=0.011,
     max_steer_rad=0.6109,  # 35 deg at the wheels
     max_steer_rate_radps=6.0,
     steer_time_constant_s=0.05,
+    servo_update_hz=50.0,
+    servo_delay_s=0.005,
+    servo_deadband_rad=0.0008,
     no_load_speed_mps=8.0,  # 3S pack
-    motor_time_constant_s=0.15,
     erpm_per_mps=1909.86,  # 2 pole pairs x 3.2 gear x 60 / (2 pi x 0.032 m)
-    motor_accel_mps2_per_a=1.0,
-    max_brake_decel_mps2=4.0,
+    wheel_radius_m=0.032,
+    drive_inertia_kgm2=1.0e-4,
+    battery_voltage_v=11.1,
+    battery_resistance_ohm=0.04,
+    motor_resistance_ohm=0.102,
+    max_motor_current_a=20.0,
+    max_battery_current_a=15.0,
     max_brake_current_a=20.0,
-    drag_coeff_per_s=0.5,
     servo_offset=0.5,
     servo_gain_per_rad=0.65,
 )
 
-# Tesla Model 3 RWD: wheelbase 2.875 m, 4.69 x 1.85 m, ~1850 kg with 47/53
-# front/rear weight split, yaw inertia ~3000 kg m^2. Cornering stiffness
-# ~1e5 N/rad per axle (rear a bit stiffer: mild understeer). Drive: 3 pole
-# pairs, 9.03:1 reduction, 0.334 m tyre radius. The no-load speed only sets
-# the duty scale (5 m/s at duty 0.125), so it is well above the study's
-# 5 m/s test speed.
+# Tesla Model 3 RWD, the study's CARLA car. Sources, value by value:
+# - Geometry: wheelbase 2.875 m, 4.69 x 1.85 m, track 1.58 m (Tesla's
+#   published dimensions); ~1850 kg with driver, 47/53 front/rear; yaw
+#   inertia ~3000 kg m^2 (0.18 m L^2, the usual sedan ratio); CG 0.46 m high
+#   (the floor battery puts it below a typical sedan's 0.5-0.55 m; estimate).
+# - Tyres: cornering coefficients 0.14 /deg front and 0.19 /deg rear of the
+#   axle load (Gillespie, Fundamentals of Vehicle Dynamics, ch. 10: 0.15-0.2
+#   /deg for passenger tyres; the front's lower effective value carries the
+#   steering-system compliance, ch. 6): 68.4 and 104.7 kN/rad. That gives an
+#   understeer gradient of 1.9 deg/g in the linear range (Gillespie ch. 6:
+#   production cars 1-4 deg/g), more at the limit through the front-biased
+#   roll stiffness (60 %, Milliken, Race Car Vehicle Dynamics: 55-65 % on
+#   road cars) and the load sensitivity -0.15. Longitudinal slip stiffness
+#   15x the rear load; peak friction 0.9 lateral, 1.0 longitudinal on dry
+#   asphalt; shape C = 1.4, E = -1. Suspension lag 0.1 s.
+# - Rolling resistance 0.009 (low-rolling-resistance tyres, Gillespie ch. 4:
+#   0.007-0.012); drag: Cd 0.23 (Tesla) x 2.22 m^2 frontal area.
+# - Drive: 3 pole pairs, 9.03:1 reduction, 0.334 m tyre radius; 350 V pack
+#   (Standard Range, 96 cells in series), 0.08 ohm; motor and inverter as a
+#   DC-equivalent machine: 1000 A, 8.75 N/A at the tread (8.75 kN, the rear
+#   tyres' limit), 600 A from the pack (210 kW, Tesla's 208 kW peak),
+#   0.02 ohm (10 % copper loss at peak power). The no-load speed sets the
+#   duty scale (5 m/s at duty 0.125), well above the study's 5 m/s. Drive
+#   inertia: rotor ~0.037 kg m^2 x 9.03^2 + two rear wheels ~1 kg m^2 each.
+#   The brake current acts on the driven axle (regenerative braking); the
+#   friction brakes are not modelled.
+# - Steering: the study's car is driven by CARLA's control at 100 Hz; no
+#   dead band or delay.
 MODEL3 = VehicleParams(
     name="model3",
     wheelbase_m=2.875,
     cg_to_front_m=1.524,
     cg_to_rear_m=1.351,
+    cg_height_m=0.46,
     track_width_m=1.58,
     body_length_m=4.69,
     body_width_m=1.85,
     mass_kg=1850.0,
     yaw_inertia_kgm2=3000.0,
-    cornering_stiffness_front_n_per_rad=95_000.0,
-    cornering_stiffness_rear_n_per_rad=110_000.0,
+    roll_stiffness_front_share=0.6,
+    load_transfer_time_constant_s=0.1,
+    cornering_stiffness_front_n_per_rad=68_400.0,
+    cornering_stiffness_rear_n_per_rad=104_700.0,
+    longitudinal_stiffness_rear_n=144_000.0,
     tire_friction_coeff=0.9,
+    tire_friction_long_coeff=1.0,
+    tire_shape_factor=1.4,
+    tire_curvature_factor=-1.0,
+    tire_load_sensitivity=-0.15,
+    rolling_resistance_coeff=0.009,
+    drag_area_m2=0.51,
     max_steer_rad=0.6,
     max_steer_rate_radps=1.0,
     steer_time_constant_s=0.1,
+    servo_update_hz=100.0,
+    servo_delay_s=0.0,
+    servo_deadband_rad=0.0,
     no_load_speed_mps=40.0,
-    motor_time_constant_s=2.0,
     erpm_per_mps=774.522,  # 3 pole pairs x 9.03 gear x 60 / (2 pi x 0.334 m)
-    motor_accel_mps2_per_a=0.01,
-    max_brake_decel_mps2=8.0,
-    max_brake_current_a=400.0,
-    drag_coeff_per_s=0.02,
+    wheel_radius_m=0.334,
+    drive_inertia_kgm2=5.0,
+    battery_voltage_v=350.0,
+    battery_resistance_ohm=0.08,
+    motor_resistance_ohm=0.02,
+    max_motor_current_a=1000.0,
+    max_battery_current_a=600.0,
+    max_brake_current_a=800.0,
     servo_offset=0.5,
     servo_gain_per_rad=0.6,
 )

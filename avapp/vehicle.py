@@ -30,28 +30,64 @@ class VehicleParams(Settings):
         unit="m", above=0.0, help="centre of gravity to front axle (front + rear = wheelbase)"
     )
     cg_to_rear_m: float = setting(unit="m", above=0.0, help="centre of gravity to rear axle")
+    cg_height_m: float = setting(unit="m", min=0.0, help="centre of gravity above the floor (load transfer)")
     track_width_m: float = setting(unit="m", above=0.0, help="between the left and right wheel centres")
     body_length_m: float = setting(unit="m", above=0.0, help="collision box length")
     body_width_m: float = setting(unit="m", above=0.0, help="collision box width")
     mass_kg: float = setting(unit="kg", above=0.0, help="total mass")
     yaw_inertia_kgm2: float = setting(unit="kg m^2", above=0.0, help="about the vertical axis through the CG")
-    cornering_stiffness_front_n_per_rad: float = setting(unit="N/rad", above=0.0, help="front axle")
-    cornering_stiffness_rear_n_per_rad: float = setting(unit="N/rad", above=0.0, help="rear axle")
-    tire_friction_coeff: float = setting(unit="1", above=0.0, help="tyre-floor friction")
+    roll_stiffness_front_share: float = setting(
+        unit="1", min=0.0, max=1.0, help="front axle's share of the lateral load transfer (roll stiffness)"
+    )
+    load_transfer_time_constant_s: float = setting(
+        unit="s", above=0.0, help="lag of the load transfer behind the acceleration (suspension)"
+    )
+    cornering_stiffness_front_n_per_rad: float = setting(unit="N/rad", above=0.0, help="front axle, static load")
+    cornering_stiffness_rear_n_per_rad: float = setting(unit="N/rad", above=0.0, help="rear axle, static load")
+    longitudinal_stiffness_rear_n: float = setting(
+        unit="N", above=0.0, help="rear axle, static load: force per unit slip ratio"
+    )
+    tire_friction_coeff: float = setting(unit="1", above=0.0, help="tyre-floor friction, lateral (peak)")
+    tire_friction_long_coeff: float = setting(
+        unit="1", above=0.0, help="tyre-floor friction, longitudinal (peak; the ellipse's other axis)"
+    )
+    tire_shape_factor: float = setting(
+        unit="1", above=0.0, below=2.0, help="magic formula C: the sliding force is sin(C pi / 2) of the peak"
+    )
+    tire_curvature_factor: float = setting(unit="1", max=1.0, help="magic formula E: shape around the peak")
+    tire_load_sensitivity: float = setting(
+        unit="1", min=-1.0, max=0.0, help="relative change of friction per relative change of tyre load"
+    )
+    rolling_resistance_coeff: float = setting(unit="1", min=0.0, help="rolling resistance per N of load")
+    drag_area_m2: float = setting(unit="m^2", min=0.0, help="aerodynamic drag coefficient x frontal area")
     max_steer_rad: float = setting(unit="rad", above=0.0, below=math.pi / 2, help="steering limit at the wheels")
     max_steer_rate_radps: float = setting(unit="rad/s", above=0.0, help="servo slew limit")
     steer_time_constant_s: float = setting(unit="s", above=0.0, help="servo lag")
-    no_load_speed_mps: float = setting(unit="m/s", above=0.0, help="tread speed at duty 1.0")
-    motor_time_constant_s: float = setting(unit="s", above=0.0, help="speed response to a duty step")
+    servo_update_hz: float = setting(
+        unit="Hz", above=0.0, help="servo command frames per second: the position changes only at a frame"
+    )
+    servo_delay_s: float = setting(unit="s", min=0.0, help="from a frame to the servo acting on it")
+    servo_deadband_rad: float = setting(
+        unit="rad", min=0.0, help="the servo does not move while its error is within +- this"
+    )
+    no_load_speed_mps: float = setting(
+        unit="m/s", above=0.0, help="tread speed at duty 1.0 with no load (fixes the motor's back-EMF constant)"
+    )
     erpm_per_mps: float = setting(
         unit="ERPM/(m/s)",
         above=0.0,
         help="electrical RPM per m/s of tread: pole pairs x gear x 60 / (2 pi x wheel radius)",
     )
-    motor_accel_mps2_per_a: float = setting(unit="m/s^2/A", above=0.0, help="acceleration per A in current mode")
-    max_brake_decel_mps2: float = setting(unit="m/s^2", above=0.0, help="deceleration at max_brake_current_a")
+    wheel_radius_m: float = setting(unit="m", above=0.0, help="rolling radius of the tyres")
+    drive_inertia_kgm2: float = setting(
+        unit="kg m^2", above=0.0, help="driven wheels, differential and motor rotor, about the rear axle"
+    )
+    battery_voltage_v: float = setting(unit="V", above=0.0, help="open-circuit battery voltage")
+    battery_resistance_ohm: float = setting(unit="ohm", min=0.0, help="battery and wiring internal resistance")
+    motor_resistance_ohm: float = setting(unit="ohm", above=0.0, help="motor winding, terminal to terminal")
+    max_motor_current_a: float = setting(unit="A", above=0.0, help="motor (phase) current limit")
+    max_battery_current_a: float = setting(unit="A", above=0.0, help="battery current limit, drawn and regenerated")
     max_brake_current_a: float = setting(unit="A", above=0.0, help="largest brake current")
-    drag_coeff_per_s: float = setting(unit="1/s", above=0.0, help="linear drag on the wheel speed")
     servo_offset: float = setting(unit="1", min=0.0, max=1.0, help="servo position for straight ahead")
     servo_gain_per_rad: float = setting(
         unit="1/rad", help="servo position per rad of steering; the sign follows how the servo is mounted"
@@ -81,3 +117,27 @@ class VehicleParams(Settings):
     def max_turn_curvature_per_m(self) -> float:
         """Kinematic curvature at full lock, tan(max_steer) / wheelbase (1/m)."""
         return math.tan(self.max_steer_rad) / self.wheelbase_m
+
+    @property
+    def motor_force_n_per_a(self) -> float:
+        """Tread force per A of motor current, N/A; equal to the back-EMF per m/s of tread, V s/m.
+
+        The back-EMF at ``no_load_speed_mps`` is the battery voltage (a motor's
+        torque constant equals its back-EMF constant in SI units).
+        """
+        return self.battery_voltage_v / self.no_load_speed_mps
+
+    @property
+    def understeer_gradient_rad_per_mps2(self) -> float:
+        """Linear-range understeer gradient K = m / L (lr / C_f - lf / C_r), rad per m/s^2 of lateral acceleration.
+
+        Steady cornering needs ``delta = L / R + K a_y``: K > 0 understeers.
+        """
+        return (
+            self.mass_kg
+            / self.wheelbase_m
+            * (
+                self.cg_to_rear_m / self.cornering_stiffness_front_n_per_rad
+                - self.cg_to_front_m / self.cornering_stiffness_rear_n_per_rad
+            )
+        )

@@ -1,20 +1,34 @@
 """Top-down 2D simulated world: the car as a pymunk rigid body among cones,
 obstacles and walls of a ``Scenario``.
 
-The pymunk ``Space`` has no gravity: it only integrates the car's planar
-rigid-body motion and resolves contacts. Tyre forces come from the pure
+The pymunk ``Space`` has no gravity: it integrates the planar rigid bodies
+and resolves contacts. Tyre, drag and rolling forces come from the pure
 functions in ``avapp.sim.vehicle_model`` and are applied at the axles every
-substep. Frames: ``map`` for poses, ``base_link`` (x forward, y left, origin
-at the centre of gravity) for velocities, REP 103 signs.
+substep; the world holds the states those functions step (servo, driven
+wheel, load transfer). Frames: ``map`` for poses, ``base_link`` (x forward,
+y left, origin at the centre of gravity) for velocities, REP 103 signs.
 
-Cones are sensors: the car drives through them (a knocked cone does not stop
-a car) and each contact is counted once. Obstacles and walls are solid.
-Everything is deterministic: no randomness and no wall clock inside.
+Actuator timing: the servo takes a new command only at its PWM frames
+(``servo_update_hz``; 50 Hz on the VESC's servo output) and acts on it
+``servo_delay_s`` later, within its dead band, lag and slew limit.
+
+Cones are bodies: light dynamic pymunk bodies held by floor friction
+(a pivot and a gear joint with no bias and a force limit of ``mu m g``, the
+Chipmunk top-down friction idiom). The car pushes them; one that moves
+faster than ``CONE_TIP_SPEED_MPS`` after a hit has tipped over (its kinetic
+energy lifts its centre of gravity over the base edge): it lies where it
+fell, as a 70 x 50 mm body, ``cone_knocked``. Cones at rest sleep, so a
+course of a hundred cones costs nothing until one is hit. Every contact
+(car with anything, cone with anything) is counted once; touching the same
+thing again within ``CONTACT_MERGE_S`` is the same contact (a pushed cone
+chatters). Obstacles and walls are solid and static. Everything is
+deterministic: no randomness and no wall clock inside.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,19 +36,35 @@ import numpy.typing as npt
 import pymunk
 
 from avapp.sim.scenario import Scenario
-from avapp.sim.vehicle_model import MotorMode, steer_step, tire_forces, wheel_speed_step
+from avapp.sim.vehicle_model import GRAVITY_MPS2, MotorMode, VehicleModel, steer_step
 from avapp.vehicle import VehicleParams
 
 # 1:10 NBR 15071 cone: square base 50 mm, height 70 mm (for perception).
 CONE_BASE_M = 0.05
 CONE_HEIGHT_M = 0.07
+# A 3D-printed 1:10 cone (PLA shell ~1 mm): about 10 g, its centre of
+# gravity ~20 mm up (a thin cone shell has it at h/3, the base plate lowers it).
+CONE_MASS_KG = 0.01
+CONE_CG_HEIGHT_M = 0.02
+# PLA on a smooth floor.
+CONE_FLOOR_FRICTION = 0.4
+# Speed whose kinetic energy lifts the CG over the base edge: g (d - h) = v^2 / 2
+# with d the CG's distance to the edge; ~0.49 m/s. A slower push slides the cone
+# (the friction's tipping moment mu h_push < b / 2 for any bumper below 60 mm).
+CONE_TIP_SPEED_MPS = math.sqrt(2.0 * GRAVITY_MPS2 * (math.hypot(CONE_BASE_M / 2, CONE_CG_HEIGHT_M) - CONE_CG_HEIGHT_M))
+# Touching the same thing again within this time is the same contact.
+CONTACT_MERGE_S = 0.1
+# A body slower than this counts as at rest (pymunk's sleeping threshold).
+_IDLE_SPEED_MPS = 0.002
+_SLEEP_AFTER_S = 0.3
 # A VESC counts 6 tachometer steps per electrical revolution (3 phases, two
 # commutation edges each), i.e. 3 x poles per mechanical revolution; with
 # ``erpm_per_mps`` already holding the pole pairs, steps = 6 x electrical revs.
 TACHO_STEPS_PER_ELECTRICAL_REV = 6
 
 _CAR, _CONE, _OBSTACLE, _WALL = 1, 2, 3, 4
-_KIND_BY_TYPE = {_CONE: "cone", _OBSTACLE: "obstacle", _WALL: "wall"}
+_KIND_BY_TYPE = {_CAR: "car", _CONE: "cone", _OBSTACLE: "obstacle", _WALL: "wall"}
+_KIND_CODE = {kind: code for code, kind in _KIND_BY_TYPE.items()}
 # Fraction of a substep below which a remainder is rounding noise.
 _SUBSTEP_EPS = 1e-9
 
@@ -48,8 +78,9 @@ class CarState:
     ``steer_angle_rad`` actual front wheel angle (+ left);
     ``wheel_speed_mps`` rear tread speed; ``erpm`` = wheel speed x
     ``erpm_per_mps``; ``tachometer`` VESC steps (6 per electrical rev);
-    ``duty_applied`` the commanded duty in DUTY mode, otherwise the duty the
-    back EMF implies (wheel speed / no-load speed).
+    ``duty_applied`` the duty the VESC applies (the commanded one in DUTY
+    mode unless a current limit holds it back); ``motor_current_a`` and
+    ``input_voltage_v`` as the VESC measures them (the battery sags under load).
     """
 
     time_s: float
@@ -64,10 +95,12 @@ class CarState:
     erpm: float
     tachometer: int
     duty_applied: float
+    motor_current_a: float = 0.0
+    input_voltage_v: float = 0.0
 
 
 class SimWorld:
-    """The simulated car and its static surroundings, stepped with fixed substeps."""
+    """The simulated car, its cones and its static surroundings, stepped with fixed substeps."""
 
     def __init__(
         self,
@@ -90,6 +123,11 @@ class SimWorld:
         self._contact_time_s = 0.0
         self.collisions = 0
         self.collision_events: list[tuple[float, str, int]] = []
+        # Every contact a cone has (with the car, a cone, an obstacle or a wall),
+        # and the knock-overs: (time, cone index).
+        self.cone_contacts = 0
+        self.knock_events: list[tuple[float, int]] = []
+        # The layout as the scenario placed it; ``cone_positions_xy`` is where they are now.
         self.cones_xy: npt.NDArray[np.float64] = np.array(scenario.cones_xy, dtype=np.float64).reshape(-1, 2)
 
         self._command_timeout_s = command_timeout_s
@@ -102,10 +140,24 @@ class SimWorld:
         self._steer_angle_rad = 0.0
         self._wheel_speed_mps = 0.0
         self._tacho_steps = 0.0
+        # Servo: the target it tracks, the frames on their way (delay), the next frame.
+        self._servo_target_rad = 0.0
+        self._servo_queue: deque[tuple[float, float]] = deque()
+        self._servo_period_s = 1.0 / params.servo_update_hz
+        self._next_frame_s = 0.0
+        # Load transfer state: the body acceleration (base_link) as the suspension has followed it.
+        self._ax_mps2 = 0.0
+        self._ay_mps2 = 0.0
+        self._lag_share = -math.expm1(-substep_s / params.load_transfer_time_constant_s)
+        self._frame_eps_s = _SUBSTEP_EPS * substep_s
+        self._model = VehicleModel(params)
+        self._cos_sin_of = (0.0, 1.0, 0.0)
+        self._tacho_per_m = params.erpm_per_mps / 60.0 * TACHO_STEPS_PER_ELECTRICAL_REV
 
         space = pymunk.Space()
         space.gravity = (0.0, 0.0)
-        space.sleep_time_threshold = math.inf
+        space.idle_speed_threshold = _IDLE_SPEED_MPS
+        space.sleep_time_threshold = _SLEEP_AFTER_S
         self._space = space
 
         body = pymunk.Body(mass=params.mass_kg, moment=params.yaw_inertia_kgm2)
@@ -125,10 +177,25 @@ class SimWorld:
         self._boxes: dict[pymunk.Shape, _BoxGeometry] = {}
         self._segments: dict[pymunk.Shape, _SegmentGeometry] = {}
         static = space.static_body
+        n_cones = len(self.cones_xy)
+        self._cone_bodies: list[pymunk.Body] = []
+        self._cone_shapes: list[pymunk.Shape] = []
+        self._cone_half_m: list[tuple[float, float]] = []
+        self._knocked: npt.NDArray[np.bool_] = np.zeros(n_cones, dtype=bool)
+        self._cone_contact_counts: npt.NDArray[np.int64] = np.zeros(n_cones, dtype=np.int64)
         half = CONE_BASE_M / 2.0
+        cone_moment = pymunk.moment_for_box(CONE_MASS_KG, (CONE_BASE_M, CONE_BASE_M))
         for i, (x, y) in enumerate(self.cones_xy):
-            cone = _BoxGeometry.make(float(x), float(y), half, half, 0.0)
-            self._boxes[self._add_static(pymunk.Poly(static, cone.corners), _CONE, i, sensor=True)] = cone
+            cone_body = pymunk.Body(mass=CONE_MASS_KG, moment=cone_moment)
+            cone_body.position = (float(x), float(y))
+            shape = pymunk.Poly.create_box(cone_body, (CONE_BASE_M, CONE_BASE_M))
+            shape.collision_type = _CONE
+            shape.friction = 0.5
+            space.add(cone_body, shape, *_floor_friction(static, cone_body, CONE_BASE_M / 3.0))
+            self._shape_ids[shape] = ("cone", i)
+            self._cone_bodies.append(cone_body)
+            self._cone_shapes.append(shape)
+            self._cone_half_m.append((half, half))
         for i, box in enumerate(scenario.obstacles):
             geom = _BoxGeometry.make(box.center_x_m, box.center_y_m, box.length_m / 2.0, box.width_m / 2.0, box.yaw_rad)
             self._boxes[self._add_static(pymunk.Poly(static, geom.corners), _OBSTACLE, i)] = geom
@@ -138,57 +205,117 @@ class SimWorld:
             self._segments[self._add_static(seg, _WALL, i)] = _SegmentGeometry(
                 wall.x1_m, wall.y1_m, wall.x2_m, wall.y2_m, radius_m
             )
-        for kind_type in _KIND_BY_TYPE:
-            space.on_collision(_CAR, kind_type, begin=self._on_contact)
+        for type_a, type_b in (
+            (_CAR, _CONE),
+            (_CAR, _OBSTACLE),
+            (_CAR, _WALL),
+            (_CONE, _CONE),
+            (_CONE, _OBSTACLE),
+            (_CONE, _WALL),
+        ):
+            space.on_collision(type_a, type_b, begin=self._on_begin, separate=self._on_separate)
+        # Contacts in progress or recently ended, by pair: the end time (inf while touching).
+        self._contact_end_s: dict[tuple[int, int, int, int], float] = {}
+        # Cones that may be moving: checked for tipping over after each substep.
+        self._moving_cones: set[int] = set()
+        # Cones at rest sleep: no integration, no solver work.
+        for cone_body in self._cone_bodies:
+            cone_body.sleep()
 
-        # Extent of everything static, to know when a search box covers it all.
+        # Extent of everything, to know when a search box covers it all; the
+        # cones' part is redone after they moved.
         self._static_bb: pymunk.BB | None = None
-        for shape in self._shape_ids:
-            bb = shape.cache_bb()
-            self._static_bb = bb if self._static_bb is None else self._static_bb.merge(bb)
+        self._bb_dirty = True
         self._query_filter = pymunk.ShapeFilter()
         # Start small: most calls find a shape within one car width.
         self._clearance_start_m = params.body_width_m
         self._last_clearance_m = math.inf
         self._state_cache: CarState | None = None
 
-    def _add_static(
-        self, shape: pymunk.Shape, collision_type: int, index: int, *, sensor: bool = False
-    ) -> pymunk.Shape:
+    def _add_static(self, shape: pymunk.Shape, collision_type: int, index: int) -> pymunk.Shape:
         shape.collision_type = collision_type
-        shape.sensor = sensor
         shape.friction = 0.5
         self._space.add(shape)
         self._shape_ids[shape] = (_KIND_BY_TYPE[collision_type], index)
         return shape
 
-    def _on_contact(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
-        for shape in arbiter.shapes:
-            ident = self._shape_ids.get(shape)
-            if ident is not None:
-                self.collisions += 1
-                self.collision_events.append((self._contact_time_s, ident[0], ident[1]))
-                return
+    def _pair(self, arbiter: pymunk.Arbiter) -> tuple[tuple[str, int], tuple[str, int], tuple[int, int, int, int]]:
+        shape_a, shape_b = arbiter.shapes
+        a = self._shape_ids.get(shape_a, ("car", 0))
+        b = self._shape_ids.get(shape_b, ("car", 0))
+        ka, kb = _KIND_CODE[a[0]], _KIND_CODE[b[0]]
+        key = (ka, a[1], kb, b[1]) if (ka, a[1]) <= (kb, b[1]) else (kb, b[1], ka, a[1])
+        return a, b, key
+
+    def _on_begin(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+        a, b, key = self._pair(arbiter)
+        ended_s = self._contact_end_s.get(key)
+        self._contact_end_s[key] = math.inf
+        for ident in (a, b):
+            if ident[0] == "cone":
+                self._moving_cones.add(ident[1])
+        if ended_s is not None and self._contact_time_s - ended_s <= CONTACT_MERGE_S:
+            return  # the same contact, resumed
+        car_side = a[0] == "car" or b[0] == "car"
+        other = b if a[0] == "car" else a
+        if car_side:
+            self.collisions += 1
+            self.collision_events.append((self._contact_time_s, other[0], other[1]))
+        for ident in (a, b):
+            if ident[0] == "cone":
+                self._cone_contact_counts[ident[1]] += 1
+        if a[0] == "cone" or b[0] == "cone":
+            self.cone_contacts += 1
+
+    def _on_separate(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+        _, _, key = self._pair(arbiter)
+        self._contact_end_s[key] = self._contact_time_s
 
     def set_steer_command(self, steer_angle_rad: float) -> None:
-        """Target front wheel angle, rad (+ left); non-finite means straight."""
+        """Target front wheel angle, rad (+ left); non-finite means straight.
+
+        The servo takes it at its next PWM frame and acts on it ``servo_delay_s`` later.
+        """
         self._steer_cmd_rad = steer_angle_rad if math.isfinite(steer_angle_rad) else 0.0
-        self._state_cache = None  # duty_applied reports the command
+        self._state_cache = None
 
     def set_motor_command(self, mode: MotorMode, value: float) -> None:
-        """Motor command (see ``wheel_speed_step``); non-finite means DUTY 0."""
+        """Motor command (see ``motor_current``); non-finite means DUTY 0."""
         if math.isfinite(value):
             self._motor_mode, self._motor_value = mode, float(value)
         else:
             self._motor_mode, self._motor_value = MotorMode.DUTY, 0.0
         self._last_motor_cmd_s = self.time_s
         self.motor_timed_out = False
-        self._state_cache = None
+        self._state_cache = None  # duty_applied reports the command
 
     @property
     def commanded(self) -> tuple[float, MotorMode, float]:
         """The standing commands: steering target (rad), motor mode and value."""
         return self._steer_cmd_rad, self._motor_mode, self._motor_value
+
+    @property
+    def cone_positions_xy(self) -> npt.NDArray[np.float64]:
+        """Where each cone is now, (M, 2) m in the map frame (its footprint's centre)."""
+        out = np.empty((len(self._cone_bodies), 2), dtype=np.float64)
+        for i, cone_body in enumerate(self._cone_bodies):
+            out[i] = cone_body.position
+        return out
+
+    @property
+    def cone_yaws_rad(self) -> npt.NDArray[np.float64]:
+        """Each cone's heading, (M,) rad; a knocked cone's points from its base to its tip."""
+        return np.array([cone_body.angle for cone_body in self._cone_bodies], dtype=np.float64)
+
+    @property
+    def cone_knocked(self) -> npt.NDArray[np.bool_]:
+        """Which cones lie knocked over, (M,) bool (a copy)."""
+        return np.array(self._knocked, dtype=bool)
+
+    @property
+    def cone_contact_counts(self) -> npt.NDArray[np.int64]:
+        """Contacts each cone has had, (M,) (a copy)."""
+        return np.array(self._cone_contact_counts, dtype=np.int64)
 
     def step(self, dt_s: float) -> None:
         """Advance by ``dt_s`` in substeps of ``substep_s``; a remainder becomes a shorter last substep."""
@@ -203,6 +330,19 @@ class SimWorld:
             self._substep(remainder_s)
         self._state_cache = None
 
+    def _servo(self, h_s: float) -> None:
+        now_s = self.time_s
+        if now_s >= self._next_frame_s - self._frame_eps_s:
+            # A PWM frame: the servo reads the pulse width the VESC holds now.
+            while now_s >= self._next_frame_s - self._frame_eps_s:
+                self._servo_queue.append((self._next_frame_s + self._params.servo_delay_s, self._steer_cmd_rad))
+                self._next_frame_s += self._servo_period_s
+        queue = self._servo_queue
+        while queue and queue[0][0] <= now_s + self._frame_eps_s:
+            self._servo_target_rad = queue.popleft()[1]
+        if self._steer_angle_rad != self._servo_target_rad:
+            self._steer_angle_rad = steer_step(self._steer_angle_rad, self._servo_target_rad, h_s, self._params)
+
     def _substep(self, h_s: float) -> None:
         if (
             self._command_timeout_s > 0.0
@@ -212,7 +352,7 @@ class SimWorld:
             # The VESC's timeout thread: no command came in time, brake (or coast).
             self._motor_mode, self._motor_value = MotorMode.BRAKE, self._timeout_brake_current_a
             self.motor_timed_out = True
-        params = self._params
+        model = self._model
         body = self._body
         angle = body.angle
         cos_a, sin_a = math.cos(angle), math.sin(angle)
@@ -220,24 +360,81 @@ class SimWorld:
         vx = cos_a * vel_x + sin_a * vel_y
         vy = -sin_a * vel_x + cos_a * vel_y
         yaw_rate = body.angular_velocity
+        # The servo moves first: the wheels point where they point during this substep.
+        self._servo(h_s)
         delta = self._steer_angle_rad
-        forces = tire_forces(vx, vy, yaw_rate, delta, self._wheel_speed_mps, params)
-        body.apply_force_at_local_point(
-            (-forces.fy_front_n * math.sin(delta), forces.fy_front_n * math.cos(delta)),
-            (params.cg_to_front_m, 0.0),
+        if delta != self._cos_sin_of[0]:
+            self._cos_sin_of = (delta, math.cos(delta), math.sin(delta))
+        _, cos_d, sin_d = self._cos_sin_of
+        loads = model.loads(self._ax_mps2, self._ay_mps2)
+        wheel_mps = self._wheel_speed_mps
+        fx_rear, dfx_dw, fy_front, fy_rear, fx_front = model.tires(vx, vy, yaw_rate, cos_d, sin_d, wheel_mps, loads)
+        current_a, dcurrent_dw, _, _ = model.motor(self._motor_mode, self._motor_value, wheel_mps)
+        k = model.k
+        # The driven wheel, implicitly against the tyre and the motor's back-EMF.
+        new_wheel_mps = model.wheel(wheel_mps, k * current_a, k * dcurrent_dw, fx_rear, dfx_dw, h_s)
+        self._wheel_speed_mps = new_wheel_mps
+        # The tyre force the body gets is the one the implicit step balanced against.
+        rear_x = fx_rear + dfx_dw * (new_wheel_mps - wheel_mps) + model.resistance(vx, loads[1])
+        front_x = fx_front * cos_d - fy_front * sin_d
+        front_y = fx_front * sin_d + fy_front * cos_d
+        # One force at the CG (map frame) and the axles' moment about it.
+        force_x = front_x + rear_x
+        force_y = front_y + fy_rear
+        body.force = (cos_a * force_x - sin_a * force_y, sin_a * force_x + cos_a * force_y)
+        body.torque = model.lf * front_y - model.lr * fy_rear
+        # The suspension follows the acceleration the tyres give the body.
+        share = (
+            self._lag_share
+            if h_s == self._substep_s
+            else -math.expm1(-h_s / self._params.load_transfer_time_constant_s)
         )
-        body.apply_force_at_local_point((forces.fx_rear_n, forces.fy_rear_n), (-params.cg_to_rear_m, 0.0))
-        # Actuators advance over the same substep with the forces frozen
-        # (explicit, like pymunk's own integration).
-        self._steer_angle_rad = steer_step(delta, self._steer_cmd_rad, h_s, params)
-        self._wheel_speed_mps = wheel_speed_step(
-            self._wheel_speed_mps, self._motor_mode, self._motor_value, h_s, params
-        )
-        self._tacho_steps += self._wheel_speed_mps * params.erpm_per_mps / 60.0 * TACHO_STEPS_PER_ELECTRICAL_REV * h_s
+        mass_kg = self._params.mass_kg
+        self._ax_mps2 += (force_x / mass_kg - self._ax_mps2) * share
+        self._ay_mps2 += (force_y / mass_kg - self._ay_mps2) * share
+        self._tacho_steps += new_wheel_mps * self._tacho_per_m * h_s
         # Contacts found during this space step are stamped with its end time.
         self._contact_time_s = self.time_s + h_s
         self._space.step(h_s)
         self.time_s += h_s
+        if self._moving_cones:
+            self._check_cones()
+
+    def _check_cones(self) -> None:
+        """Knock over the cones a hit sent faster than the tip speed; forget those at rest."""
+        self._bb_dirty = True
+        for i in sorted(self._moving_cones):
+            cone_body = self._cone_bodies[i]
+            if cone_body.is_sleeping:
+                self._moving_cones.discard(i)
+                continue
+            velocity = cone_body.velocity
+            if not self._knocked[i] and velocity.length > CONE_TIP_SPEED_MPS:
+                self._knock_over(i, math.atan2(velocity.y, velocity.x))
+
+    def _knock_over(self, index: int, heading_rad: float) -> None:
+        """The cone falls over its leading edge and lies there, base to tip along ``heading_rad``."""
+        cone_body = self._cone_bodies[index]
+        old_shape = self._cone_shapes[index]
+        # Lying: the base (where the leading edge was) to the tip, one height further.
+        reach_m = (CONE_BASE_M + CONE_HEIGHT_M) / 2.0
+        x, y = cone_body.position
+        cone_body.position = (x + reach_m * math.cos(heading_rad), y + reach_m * math.sin(heading_rad))
+        cone_body.angle = heading_rad
+        cone_body.velocity = (0.0, 0.0)
+        cone_body.angular_velocity = 0.0
+        shape = pymunk.Poly.create_box(cone_body, (CONE_HEIGHT_M, CONE_BASE_M))
+        shape.collision_type = _CONE
+        shape.friction = old_shape.friction
+        self._space.remove(old_shape)
+        self._space.add(shape)
+        del self._shape_ids[old_shape]
+        self._shape_ids[shape] = ("cone", index)
+        self._cone_shapes[index] = shape
+        self._cone_half_m[index] = (CONE_HEIGHT_M / 2.0, CONE_BASE_M / 2.0)
+        cone_body.moment = pymunk.moment_for_box(CONE_MASS_KG, (CONE_HEIGHT_M, CONE_BASE_M))
+        self._knocked[index] = True
+        self.knock_events.append((self.time_s, index))
 
     @property
     def state(self) -> CarState:
@@ -252,10 +449,7 @@ class SimWorld:
         angle = body.angle
         cos_a, sin_a = math.cos(angle), math.sin(angle)
         vel_x, vel_y = body.velocity
-        if self._motor_mode is MotorMode.DUTY:
-            duty = max(-1.0, min(1.0, self._motor_value))
-        else:
-            duty = max(-1.0, min(1.0, self._wheel_speed_mps / params.no_load_speed_mps))
+        current_a, _, duty, battery_v = self._model.motor(self._motor_mode, self._motor_value, self._wheel_speed_mps)
         return CarState(
             time_s=self.time_s,
             x_m=float(body.position.x),
@@ -269,15 +463,24 @@ class SimWorld:
             erpm=self._wheel_speed_mps * params.erpm_per_mps,
             tachometer=round(self._tacho_steps),
             duty_applied=duty,
+            motor_current_a=current_a,
+            input_voltage_v=battery_v,
         )
 
     def clearance_m(self) -> float:
         """Smallest distance, m, from the car's box to any cone, obstacle or wall.
 
-        0 when touching or overlapping; inf with nothing static in the world.
-        Only shapes near the car are examined: the search box grows until the
-        nearest candidate is provably the nearest shape.
+        0 when touching or overlapping; inf with nothing but the car in the
+        world. Cones count where they are now. Only shapes near the car are
+        examined: the search box grows until the nearest candidate is provably
+        the nearest shape.
         """
+        if self._bb_dirty:
+            self._static_bb = None
+            for shape in self._shape_ids:
+                bb = shape.cache_bb()
+                self._static_bb = bb if self._static_bb is None else self._static_bb.merge(bb)
+            self._bb_dirty = bool(self._moving_cones)
         if self._static_bb is None:
             return math.inf
         car_bb = self._car_shape.cache_bb()
@@ -296,6 +499,12 @@ class SimWorld:
             reach_m = max(reach_m, 1.1 * self._last_clearance_m)
         self._last_clearance_m = self._clearance_search(car_bb, car, reach_m, self._static_bb)
         return self._last_clearance_m
+
+    def _cone_box(self, index: int) -> _BoxGeometry:
+        cone_body = self._cone_bodies[index]
+        half_l, half_w = self._cone_half_m[index]
+        x, y = cone_body.position
+        return _BoxGeometry.make(float(x), float(y), half_l, half_w, float(cone_body.angle))
 
     def _clearance_search(self, car_bb: pymunk.BB, car: _BoxGeometry, reach_m: float, static_bb: pymunk.BB) -> float:
         while True:
@@ -318,6 +527,8 @@ class SimWorld:
                 if bound_m >= best_m:
                     break
                 box = self._boxes.get(shape)
+                if box is None and shape.collision_type == _CONE:
+                    box = self._cone_box(self._shape_ids[shape][1])
                 if box is not None:
                     best_m = min(best_m, _box_box_distance(car, box))
                 else:
@@ -373,6 +584,21 @@ class _SegmentGeometry:
         t = ((x - self.ax) * ex + (y - self.ay) * ey) / (ex * ex + ey * ey)
         t = max(0.0, min(1.0, t))
         return math.hypot(x - self.ax - t * ex, y - self.ay - t * ey) - self.radius_m
+
+
+def _floor_friction(static: pymunk.Body, body: pymunk.Body, lever_m: float) -> tuple[pymunk.Constraint, ...]:
+    """Coulomb friction of a body on the floor: velocity-only joints to the static body, force-limited.
+
+    With no bias the joints never pull the body back, they only brake it,
+    with at most ``mu m g`` (and ``mu m g lever_m`` against turning).
+    """
+    limit_n = CONE_FLOOR_FRICTION * body.mass * GRAVITY_MPS2
+    pivot = pymunk.PivotJoint(static, body, (0.0, 0.0), (0.0, 0.0))
+    gear = pymunk.GearJoint(static, body, 0.0, 1.0)
+    for joint, limit in ((pivot, limit_n), (gear, limit_n * lever_m)):
+        joint.max_bias = 0.0
+        joint.max_force = limit
+    return pivot, gear
 
 
 # Between two disjoint convex shapes the closest pair always has a vertex (or

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -11,9 +12,10 @@ import pytest
 
 from avapp.profiles import R2G
 from avapp.sim.scenario import Box, Pose2D, Scenario, Wall
-from avapp.sim.vehicle_model import MotorMode
+from avapp.sim.vehicle_model import AIR_DENSITY_KGPM3, GRAVITY_MPS2, MotorMode
 from avapp.sim.world import (
     CONE_BASE_M,
+    CONE_HEIGHT_M,
     TACHO_STEPS_PER_ELECTRICAL_REV,
     CarState,
     SimWorld,
@@ -69,18 +71,29 @@ def test_parked_car_with_wheels_turned_stays_put() -> None:
         world.step(0.01)
     state = world.state
     assert math.hypot(state.x_m, state.y_m) < 1e-9
-    assert state.steer_angle_rad == pytest.approx(0.5, abs=1e-6)
+    assert state.steer_angle_rad == pytest.approx(0.5, abs=R2G.servo_deadband_rad)
 
 
-def test_straight_line_speed_follows_duty() -> None:
+def test_straight_line_speed_where_the_motor_balances_the_resistance() -> None:
     world = SimWorld(make_scenario(), R2G)
-    world.set_motor_command(MotorMode.DUTY, 0.125)
+    duty = 0.125
+    world.set_motor_command(MotorMode.DUTY, duty)
     for _ in range(300):
         world.step(0.01)
     state = world.state
-    assert state.vx_mps == pytest.approx(1.0, abs=1e-3)
+    # Steady: k i = c_rr m g + rho CdA v^2 / 2, the winding takes i (R_m + R_b d^2) of d V_oc.
+    k = R2G.motor_force_n_per_a
+    resist_n = R2G.rolling_resistance_coeff * R2G.mass_kg * GRAVITY_MPS2 + 0.5 * AIR_DENSITY_KGPM3 * R2G.drag_area_m2
+    current_a = resist_n / k
+    resistance_ohm = R2G.motor_resistance_ohm + R2G.battery_resistance_ohm * duty**2
+    wheel_mps = (duty * R2G.battery_voltage_v - current_a * resistance_ohm) / k
+    assert state.wheel_speed_mps == pytest.approx(wheel_mps, rel=2e-3)
+    assert state.motor_current_a == pytest.approx(current_a, rel=0.02)
+    assert state.input_voltage_v < R2G.battery_voltage_v
+    # The tyre slips a little to pull: the car is a fraction of a percent slower.
+    assert 0.98 * state.wheel_speed_mps < state.vx_mps < state.wheel_speed_mps
     assert state.y_m == 0.0 and state.yaw_rad == 0.0
-    assert state.duty_applied == 0.125
+    assert state.duty_applied == duty
     assert state.erpm == pytest.approx(state.wheel_speed_mps * R2G.erpm_per_mps, rel=1e-12)
 
 
@@ -237,17 +250,16 @@ def test_step_remainder_is_a_short_substep() -> None:
     assert world.time_s == pytest.approx(0.021, abs=1e-12)
 
 
-def brute_force_cone_clearance_m(state: CarState, cones_xy: npt.NDArray[Any]) -> float:
-    """Distance from the car outline, sampled every 1 mm, to every cone square; 0 inside."""
-    half_l, half_w = R2G.body_length_m / 2, R2G.body_width_m / 2
-    c, s = math.cos(state.yaw_rad), math.sin(state.yaw_rad)
-    # Cones are sensors, so the car can swallow one whole: the outline misses it.
-    rel = cones_xy - np.array([state.x_m, state.y_m])
-    along, across = rel @ np.array([c, s]), rel @ np.array([-s, c])
-    if np.any((np.abs(along) < half_l) & (np.abs(across) < half_w)):
-        return 0.0
-    edge_l = np.linspace(-half_l, half_l, 431)
-    edge_w = np.linspace(-half_w, half_w, 191)
+def _inside_box(points: npt.NDArray[Any], cx: float, cy: float, yaw: float, half_l: float, half_w: float) -> Any:
+    rel = points - np.array([cx, cy])
+    c, s = math.cos(yaw), math.sin(yaw)
+    return (np.abs(rel @ np.array([c, s])) <= half_l) & (np.abs(rel @ np.array([-s, c])) <= half_w)
+
+
+def _outline(cx: float, cy: float, yaw: float, half_l: float, half_w: float, step_m: float) -> npt.NDArray[Any]:
+    """Points every ``step_m`` along an oriented rectangle's edges, map frame."""
+    edge_l = np.linspace(-half_l, half_l, max(2, round(2 * half_l / step_m) + 1))
+    edge_w = np.linspace(-half_w, half_w, max(2, round(2 * half_w / step_m) + 1))
     local = np.vstack(
         (
             np.column_stack((edge_l, np.full_like(edge_l, half_w))),
@@ -256,9 +268,32 @@ def brute_force_cone_clearance_m(state: CarState, cones_xy: npt.NDArray[Any]) ->
             np.column_stack((np.full_like(edge_w, -half_l), edge_w)),
         )
     )
-    outline = local @ np.array([[c, s], [-s, c]]) + np.array([state.x_m, state.y_m])
-    gap = np.maximum(np.abs(outline[:, None, :] - cones_xy[None, :, :]) - CONE_BASE_M / 2, 0.0)
-    return float(np.min(np.hypot(gap[..., 0], gap[..., 1])))
+    c, s = math.cos(yaw), math.sin(yaw)
+    points: npt.NDArray[Any] = local @ np.array([[c, s], [-s, c]]) + np.array([cx, cy])
+    return points
+
+
+def brute_force_cone_clearance_m(world: SimWorld) -> float:
+    """Distance between the car's outline and every cone's, both sampled every 1 mm; 0 on overlap."""
+    state = world.state
+    half_l, half_w = R2G.body_length_m / 2, R2G.body_width_m / 2
+    car = _outline(state.x_m, state.y_m, state.yaw_rad, half_l, half_w, 0.001)
+    best_m = math.inf
+    centres = world.cone_positions_xy
+    centre_m = np.hypot(centres[:, 0] - state.x_m, centres[:, 1] - state.y_m)
+    # Only cones whose centres are near the nearest one's can hold the closest outline.
+    near = centre_m <= centre_m.min() + 2 * math.hypot(half_l, half_w) + CONE_HEIGHT_M
+    for (x, y), yaw, knocked in zip(centres[near], world.cone_yaws_rad[near], world.cone_knocked[near], strict=True):
+        cone_l = CONE_HEIGHT_M / 2 if knocked else CONE_BASE_M / 2
+        cone = _outline(float(x), float(y), float(yaw), cone_l, CONE_BASE_M / 2, 0.001)
+        if (
+            _inside_box(car, float(x), float(y), float(yaw), cone_l, CONE_BASE_M / 2).any()
+            or _inside_box(cone, state.x_m, state.y_m, state.yaw_rad, half_l, half_w).any()
+        ):
+            return 0.0
+        gaps = np.hypot(*(car[:, None, :] - cone[None, :, :]).transpose(2, 0, 1))
+        best_m = min(best_m, float(gaps.min()))
+    return best_m
 
 
 def test_clearance_matches_brute_force_along_a_wandering_drive() -> None:
@@ -266,9 +301,97 @@ def test_clearance_matches_brute_force_along_a_wandering_drive() -> None:
     cones = [(float(x), float(y)) for x, y in rng.uniform(-3.0, 3.0, size=(60, 2)) if math.hypot(x, y) > 0.6]
     world = SimWorld(make_scenario(cones=cones), R2G)
     world.set_motor_command(MotorMode.DUTY, 0.1)
-    cones_xy = np.array(cones)
     for k in range(400):
         world.set_steer_command(0.5 * math.sin(0.02 * k))
         world.step(0.01)
         if k % 10 == 0:
-            assert world.clearance_m() == pytest.approx(brute_force_cone_clearance_m(world.state, cones_xy), abs=1e-3)
+            assert world.clearance_m() == pytest.approx(brute_force_cone_clearance_m(world), abs=1.5e-3)
+    # The drive did hit and move cones: the clearance followed them.
+    assert world.cone_contacts > 0
+    assert np.any(np.hypot(*(world.cone_positions_xy - np.array(cones)).T) > 0.01)
+
+
+# --- actuator timing ------------------------------------------------------------
+
+
+def test_servo_takes_commands_only_at_its_pwm_frames_after_its_delay() -> None:
+    params = dataclasses.replace(R2G, servo_update_hz=50.0, servo_delay_s=0.005)
+    world = SimWorld(make_scenario(), params, substep_s=0.001)
+    world.step(0.001)  # the frame at t = 0 has gone out with the straight command
+    world.set_steer_command(0.3)
+    angles = []
+    for _ in range(40):
+        world.step(0.001)
+        angles.append(world.state.steer_angle_rad)
+    # Next frame at 20 ms, acted on from 25 ms: nothing moves before.
+    moved = [i for i, angle in enumerate(angles) if angle != 0.0]
+    assert moved and round(world.time_s, 6) == 0.041
+    first_s = 0.002 + moved[0] * 0.001
+    assert first_s == pytest.approx(0.026, abs=1e-9)  # the substep after the one starting at 25 ms
+
+
+def test_servo_command_between_frames_is_missed_until_the_next() -> None:
+    world = SimWorld(make_scenario(), R2G, substep_s=0.0025)
+    world.step(0.005)
+    world.set_steer_command(0.2)
+    world.step(0.005)
+    world.set_steer_command(0.0)  # withdrawn before the 20 ms frame
+    world.step(0.05)
+    assert world.state.steer_angle_rad == 0.0
+
+
+# --- cones as bodies -----------------------------------------------------------
+
+
+def test_slow_push_slides_a_cone_without_knocking_it() -> None:
+    world = SimWorld(make_scenario(cones=[(0.5, 0.0)]), R2G)
+    world.set_motor_command(MotorMode.RPM, 0.3 * R2G.erpm_per_mps)  # 0.3 m/s, below the tip speed
+    for _ in range(300):
+        world.step(0.01)
+    assert world.collisions == 1 and world.cone_contacts == 1
+    assert not world.cone_knocked[0]
+    # Pushed ahead of the bumper: its near face at the car's front.
+    x_m, y_m = world.cone_positions_xy[0]
+    front_m = world.state.x_m + R2G.body_length_m / 2
+    assert x_m == pytest.approx(front_m + CONE_BASE_M / 2, abs=0.01)
+    assert abs(y_m) < 0.02
+
+
+def test_fast_hit_knocks_a_cone_over_and_it_stays_where_it_fell() -> None:
+    world = SimWorld(make_scenario(cones=[(1.0, 0.1)]), R2G)
+    world.set_motor_command(MotorMode.DUTY, 0.25)  # 2 m/s, past the cone's side
+    for _ in range(150):
+        world.step(0.01)
+    assert world.cone_knocked[0]
+    assert [index for _, index in world.knock_events] == [0]
+    assert world.collisions >= 1 and world.collision_events[0][1:] == ("cone", 0)
+    lying_xy = world.cone_positions_xy[0].copy()
+    assert math.hypot(*(lying_xy - np.array([1.0, 0.1]))) > 0.03
+    world.set_motor_command(MotorMode.BRAKE, 20.0)
+    for _ in range(300):
+        world.step(0.01)
+    np.testing.assert_array_equal(world.cone_positions_xy[0], lying_xy)  # at rest where it fell
+
+
+def test_pushed_cone_hits_the_next_and_every_contact_counts() -> None:
+    world = SimWorld(make_scenario(cones=[(0.5, 0.0), (0.62, 0.0)]), R2G)
+    world.set_motor_command(MotorMode.RPM, 0.3 * R2G.erpm_per_mps)
+    for _ in range(300):
+        world.step(0.01)
+    # The car touches the first, the first the second (then the car may touch it too).
+    assert world.cone_contacts >= 2
+    counts = world.cone_contact_counts
+    assert counts[0] >= 1 and counts[1] >= 1
+    assert world.cone_positions_xy[1][0] > 0.7
+
+
+def test_cones_at_rest_cost_nothing_and_report_their_layout() -> None:
+    cones = [(float(x), 3.0) for x in range(100)]
+    world = SimWorld(make_scenario(cones=cones), R2G)
+    world.set_motor_command(MotorMode.DUTY, 0.125)
+    for _ in range(100):
+        world.step(0.01)
+    np.testing.assert_array_equal(world.cone_positions_xy, np.array(cones))
+    assert not world.cone_knocked.any()
+    assert world.cone_contacts == 0
+    np.testing.assert_array_equal(world.cones_xy, np.array(cones))  # the layout, unchanged
