@@ -10,7 +10,7 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from avapp.profiles import R2G
+from avapp.profiles import MODEL3, R2G
 from avapp.sim.scenario import Box, Pose2D, Scenario, Wall
 from avapp.sim.vehicle_model import AIR_DENSITY_KGPM3, GRAVITY_MPS2, MotorMode
 from avapp.sim.world import (
@@ -48,11 +48,11 @@ def make_scenario(
     )
 
 
-def drive_circle(speed_mps: float, steer_rad: float, params: VehicleParams = R2G) -> CarState:
+def drive_circle(speed_mps: float, steer_rad: float, params: VehicleParams = R2G, steps: int = 800) -> CarState:
     world = SimWorld(make_scenario(), params)
     world.set_steer_command(steer_rad)
     world.set_motor_command(MotorMode.RPM, speed_mps * params.erpm_per_mps)
-    for _ in range(800):  # 8 s: several time constants of every state
+    for _ in range(steps):  # 8 s: several time constants of every state
         world.step(0.01)
     return world.state
 
@@ -395,3 +395,48 @@ def test_cones_at_rest_cost_nothing_and_report_their_layout() -> None:
     assert not world.cone_knocked.any()
     assert world.cone_contacts == 0
     np.testing.assert_array_equal(world.cones_xy, np.array(cones))  # the layout, unchanged
+
+
+# --- handling ------------------------------------------------------------------
+
+
+def steady_understeer_deg_per_g(params: VehicleParams, speed_mps: float, steer_rad: float) -> tuple[float, float]:
+    """(understeer gradient, lateral acceleration in g) of a steady circle: K = (delta - L / R) / a_y."""
+    state = drive_circle(speed_mps, steer_rad, params, steps=2000)
+    speed = math.hypot(state.vx_mps, state.vy_mps)
+    radius_m = speed / state.yaw_rate_radps
+    lateral_mps2 = speed * state.yaw_rate_radps
+    gradient = (state.steer_angle_rad - params.wheelbase_m / radius_m) / lateral_mps2
+    return math.degrees(gradient) * GRAVITY_MPS2, lateral_mps2 / GRAVITY_MPS2
+
+
+def test_model3_understeers_as_its_tyres_say_and_more_at_the_limit() -> None:
+    linear = MODEL3.understeer_gradient_rad_per_mps2 * GRAVITY_MPS2 * 180.0 / math.pi
+    low, low_g = steady_understeer_deg_per_g(MODEL3, 10.0, 0.05)
+    high, high_g = steady_understeer_deg_per_g(MODEL3, 20.0, 0.05)
+    assert low_g < 0.2 and high_g > 0.4
+    assert low == pytest.approx(linear, rel=0.05)
+    # Load transfer to the outer wheels costs the front (60 % of the roll stiffness) more grip.
+    assert high > low + 0.1
+
+
+def test_acceleration_never_beats_the_friction() -> None:
+    # Full lock at half duty from rest: wheelspin, then a power slide. The
+    # tyres (friction ellipse, mu 1.0 both ways) plus the rolling resistance
+    # can give the body at most (mu + c_rr) g, whatever it does.
+    world = SimWorld(make_scenario(), R2G)
+    world.set_motor_command(MotorMode.DUTY, 0.5)
+    world.set_steer_command(0.6)
+    dt_s = 0.01
+    peak_mps2 = 0.0
+    last: tuple[float, float] | None = None
+    for _ in range(400):
+        world.step(dt_s)
+        state = world.state
+        c, s = math.cos(state.yaw_rad), math.sin(state.yaw_rad)
+        velocity = (c * state.vx_mps - s * state.vy_mps, s * state.vx_mps + c * state.vy_mps)
+        if last is not None:
+            peak_mps2 = max(peak_mps2, math.hypot(velocity[0] - last[0], velocity[1] - last[1]) / dt_s)
+        last = velocity
+    limit_mps2 = (R2G.tire_friction_long_coeff + R2G.rolling_resistance_coeff) * GRAVITY_MPS2
+    assert 0.5 * limit_mps2 < peak_mps2 <= limit_mps2
