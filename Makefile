@@ -16,6 +16,8 @@ $(BIN)/.installed: requirements.txt requirements-dev.txt
 	# pyvesc 1.0.5 declares a dependency name that now resolves to an unrelated
 	# package; its real import (PyCRC) comes from pythoncrc, in requirements.txt.
 	$(BIN)/python -m pip install --quiet --no-deps pyvesc==1.0.5
+	# The optional train extra (pyproject), for the training test.
+	$(BIN)/python -m pip install --quiet torch==2.13.0 onnx==1.23.2
 	touch $@
 
 sim: $(BIN)/.installed

@@ -18,6 +18,7 @@ from avapp.configload import Settings, apply_overrides, build, invalid, read_tom
 from avapp.drivers.cameras import CamerasConfig
 from avapp.drivers.gamepad import GamepadSettings
 from avapp.errors import ConfigError
+from avapp.pipeline.detector import DetectorConfig
 from avapp.pipeline.localization import LocalizationConfig
 from avapp.pipeline.prediction import PredictionConfig
 from avapp.profiles import CONTROL_PROFILES, PROFILES, SECTION_NOTES
@@ -263,6 +264,7 @@ class Config(Settings):
     )
     gamepad: GamepadSettings = field(default_factory=GamepadSettings, metadata=section("the driver's pad and modes"))
     cameras: CamerasConfig = field(default_factory=CamerasConfig, metadata=section("the car's stereo cameras"))
+    detector: DetectorConfig = field(default_factory=DetectorConfig, metadata=section("cone detection in the images"))
     logging: LoggingConfig = field(default_factory=LoggingConfig, metadata=section("logs and run outputs"))
     vehicle: dict[str, VehicleParams] = field(default_factory=lambda: dict(PROFILES), metadata=section(_VEHICLE_HELP))
     control: dict[str, ControlProfile] = field(

@@ -159,6 +159,8 @@ SUBCOMMANDS: dict[str, str] = {
     "calibrate": "avapp.calibration:main",
     "gamepad": "avapp.drivers.gamepad:main",
     "smoke": "avapp.smoke:main",
+    "train": "avapp.training.cli:main",
+    "evaluate": "avapp.evaluate:main",
 }
 
 

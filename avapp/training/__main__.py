@@ -1,0 +1,5 @@
+import sys
+
+from avapp.training.cli import main
+
+sys.exit(main())
