@@ -70,8 +70,10 @@ class ControlProfile(Settings):
 # - Servo: the VESC's servo output sends a 50 Hz PWM frame
 #   (SERVO_OUT_RATE_HZ, vesc-protocol.md section 4); digital RC servos list a
 #   dead band of 1 us of pulse width (e.g. Savox SC-1258TG), 1 us = 0.001
-#   position = 1.5 mrad at the wheels here, so +-0.8 mrad; 5 ms from frame to
-#   motion (assumed); lag and slew as before.
+#   position = 1.5 mrad at the wheels here, so +-0.8 mrad. No dead time of
+#   its own beyond the frame (the frame adds 10 ms on average; the 50 ms lag
+#   and the slew limit carry the servo's response; no sourced figure for a
+#   further delay: servo_delay_s is there for a servo that has one).
 R2G = VehicleParams(
     name="r2g",
     wheelbase_m=0.257,
@@ -99,7 +101,7 @@ R2G = VehicleParams(
     max_steer_rate_radps=6.0,
     steer_time_constant_s=0.05,
     servo_update_hz=50.0,
-    servo_delay_s=0.005,
+    servo_delay_s=0.0,
     servo_deadband_rad=0.0008,
     no_load_speed_mps=8.0,  # 3S pack
     erpm_per_mps=1909.86,  # 2 pole pairs x 3.2 gear x 60 / (2 pi x 0.032 m)
