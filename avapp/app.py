@@ -111,6 +111,7 @@ class App:
             max_steer_rad=self.vehicle.max_steer_rad,
             max_brake_current_a=self.vehicle.max_brake_current_a,
             erpm_per_mps=self.vehicle.erpm_per_mps,
+            arming=config.safety.require_arming,
         )
         estimator = self.parts.estimator or ESTIMATORS["odometry"](self.ctx)
         timeout_s = config.drivers.lockstep_read_timeout_s if options.fast else config.drivers.read_timeout_s
@@ -131,6 +132,7 @@ class App:
             for camera in self.devices.cameras.values()
         ]
         own.extend(cameras)
+        own.extend(self._driver_nodes())
         if options.status_line:
             own.append(StatusLine(self.mission.name, config.logging.status_line_hz))
         wrap = self.parts.wrap_node
@@ -145,6 +147,29 @@ class App:
         self.loop_wall_s = math.nan
         self.outputs_wall_s = math.nan
         self._supervisor: Supervisor | None = None
+
+    def _driver_nodes(self) -> list[Node]:
+        """The pad's node (when there is a pad) and the driver modes (when the gate requires arming).
+
+        Without a pad the modes see it lost: the car stays disarmed.
+        """
+        nodes: list[Node] = []
+        pad = self.devices.gamepad
+        if pad is not None:
+            from avapp.drivers.gamepad import GamepadNode
+
+            nodes.append(GamepadNode(pad.snapshot))
+        if self.config.safety.require_arming:
+            from avapp.safety.modes import DriverModes
+            from avapp.safety.modes_node import DriverModesNode
+
+            modes = DriverModes(
+                self.config.gamepad.modes,
+                max_steer_rad=self.vehicle.max_steer_rad,
+                max_duty=self.config.safety.max_duty,
+            )
+            nodes.append(DriverModesNode(modes))
+        return nodes
 
     def add_node(self, node: Node, *, topics: tuple[TopicSpec[Any], ...] = ()) -> None:
         """Add a node (and any topics it declares) before ``run()``: nothing else to edit."""

@@ -142,6 +142,23 @@ class SimConfig(Settings):
         ' "odometry" = dead reckoning from ERPM and steering (drifts),'
         ' "ekf" = wheel speed, steering and cones against the course\'s cone map (avapp/pipeline/localization.py)',
     )
+    driver: str = setting(
+        "hands_off",
+        choices=("hands_off", "route", "inattentive", "adversarial"),
+        help='the scripted driver at the sim gamepad: "hands_off" arms and lets the system drive,'
+        ' "route" drives the route itself, "inattentive" lets go now and then, "adversarial" aims at obstacles',
+    )
+    driver_mode: str = setting(
+        "assist",
+        choices=("assist", "auto", "manual"),
+        help="the mode the scripted driver selects after arming (auto: the driver holds the deadman)",
+    )
+    driver_rearm_s: float = setting(
+        2.0,
+        unit="s",
+        above=0.0,
+        help="the scripted driver presses arm (and the mode) again this often: a disarmed car is re-armed",
+    )
     physics_substep_s: float = setting(
         0.0025,
         unit="s",

@@ -159,5 +159,9 @@ class Gamepad(ABC):
     async def read(self) -> GamepadState:
         """The next state change; a disconnect yields ``connected=False``."""
 
+    @abstractmethod
+    def snapshot(self, now_s: float) -> GamepadState:
+        """The latest reading at once (a pad held still sends nothing new: the app samples it)."""
+
     def close(self) -> None:
         """Release the device."""

@@ -638,6 +638,7 @@ class GamepadNode(Node):
 
     name = "gamepad"
     outputs = (GAMEPAD,)
+    declares = (GAMEPAD,)
     assert GAMEPAD.rate_hz is not None
     trigger = Rate(GAMEPAD.rate_hz)
 

@@ -20,13 +20,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum, IntEnum
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from avapp.configload import Settings, setting
 from avapp.messages import ActuatorCommand, AppEvent, ControlCommand, GateState, MotorTelemetry
 from avapp.pipeline.odometry import speed_from_erpm
 from avapp.runtime import Inputs, Node, Outputs, Rate
 from avapp.topics import ACTUATOR_COMMAND, CONTROL_COMMAND, EVENTS, MOTOR_TELEMETRY, VEHICLE_STATE, TopicSpec
+
+if TYPE_CHECKING:
+    from avapp.safety.modes import ModeOutput
 
 
 class Severity(IntEnum):
@@ -45,6 +48,8 @@ class Reason(Enum):
     SHUTDOWN = "shutdown"
     STEER_LIMITED = "steer_limited"
     DUTY_LIMITED = "duty_limited"
+    DISARMED = "disarmed"  # the driver has not armed the car (start, restart, after a stop)
+    MODE_STALE = "mode_stale"  # the driver modes' output is missing
 
 
 SEVERITY: dict[Reason, Severity] = {
@@ -58,6 +63,8 @@ SEVERITY: dict[Reason, Severity] = {
     Reason.SHUTDOWN: Severity.IMMEDIATE_STOP,
     Reason.STEER_LIMITED: Severity.INFO,
     Reason.DUTY_LIMITED: Severity.INFO,
+    Reason.DISARMED: Severity.SOFT_STOP,
+    Reason.MODE_STALE: Severity.SOFT_STOP,
 }
 
 # Events that stay until the process restarts: a faulted motor controller or a
@@ -76,6 +83,11 @@ class SafetyConfig(Settings):
         0.5, unit="s", min=0.0, help="inputs must be healthy this long before the gate re-engages"
     )
     stopped_speed_mps: float = setting(0.05, unit="m/s", above=0.0, help="below this the car counts as stopped")
+    require_arming: bool = setting(
+        True,
+        help="commands come through the driver modes (drive_mode): nothing moves until the driver arms the car;"
+        " false: the controller's command directly (controller-level tests)",
+    )
 
 
 def next_state(
@@ -105,7 +117,7 @@ class SafetyGate(Node):
     """
 
     name = "safety_gate"
-    inputs = (CONTROL_COMMAND, VEHICLE_STATE, MOTOR_TELEMETRY)
+    inputs: tuple[TopicSpec[Any], ...] = (CONTROL_COMMAND, VEHICLE_STATE, MOTOR_TELEMETRY)
     outputs = (ACTUATOR_COMMAND, EVENTS)
     assert ACTUATOR_COMMAND.rate_hz is not None
     trigger = Rate(ACTUATOR_COMMAND.rate_hz)
@@ -117,8 +129,19 @@ class SafetyGate(Node):
         max_steer_rad: float,
         max_brake_current_a: float,
         erpm_per_mps: float = 1.0,
+        arming: bool = False,
     ) -> None:
         self.config = config
+        # With arming, the command source is the driver modes' blended command
+        # (avapp.safety.modes): the driver arms, and takes over any axis.
+        self.arming = arming
+        if arming:
+            from avapp.safety.modes_node import DRIVE_MODE
+
+            self.drive_mode: TopicSpec[Any] | None = DRIVE_MODE
+            self.inputs = (DRIVE_MODE, CONTROL_COMMAND, VEHICLE_STATE, MOTOR_TELEMETRY)
+        else:
+            self.drive_mode = None
         self.max_steer_rad = max_steer_rad
         self.max_brake_current_a = max_brake_current_a
         self.erpm_per_mps = erpm_per_mps
@@ -136,13 +159,23 @@ class SafetyGate(Node):
         # Speed from the motor controller, independent of the estimator, so
         # that one failing source does not blind the gate.
         speed_mps = speed_from_erpm(telemetry.erpm, self.erpm_per_mps) if telemetry else math.nan
-        command = self.judge(
-            inputs.fresh(CONTROL_COMMAND),
-            state_fresh=inputs.alive(VEHICLE_STATE),
-            telemetry=telemetry,
-            speed_mps=speed_mps,
-            now_s=now_s,
-        )
+        if self.drive_mode is not None:
+            command = self.judge_mode(
+                inputs.fresh(self.drive_mode),
+                inputs.fresh(CONTROL_COMMAND),
+                state_fresh=inputs.alive(VEHICLE_STATE),
+                telemetry=telemetry,
+                speed_mps=speed_mps,
+                now_s=now_s,
+            )
+        else:
+            command = self.judge(
+                inputs.fresh(CONTROL_COMMAND),
+                state_fresh=inputs.alive(VEHICLE_STATE),
+                telemetry=telemetry,
+                speed_mps=speed_mps,
+                now_s=now_s,
+            )
         out: dict[TopicSpec[Any], Any] = {ACTUATOR_COMMAND: command}
         key = (command.gate_state, command.reasons)
         if key != self._last_key:
@@ -150,6 +183,43 @@ class SafetyGate(Node):
             detail = command.gate_state.value + (f": {', '.join(command.reasons)}" if command.reasons else "")
             out[EVENTS] = AppEvent(now_s, "gate", self.name, detail)
         return out
+
+    def judge_mode(
+        self,
+        mode: ModeOutput | None,
+        system: ControlCommand | None,
+        *,
+        state_fresh: bool,
+        telemetry: MotorTelemetry | None,
+        speed_mps: float,
+        now_s: float,
+    ) -> ActuatorCommand:
+        """One gate tick on the driver modes' command; ``system`` is the controller's (None when stale).
+
+        Disarmed or missing modes hold the car. The controller's command is
+        judged only while it commands an axis (ASSIST, AUTO): a driver in
+        MANUAL is not stopped by a controller it does not use.
+        """
+        from avapp.safety.modes import Source
+
+        events: set[Reason] = set()
+        request: tuple[float, float, float] | None = None
+        if mode is None:
+            events.add(Reason.MODE_STALE)
+        elif not mode.armed:
+            events.add(Reason.DISARMED)
+        else:
+            request = (mode.steer_angle_rad, mode.duty, mode.brake_share)
+            if Source.SYSTEM in (mode.steer_source, mode.throttle_source):
+                if system is None:
+                    events.add(Reason.CONTROL_STALE)
+                elif not (math.isfinite(system.steer_angle_rad) and math.isfinite(system.duty)):
+                    events.add(Reason.NON_FINITE_COMMAND)
+        if request is not None and not all(math.isfinite(v) for v in request):
+            events.add(Reason.NON_FINITE_COMMAND)
+        return self._decide(
+            events, request, state_fresh=state_fresh, telemetry=telemetry, speed_mps=speed_mps, now_s=now_s
+        )
 
     def judge(
         self,
@@ -162,10 +232,28 @@ class SafetyGate(Node):
     ) -> ActuatorCommand:
         """One gate tick. ``command``/``telemetry`` are None when stale."""
         events: set[Reason] = set()
+        request: tuple[float, float, float] | None = None
         if command is None:
             events.add(Reason.CONTROL_STALE)
         elif not (math.isfinite(command.steer_angle_rad) and math.isfinite(command.duty)):
             events.add(Reason.NON_FINITE_COMMAND)
+        else:
+            request = (command.steer_angle_rad, command.duty, 0.0)
+        return self._decide(
+            events, request, state_fresh=state_fresh, telemetry=telemetry, speed_mps=speed_mps, now_s=now_s
+        )
+
+    def _decide(
+        self,
+        events: set[Reason],
+        request: tuple[float, float, float] | None,
+        *,
+        state_fresh: bool,
+        telemetry: MotorTelemetry | None,
+        speed_mps: float,
+        now_s: float,
+    ) -> ActuatorCommand:
+        """The events of the inputs, the state machine, and what goes out. ``request``: steer, duty, brake share."""
         if not state_fresh:
             events.add(Reason.STATE_STALE)
         if telemetry is None:
@@ -179,9 +267,10 @@ class SafetyGate(Node):
 
         steer_rad = 0.0
         duty = 0.0
-        if command is not None and Reason.NON_FINITE_COMMAND not in events:
-            steer_rad = command.steer_angle_rad
-            duty = command.duty
+        brake_share = 0.0
+        if request is not None and Reason.NON_FINITE_COMMAND not in events:
+            steer_rad, duty, brake_share = request
+            brake_share = min(max(brake_share, 0.0), 1.0)
             if abs(steer_rad) > self.max_steer_rad:
                 events.add(Reason.STEER_LIMITED)
                 steer_rad = math.copysign(self.max_steer_rad, steer_rad)
@@ -204,6 +293,10 @@ class SafetyGate(Node):
         reasons = tuple(sorted(e.value for e in events))
         if self.state is GateState.ENGAGED:
             self._held_steer_rad = steer_rad
+            if brake_share > 0.0:  # the driver's brake (or a released deadman): brake, steering as asked
+                return ActuatorCommand(
+                    now_s, steer_rad, 0.0, brake_share * self.max_brake_current_a, self.state, reasons
+                )
             return ActuatorCommand(now_s, steer_rad, duty, 0.0, self.state, reasons)
         if severity >= Severity.IMMEDIATE_STOP:
             brake_a, steer_out = self.config.hard_brake_share * self.max_brake_current_a, 0.0

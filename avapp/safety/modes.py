@@ -118,7 +118,9 @@ def next_mode(mode: DriveMode, event: ModeEvent) -> DriveMode:
         return DriveMode.MANUAL if event is ModeEvent.ARM else DriveMode.DISARMED
     # Armed from here on.
     if event is ModeEvent.SYSTEM_LOST:
-        return mode if mode is DriveMode.MANUAL else DriveMode.DISARMED
+        # A stale or non-finite controller is not a latched fault: the gate
+        # stops the car on it and re-engages once the controller is back.
+        return mode
     if event in (ModeEvent.BRAKE, ModeEvent.SELECT_MANUAL):
         return DriveMode.MANUAL
     if event is ModeEvent.SELECT_ASSIST:
@@ -376,6 +378,10 @@ class DriverModes:
                 throttle_source, duty, brake = Source.SYSTEM, system_duty, 0.0
             else:
                 reasons.add("deadman_released")
+        if system is None and throttle_source is Source.SYSTEM:
+            # The controller is gone: brake, steering held; the gate stops on it too.
+            duty, brake = 0.0, config.stop_brake_share
+            reasons.add("system_lost")
 
         # The boundary: within the limits whatever came in; a brake never drives.
         steer_rad = _clip(steer_rad, self.max_steer_rad)

@@ -36,6 +36,8 @@ class DriverModesNode(Node):
     inputs = (GAMEPAD, CONTROL_COMMAND)
     feedback = (ACTUATOR_COMMAND,)
     outputs = (DRIVE_MODE, EVENTS)
+    # The pad's topic too: without a pad it stays empty and the modes see the pad lost.
+    declares = (GAMEPAD, DRIVE_MODE)
     assert DRIVE_MODE.rate_hz is not None
     trigger = Rate(DRIVE_MODE.rate_hz)
 

@@ -108,6 +108,16 @@ class RouteFollower(DriverModel):
         return Sticks(_unit(steer_rad / self.max_steer_rad), _unit(throttle), self.hold)
 
 
+class HandsOff(DriverModel):
+    """The driver of an engaged car: sticks and triggers at rest, the deadman held (for AUTO)."""
+
+    def __init__(self, hold: frozenset[str] = frozenset({"deadman"})) -> None:
+        self.hold = hold
+
+    def act(self, now_s: float, view: DriverView | None) -> Sticks:
+        return Sticks(0.0, 0.0, self.hold)
+
+
 class InattentiveDriver(DriverModel):
     """A route follower who lets go of everything for ``lapse_s`` every ``every_s``, first at ``first_s``."""
 
@@ -188,18 +198,32 @@ class ArmScript:
     press_s: float = 0.1
     mode: str | None = None  # "assist", "auto" or None (stay in MANUAL)
     rearm_after_s: float = 0.5  # after a pad dropout ends
+    # A driver watching the car arms it again this often (None: never); a press
+    # on an armed car changes nothing, and arming is refused while a fault stands.
+    rearm_every_s: float | None = None
 
     def buttons(self, now_s: float, arm_times_s: Sequence[float]) -> tuple[frozenset[str], bool]:
         """The buttons pressed at ``now_s`` and whether the sticks must be neutral."""
         for start_s in arm_times_s:
-            t = now_s - start_s
-            if 0.0 <= t < self.press_s:
-                return frozenset({"arm"}), True
-            if self.mode is not None and 2 * self.press_s <= t < 3 * self.press_s:
-                return frozenset({self.mode}), True
-            if 0.0 <= t < 3 * self.press_s:
-                return frozenset(), True
+            pressed = self._press(now_s - start_s)
+            if pressed is not None:
+                return pressed, True
+        if self.rearm_every_s is not None and arm_times_s and now_s > arm_times_s[0]:
+            # The watching driver's presses leave the sticks where the driver model has them.
+            pressed = self._press((now_s - arm_times_s[0]) % self.rearm_every_s)
+            if pressed is not None:
+                return pressed, False
         return frozenset(), False
+
+    def _press(self, t_s: float) -> frozenset[str] | None:
+        """What a press sequence started ``t_s`` ago holds now: arm, a pause, the mode; None when over."""
+        if 0.0 <= t_s < self.press_s:
+            return frozenset({"arm"})
+        if self.mode is not None and 2 * self.press_s <= t_s < 3 * self.press_s:
+            return frozenset({self.mode})
+        if 0.0 <= t_s < 3 * self.press_s:
+            return frozenset()
+        return None
 
 
 class SimGamepad(Gamepad):
@@ -265,7 +289,7 @@ def scene_targets(scene: SimScene, *, spacing_m: float = 0.25) -> list[tuple[flo
     return targets
 
 
-DRIVER_MODELS: tuple[str, ...] = ("route", "inattentive", "adversarial")
+DRIVER_MODELS: tuple[str, ...] = ("hands_off", "route", "inattentive", "adversarial")
 
 
 def driver_model(
@@ -279,6 +303,8 @@ def driver_model(
 ) -> DriverModel:
     """The driver model called ``name`` (``DRIVER_MODELS``)."""
     route = RouteFollower(path, wheelbase_m=wheelbase_m, max_steer_rad=max_steer_rad, target_speed_mps=target_speed_mps)
+    if name == "hands_off":
+        return HandsOff()
     if name == "route":
         return route
     if name == "inattentive":

@@ -14,12 +14,13 @@ Its nodes, in tick order:
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import numpy.typing as npt
 
 from avapp.config import Config
-from avapp.drivers.base import Camera
+from avapp.drivers.base import Camera, Gamepad
 from avapp.drivers.nodes import Devices
 from avapp.errors import ScenarioError
 from avapp.messages import ConeDetections, VehicleState
@@ -271,6 +272,7 @@ class SimPlatform(Platform):
             devices = Devices(motor=sim_motor(config.drivers, shared), servo=sim_servo(config.drivers, shared))
         if config.sim.cameras.enabled:
             devices.cameras = self._cameras(ctx, world)
+        devices.gamepad = self._gamepad(ctx, world)
         perception_seed, estimator_seed = np.random.SeedSequence(ctx.seed).spawn(2)
         perception = TruthConeSource(s.cones_xy, config.sim.truth_perception, np.random.default_rng(perception_seed))
         if config.sim.estimator == "truth":
@@ -327,6 +329,38 @@ class SimPlatform(Platform):
             return ScenarioPose(car.x_m, car.y_m, car.yaw_rad), clock.now()
 
         return make_sim_cameras(renderer, pose_source)
+
+    def _gamepad(self, ctx: BuildContext, world: SimWorld) -> Gamepad:
+        """The scripted driver's pad: it arms the car, selects the mode, and drives as its model says."""
+        from avapp.sim.gamepad import ArmScript, DriverView, SimGamepad, driver_model
+
+        c = self.config.sim
+        s = self.scenario
+        targets = [(float(x), float(y)) for x, y in s.cones_xy]
+        for box in s.obstacles:
+            targets += [(float(x), float(y)) for x, y in box.corners_xy()]
+        model = driver_model(
+            c.driver,
+            path=Path(ctx.mission.route_xy),
+            targets=targets,
+            wheelbase_m=ctx.vehicle.wheelbase_m,
+            max_steer_rad=ctx.vehicle.max_steer_rad,
+            target_speed_mps=ctx.mission.top_speed_mps,
+        )
+        mode = None if c.driver_mode == "manual" else c.driver_mode
+
+        def view() -> DriverView:
+            car = world.state
+            speed = math.copysign(math.hypot(car.vx_mps, car.vy_mps), car.vx_mps)
+            return DriverView(car.x_m, car.y_m, car.yaw_rad, speed)
+
+        return SimGamepad(
+            model,
+            view=view,
+            clock=ctx.clock.now,
+            script=ArmScript(mode=mode, rearm_every_s=c.driver_rearm_s),
+            dropouts=self.faults.gamepad_dropouts(),
+        )
 
     def _check_start(self, ctx: BuildContext) -> None:
         # The scenario loader checks the start with the profile's default body;

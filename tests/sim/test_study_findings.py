@@ -47,7 +47,8 @@ def test_boundary_layer_removes_chattering_without_hurting_tracking(run_sim: Run
     # Without a real boundary layer (close to the pure sign law, eq. 5.1) the
     # steering bangs between its limits and the car leaves the road.
     assert sign_like["steer_saturation_share"] > 0.5
-    assert sign_like["cte_rms_m"] > 5 * wide["cte_rms_m"]
+    assert not sign_like["success"] and sign_like["cte_max_m"] > sign_like["course_margin_m"]
+    assert sign_like["cte_rms_m"] > 3 * wide["cte_rms_m"]
 
 
 def test_lookahead_two_metres_is_the_compromise(run_sim: RunSim) -> None:

@@ -10,6 +10,7 @@ import pytest
 
 from avapp.messages import ActuatorCommand, ControlCommand, GateState, MotorTelemetry
 from avapp.safety.gate import LATCHED, SEVERITY, Reason, SafetyConfig, SafetyGate, Severity
+from avapp.safety.modes import ARMED_MODES, DriveMode, ModeOutput, Source
 
 MAX_STEER_RAD = 0.6
 MAX_BRAKE_A = 20.0
@@ -24,6 +25,19 @@ def _telemetry(t: float, fault: int = 0) -> MotorTelemetry:
     return MotorTelemetry(t, 1000.0, 0.2, 1.0, 11.1, 0, fault_code=fault)
 
 
+def _mode(
+    t: float, mode: DriveMode = DriveMode.ASSIST, *, steer: float = 0.1, duty: float = 0.2, brake: float = 0.0
+) -> ModeOutput:
+    source = Source.SYSTEM if mode in (DriveMode.ASSIST, DriveMode.AUTO) else Source.DRIVER
+    if mode is DriveMode.DISARMED:
+        source = Source.NONE
+    return ModeOutput(t, mode, mode in ARMED_MODES, source, source, steer, duty, brake)
+
+
+# A trigger with this key goes through the driver modes' path (judge_mode) with that output.
+MODE = "mode"
+
+
 def _tick(gate: SafetyGate, t: float, *, speed: float = 1.0, **over: Any) -> ActuatorCommand:
     inputs: dict[str, Any] = {
         "command": _command(t),
@@ -32,6 +46,9 @@ def _tick(gate: SafetyGate, t: float, *, speed: float = 1.0, **over: Any) -> Act
         "speed_mps": speed,
     }
     inputs.update(over)
+    if MODE in inputs:
+        mode = inputs.pop(MODE)
+        return gate.judge_mode(mode, inputs.pop("command"), now_s=t, **inputs)
     return gate.judge(inputs.pop("command"), now_s=t, **inputs)
 
 
@@ -63,6 +80,8 @@ TRIGGERS: dict[Reason, Callable[[SafetyGate, float], dict[str, Any]]] = {
     Reason.SHUTDOWN: lambda g, t: _shutdown(g),
     Reason.STEER_LIMITED: lambda g, t: {"command": _command(t, steer=1.0)},
     Reason.DUTY_LIMITED: lambda g, t: {"command": _command(t, duty=0.95)},
+    Reason.DISARMED: lambda g, t: {MODE: _mode(t, DriveMode.DISARMED)},
+    Reason.MODE_STALE: lambda g, t: {MODE: None},
 }
 
 # Expected next state for (state, event) with the car moving, right after the
@@ -142,3 +161,49 @@ def test_unknown_speed_counts_as_moving() -> None:
     gate, _ = _gate_in(GateState.ENGAGED)
     out = _tick(gate, 0.01, command=None, speed=math.nan)
     assert out.gate_state is GateState.STOPPING
+
+
+# --- commands through the driver modes (safety.require_arming) ---
+
+
+def test_an_armed_mode_passes_its_command_and_a_disarmed_one_holds_the_car() -> None:
+    gate, _ = _gate_in(GateState.ENGAGED)
+    out = _tick(gate, 0.01, **{MODE: _mode(0.01, steer=0.2, duty=0.3)})
+    assert (out.gate_state, out.steer_angle_rad, out.duty, out.brake_current_a) == (GateState.ENGAGED, 0.2, 0.3, 0.0)
+    out = _tick(gate, 0.02, **{MODE: _mode(0.02, DriveMode.DISARMED)})
+    assert out.gate_state is GateState.STOPPING and out.reasons == ("disarmed",)
+    assert out.duty == 0.0 and out.brake_current_a == CONFIG.soft_brake_share * MAX_BRAKE_A
+
+
+def test_the_drivers_brake_is_a_brake_current_while_engaged() -> None:
+    gate, _ = _gate_in(GateState.ENGAGED)
+    out = _tick(gate, 0.01, **{MODE: _mode(0.01, DriveMode.MANUAL, steer=-0.1, duty=0.0, brake=0.5)})
+    assert out.gate_state is GateState.ENGAGED
+    assert (out.steer_angle_rad, out.duty, out.brake_current_a) == (-0.1, 0.0, 0.5 * MAX_BRAKE_A)
+
+
+def test_the_controller_is_judged_only_while_it_commands_an_axis() -> None:
+    nan_command = _command(0.01, steer=math.nan)
+    gate, _ = _gate_in(GateState.ENGAGED)
+    out = _tick(gate, 0.01, command=nan_command, **{MODE: _mode(0.01, DriveMode.MANUAL)})
+    assert out.gate_state is GateState.ENGAGED  # the driver drives; the controller is not used
+    out = _tick(gate, 0.02, command=nan_command, **{MODE: _mode(0.02, DriveMode.ASSIST)})
+    assert out.gate_state is GateState.STOPPING and "non_finite_command" in out.reasons
+    assert out.steer_angle_rad == 0.0 and out.brake_current_a == CONFIG.hard_brake_share * MAX_BRAKE_A
+    gate, _ = _gate_in(GateState.ENGAGED)
+    out = _tick(gate, 0.01, command=None, **{MODE: _mode(0.01, DriveMode.AUTO)})
+    assert out.gate_state is GateState.STOPPING and "control_stale" in out.reasons
+
+
+def test_after_arming_the_gate_engages_once_inputs_were_calm_for_the_recovery_time() -> None:
+    gate = SafetyGate(CONFIG, max_steer_rad=MAX_STEER_RAD, max_brake_current_a=MAX_BRAKE_A, arming=True)
+    t = 0.0
+    for _ in range(20):
+        assert _tick(gate, t, speed=0.0, **{MODE: _mode(t, DriveMode.DISARMED)}).gate_state is GateState.STOPPED
+        t += 0.01
+    last_disarmed_s = t - 0.01
+    while t < last_disarmed_s + CONFIG.recover_after_s - 0.005:
+        assert _tick(gate, t, speed=0.0, **{MODE: _mode(t)}).gate_state is GateState.STOPPED
+        t += 0.01
+    t = last_disarmed_s + CONFIG.recover_after_s + 0.001
+    assert _tick(gate, t, speed=0.0, **{MODE: _mode(t)}).gate_state is GateState.ENGAGED

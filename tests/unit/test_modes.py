@@ -52,8 +52,8 @@ TABLE: dict[DriveMode, tuple[DriveMode, ...]] = {
     #    ARM DISARM SEL_M SEL_A SEL_U BRAKE ESTOP RESET PAD_LOST PAD_INV SYS_LOST FAULT
     D: (M, D, D, D, D, D, E, D, D, D, D, D),
     M: (M, D, M, A, U, M, E, M, D, D, M, D),
-    A: (A, D, M, A, U, M, E, A, D, D, D, D),
-    U: (U, D, M, A, U, M, E, U, D, D, D, D),
+    A: (A, D, M, A, U, M, E, A, D, D, A, D),
+    U: (U, D, M, A, U, M, E, U, D, D, U, D),
     E: (E, E, E, E, E, E, E, D, E, E, E, E),
 }
 PAIRS = [(mode, event, TABLE[mode][i]) for mode in DriveMode for i, event in enumerate(COLUMNS)]
@@ -147,6 +147,10 @@ def test_every_mode_and_event_through_the_machine(mode: DriveMode, event: ModeEv
     elif expected is M:
         assert (out.steer_source, out.throttle_source) == (Source.DRIVER, Source.DRIVER)
         assert (out.steer_angle_rad, out.duty, out.brake_share) == (0.0, 0.0, 1.0 if braking else 0.0)
+    elif event is EV.SYSTEM_LOST:  # the system's axes brake with the steering held; the gate stops on it
+        assert (out.steer_source, out.throttle_source) == (Source.SYSTEM, Source.SYSTEM)
+        assert (out.steer_angle_rad, out.duty, out.brake_share) == (SYSTEM_STEER_RAD, 0.0, CONFIG.stop_brake_share)
+        assert "system_lost" in out.reasons
     else:  # ASSIST with the sticks at rest, AUTO with the deadman held: the system drives
         assert (out.steer_source, out.throttle_source) == (Source.SYSTEM, Source.SYSTEM)
         assert (out.steer_angle_rad, out.duty, out.brake_share) == (SYSTEM_STEER_RAD, SYSTEM_DUTY, 0.0)
@@ -257,11 +261,14 @@ def test_assist_and_auto_are_refused_without_the_systems_command() -> None:
     modes.step(0.0, pad=pad(0.0), system=None)
     out = modes.step(0.01, pad=pad(0.01, buttons={"assist", "auto"}), system=None)
     assert out.mode is M and out.reasons == ("assist_refused_no_system", "auto_refused_no_system")
-    # And a system lost while it drives disarms (MANUAL would be a surprise handover at speed).
+    # A system lost while it drives brakes with the steering held and keeps the mode (MANUAL
+    # would be a surprise handover at speed); the gate stops the car, and re-engages once the
+    # controller is back: a stale controller is not a latched fault.
     modes = machine(U)
     modes.step(0.0, pad=pad(0.0, buttons=BASE), system=system(0.0))
     out = modes.step(0.01, pad=pad(0.01, buttons=BASE), system=system(0.01, steer_rad=math.inf))
-    assert out.mode is D and out.events == ("system_lost",)
+    assert out.mode is U and out.events == ("system_lost",)
+    assert (out.duty, out.brake_share, out.steer_angle_rad) == (0.0, CONFIG.stop_brake_share, SYSTEM_STEER_RAD)
 
 
 def test_auto_drives_only_while_the_deadman_is_held() -> None:

@@ -18,6 +18,7 @@ from avapp.sim.gamepad import (
     AdversarialDriver,
     ArmScript,
     DriverView,
+    HandsOff,
     InattentiveDriver,
     RouteFollower,
     SimGamepad,
@@ -204,8 +205,26 @@ def test_built_from_the_simulators_parts() -> None:
         )
         for name in DRIVER_MODELS
     }
-    assert kinds == {"route": RouteFollower, "inattentive": InattentiveDriver, "adversarial": AdversarialDriver}
+    assert kinds == {
+        "hands_off": HandsOff,
+        "route": RouteFollower,
+        "inattentive": InattentiveDriver,
+        "adversarial": AdversarialDriver,
+    }
     with pytest.raises(ValueError, match="no driver model"):
         driver_model(
             "reckless", path=STRAIGHT, targets=targets, wheelbase_m=0.26, max_steer_rad=0.4, target_speed_mps=1.0
         )
+
+
+def test_a_watching_driver_arms_again_every_period_without_forcing_the_sticks() -> None:
+    script = ArmScript(mode="assist", rearm_every_s=2.0)
+    first = (script.arm_at_s,)
+    assert script.buttons(0.25, first) == (frozenset({"arm"}), True)
+    assert script.buttons(0.45, first) == (frozenset({"assist"}), True)
+    assert script.buttons(1.0, first) == (frozenset(), False)
+    assert script.buttons(2.25, first) == (frozenset({"arm"}), False)  # the sticks stay the model's
+    assert script.buttons(4.45, first) == (frozenset({"assist"}), False)
+    assert ArmScript().buttons(2.25, first) == (frozenset(), False)  # no re-arming unless asked
+    hands_off = HandsOff().act(1.0, None)
+    assert (hands_off.steer, hands_off.throttle, hands_off.buttons) == (0.0, 0.0, frozenset({"deadman"}))
