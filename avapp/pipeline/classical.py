@@ -4,8 +4,9 @@ For running without a model and as the baseline the trained model is
 measured against (``avapp evaluate classical FOLDER``). Per image:
 
 1. HSV thresholds for cone orange and red (hue at both ends of the circle,
-   saturated, not dark); the white reflective bands are bridged by a
-   vertical closing, so a banded cone is one blob;
+   saturated, not dark); thin white bands are bridged by a vertical
+   closing, and blobs stacked one above the other with a gap no taller than
+   the smaller one are joined, so a banded cone is one box;
 2. each blob's bounding box is kept when it is tall enough, about as tall
    as wide or taller (0.7 to 4), fills its box like a cone seen from the
    side (0.3 to 0.9 of it) and is wider at the bottom than at the top;
@@ -66,17 +67,17 @@ class ClassicalDetector(ImageDetector):
         bridge = max(3, h // 40)
         mask = np.asarray(cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8)), dtype=np.uint8)
         mask = np.asarray(cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((bridge, 3), np.uint8)), dtype=np.uint8)
-        count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        count, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        blobs = [tuple(int(v) for v in stats[i][:4]) for i in range(1, count) if stats[i][4] >= 4]
         boxes, scores = [], []
-        for i in range(1, count):
-            x, y, bw, bh, area = (int(v) for v in stats[i])
+        for x, y, bw, bh in _merge_banded(blobs):
             if bh < MIN_HEIGHT_PX * scale or bw < 3:
                 continue
+            blob = mask[y : y + bh, x : x + bw] > 0
             aspect = bh / bw
-            fill = area / float(bw * bh)
+            fill = float(blob.mean())
             if not (0.7 <= aspect <= 4.0 and 0.3 <= fill <= 0.9):
                 continue
-            blob = labels[y : y + bh, x : x + bw] == i
             rows = blob.sum(axis=1).astype(np.float64)
             third = max(1, bh // 3)
             top, bottom = rows[:third].mean(), rows[-third:].mean()
@@ -95,3 +96,30 @@ class ClassicalDetector(ImageDetector):
         keep = found.scores >= self.confidence
         found = Boxes(found.xyxy[keep], found.scores[keep], found.classes[keep])
         return nms(found, 0.5, self.max_detections)
+
+
+def _merge_banded(blobs: list[tuple[int, ...]]) -> list[tuple[int, int, int, int]]:
+    """Join blobs stacked one above the other with a small gap: the parts of a cone between its bands.
+
+    Two boxes (x, y, w, h) merge when they overlap across by half the narrower
+    one's width and the gap between them is at most the smaller one's height.
+    """
+    boxes = [(b[0], b[1], b[0] + b[2], b[1] + b[3]) for b in blobs]
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(boxes)):
+            for j in range(i + 1, len(boxes)):
+                a, b = boxes[i], boxes[j]
+                overlap = min(a[2], b[2]) - max(a[0], b[0])
+                narrower = min(a[2] - a[0], b[2] - b[0])
+                gap = max(a[1], b[1]) - min(a[3], b[3])
+                shorter = min(a[3] - a[1], b[3] - b[1])
+                if overlap >= 0.5 * narrower and gap <= shorter:
+                    boxes[i] = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+                    del boxes[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return [(x1, y1, x2 - x1, y2 - y1) for x1, y1, x2, y2 in boxes]
