@@ -63,10 +63,9 @@ class ControlProfile(Settings):
 #   wheel radius that is 8.2 m/s, written 8.0. Tread force 1.36 N/A.
 #   Drive inertia: rotor x 3.2^2 = 3.4e-5 kg m^2, two rear wheels (40 g at
 #   ~27 mm gyration radius) 5.8e-5, gears ~0.8e-5: 1.0e-4 kg m^2.
-# - VESC limits: motor current 20 A, battery current 15 A, brake current
-#   20 A (the VESC Tool defaults are higher; these suit the motor's 7.8 A
-#   continuous rating with short peaks). LiPo: 3 x 10 mOhm cells plus
-#   wiring, 0.04 ohm.
+# - VESC limits: motor and battery current 60 A, the firmware's defaults
+#   (mcconf_default.h: MCCONF_L_CURRENT_MAX, MCCONF_L_IN_CURRENT_MAX); brake
+#   current 20 A. LiPo: 3 x 10 mOhm cells plus wiring, 0.04 ohm.
 # - Servo: the VESC's servo output sends a 50 Hz PWM frame
 #   (SERVO_OUT_RATE_HZ, vesc-protocol.md section 4); digital RC servos list a
 #   dead band of 1 us of pulse width (e.g. Savox SC-1258TG), 1 us = 0.001
@@ -110,8 +109,8 @@ R2G = VehicleParams(
     battery_voltage_v=11.1,
     battery_resistance_ohm=0.04,
     motor_resistance_ohm=0.102,
-    max_motor_current_a=20.0,
-    max_battery_current_a=15.0,
+    max_motor_current_a=60.0,
+    max_battery_current_a=60.0,
     max_brake_current_a=20.0,
     servo_offset=0.5,
     servo_gain_per_rad=0.65,

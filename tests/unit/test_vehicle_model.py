@@ -146,12 +146,12 @@ def test_duty_has_no_current_at_its_no_load_speed(duty: float) -> None:
 
 
 def test_duty_current_limited_and_the_duty_backs_off() -> None:
-    out = motor_current(MotorMode.DUTY, 0.5, 0.0, R2G)  # stall: 5.5 V over 0.1 ohm
-    battery_limit_a = R2G.max_battery_current_a / 0.5
+    out = motor_current(MotorMode.DUTY, 0.8, 0.0, R2G)  # stall: 8.9 V over 0.13 ohm, 70 A
+    battery_limit_a = R2G.max_battery_current_a / 0.8
     assert out.current_a == pytest.approx(min(R2G.max_motor_current_a, battery_limit_a), rel=1e-12)
     assert out.dcurrent_dw == 0.0
-    assert 0.0 < out.duty < 0.5
-    regen = motor_current(MotorMode.DUTY, 0.1, 4.0, R2G)  # far above 0.1 x 8 m/s: it brakes
+    assert 0.0 < out.duty < 0.8
+    regen = motor_current(MotorMode.DUTY, 0.1, 8.0, R2G)  # far above 0.1 x 8 m/s: it brakes
     assert regen.current_a == pytest.approx(-R2G.max_motor_current_a)
     assert regen.battery_voltage_v > R2G.battery_voltage_v  # charging raises it
 
