@@ -432,3 +432,14 @@ def test_a_wall_clock_jump_in_real_time_keeps_the_loop_on_time(tmp_path: Path) -
     stamps = [m.log_time_s for m in read_messages(tmp_path / "log.mcap", topics=["control_command"])]
     periods = [b - a for a, b in itertools.pairwise(stamps)]
     assert stamps[-1] > 1.4 and max(periods) < 0.1  # the control loop ran on through both steps
+
+
+def test_gamepad_loss_in_a_run_disarms_the_car_and_the_pad_re_arms_after(tmp_path: Path) -> None:
+    log = _run(tmp_path, f"gamepad_loss@{START_S}+{DURATION_S}", duration_s=6.0)
+    pads = [m for m in log if m.topic == "gamepad"]
+    assert all(not m.message.connected for m in pads if _in_window(m))
+    assert all(m.message.connected for m in pads if START_S - 1.0 <= m.log_time_s < START_S)
+    modes = [(e.stamp_s, e.detail) for e in _events(log, "mode")]
+    assert (START_S, "disarmed") in modes
+    assert any(s >= START_S + DURATION_S and d == "assist" for s, d in modes)  # armed again by the driver
+    assert any(e.stamp_s == START_S and "disarmed" in e.detail for e in _events(log, "gate"))
