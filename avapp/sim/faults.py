@@ -13,7 +13,9 @@ Where a fault acts:
 - the app's nodes, through the platform's node wrapper (``wrap_node``):
   ``estimator_nan``, ``estimator_frozen``, ``loop_stall``; the node that
   publishes ``cones`` (truth perception, or a detector): ``detector_exception``,
-  ``cones_hidden``; the node that publishes ``gamepad``: ``gamepad_loss``;
+  ``cones_hidden``; a node with an image ``detector`` (``avapp.pipeline.detector.DetectorNode``):
+  ``detector_exception`` raised inside its inference; the node that publishes
+  ``gamepad``: ``gamepad_loss``;
 - the cameras, behind each camera node (``FaultyCamera``): ``camera_dropout``,
   ``camera_frozen``, ``camera_black``, ``camera_corrupt``, on every camera or,
   with the camera's name appended (``camera_dropout_front``), on one;
@@ -101,7 +103,8 @@ FAULTS: dict[str, FaultSpec] = {
             "detector_exception",
             "perception",
             "the node that publishes cones raises at its first step once the injection is in the log: the app "
-            "stops as after any node's crash (the end of the run is the fault's end)",
+            "stops as after any node's crash (the end of the run is the fault's end); an image detector node's "
+            "detector raises inside inference instead (the node reports a device fault, its boxes go stale)",
         ),
         FaultSpec("cones_hidden", "perception", "the node that publishes cones reports no cones, with fresh stamps"),
         FaultSpec(
@@ -238,6 +241,9 @@ class FaultPlan:
             node = EstimatorFault(node, self)
         if CONES in node.outputs and names & {"detector_exception", "cones_hidden"}:
             node = PerceptionFault(node, self)
+        detector = getattr(node, "detector", None)
+        if "detector_exception" in names and callable(getattr(detector, "detect", None)):
+            node = DetectorFault(node, self, detector)
         if "gamepad_loss" in names and any(spec.name == "gamepad" for spec in node.outputs):
             node = GamepadFault(node, self)
         camera = getattr(node, "camera", None)
@@ -361,6 +367,38 @@ class PerceptionFault(_Wrapper):
         if result and CONES in result and self.plan.active("cones_hidden", now_s):
             result = {**result, CONES: replace(result[CONES], cones=())}
         return result
+
+
+class DetectorFault(_Wrapper):
+    """An image detector node whose detector raises inside inference while ``detector_exception`` holds."""
+
+    def __init__(self, inner: Node, plan: FaultPlan, detector: Any) -> None:
+        super().__init__(inner, plan)
+        self.faulty = FaultyDetector(detector, plan)
+        setattr(inner, "detector", self.faulty)  # noqa: B010 (the node calls self.detector)
+
+    async def step(self, inputs: Inputs, now_s: float) -> Outputs | None:
+        self.faulty.now_s = now_s
+        return await _inner_step(self.inner, inputs, now_s)
+
+
+class FaultyDetector:
+    """An ``ImageDetector`` that raises ``InjectedFault`` from ``detect`` while the fault holds at ``now_s``."""
+
+    def __init__(self, inner: Any, plan: FaultPlan) -> None:
+        self.inner = inner
+        self.plan = plan
+        self.name: str = inner.name
+        self.now_s = 0.0
+
+    def detect(self, images: Sequence[Any]) -> Any:
+        if self.plan.active("detector_exception", self.now_s):
+            # The same words every time: the node's health reports a changed error as a new fault.
+            raise InjectedFault(f"{self.name}: inference raised (injected detector_exception)")
+        return self.inner.detect(images)
+
+    def close(self) -> None:
+        self.inner.close()
 
 
 class GamepadFault(_Wrapper):

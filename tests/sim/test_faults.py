@@ -14,7 +14,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -23,6 +23,9 @@ import pytest
 from avapp.camera import load_rig
 from avapp.drivers.gamepad import GamepadNode
 from avapp.main import main
+from avapp.messages import CompressedImage
+from avapp.pipeline.classical import ClassicalDetector
+from avapp.pipeline.detector import ConeBoxes, DetectorNode
 from avapp.pipeline.path import Path as Route
 from avapp.runlog import read_messages
 from avapp.runtime import Inputs, Node, Outputs, Rate
@@ -32,6 +35,7 @@ from avapp.sim.render import SceneRenderer
 from avapp.sim.scenario import load_scenario
 from avapp.sim.vehicle_model import MotorMode
 from avapp.sim.world import SimWorld
+from avapp.topics import EVENTS, TopicSpec
 from avapp.vehicle import VehicleParams
 from tests.sim.conftest import sim_app
 
@@ -443,3 +447,34 @@ def test_gamepad_loss_in_a_run_disarms_the_car_and_the_pad_re_arms_after(tmp_pat
     assert (START_S, "disarmed") in modes
     assert any(s >= START_S + DURATION_S and d == "assist" for s, d in modes)  # armed again by the driver
     assert any(e.stamp_s == START_S and "disarmed" in e.detail for e in _events(log, "gate"))
+
+
+def test_a_detector_exception_inside_an_image_detector_is_the_nodes_device_fault() -> None:
+    """The detector node catches what inference raises: a device fault, no boxes, then recovery."""
+    scenario = load_scenario("cone-track")
+    renderer = SceneRenderer(scenario, seed=0)
+    rig = load_rig("r2g").scaled(320, 180)
+    pair = np.concatenate([renderer.render(renderer.eye(eye), scenario.start) for eye in rig.eyes[:2]], axis=1)
+    ok, data = cv2.imencode(".jpg", pair)
+    assert ok
+    topic = TopicSpec("camera_front", CompressedImage, 10.0, "camera_front", "")
+    plan = FaultPlan([FaultWindow("detector_exception", 1.0, 0.5)])
+    inner = DetectorNode(ClassicalDetector(), [topic], rate_hz=10.0)
+    node = plan.wrap_node(inner)
+
+    class Latest:
+        def __init__(self, sequence: int) -> None:
+            self.frame = CompressedImage(0.1 * sequence, "camera_front", "jpeg", bytes(data), sequence)
+
+        def latest(self, spec: Any) -> Any:
+            return self.frame
+
+    async def steps() -> list[Any]:
+        return [await node.step(cast("Inputs", Latest(k)), t) for k, t in enumerate((0.9, 1.0, 1.1, 1.6))]  # type: ignore[misc]
+
+    before, failed, quiet, after = asyncio.run(steps())
+    assert isinstance(before[inner.topic], ConeBoxes) and before[inner.topic].images[0].xyxy  # cones found
+    assert set(failed) == {EVENTS} and failed[EVENTS].kind == "device_fault"
+    assert "injected detector_exception" in failed[EVENTS].detail
+    assert quiet == {}  # still failing: no boxes, no second fault event
+    assert after[EVENTS].kind == "device_recovered" and isinstance(after[inner.topic], ConeBoxes)
