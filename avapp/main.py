@@ -211,9 +211,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if options.top_speed_mps is None and any(text.partition("=")[0].strip() == key for text in args.set):
             options = replace(options, top_speed_mps=config.control[platform.vehicle_name].speed.top_speed_mps)
             platform.options = options
+        from avapp import service
         from avapp.app import App
 
         app = App(config, options, platform)
+        # Under systemd (NOTIFY_SOCKET): READY once the devices are up, WATCHDOG while the loop lives.
+        service.attach(app)
     except ConfigError as error:
         print(f"avapp: {error}", file=sys.stderr)
         return 2

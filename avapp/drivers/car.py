@@ -7,6 +7,7 @@ driver is not in this build stops start-up with one line naming it.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 from avapp.config import Config
@@ -43,9 +44,16 @@ class CarPlatform(Platform):
         raise ConfigError("car platform: no route source in this build yet (missions come with localization)")
 
     def build(self, ctx: BuildContext) -> Parts:  # pragma: no cover - reached once the drivers exist
+        from avapp.drivers.cameras import build_cameras
+        from avapp.drivers.gamepad import JoystickGamepad
+
         shared = CarResources(self.config.drivers.serial_port, self.config.drivers.serial_baudrate)
         devices = Devices(
             motor=self._factories["motor"](self.config.drivers, shared),
             servo=self._factories["servo"](self.config.drivers, shared),
+            # The cameras stamp frames on the monotonic clock; the app's clock starts at 0.
+            cameras=build_cameras(self.config.cameras, shared, time_origin_s=time.monotonic() - ctx.clock.now()),
+            # The driver's pad arms the car and takes over (avapp/safety/modes.py).
+            gamepad=JoystickGamepad(self.config.gamepad, clock=ctx.clock.now),
         )
         return Parts(devices=devices)
