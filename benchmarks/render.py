@@ -69,16 +69,7 @@ def breakdown_ms(rig_renderer: RigRenderer, poses: list[Pose2D]) -> tuple[float,
         for view in rig_renderer.views.values():
             t0 = time.perf_counter()
             image = np.empty((view.model.height_px, view.model.width_px, 3), dtype=np.uint8)
-            cv2.remap(
-                atlas_image,
-                view.floor_map[0],
-                view.floor_map[1],
-                cv2.INTER_LINEAR,
-                dst=image,
-                borderMode=cv2.BORDER_CONSTANT,
-                borderValue=renderer.texture.mean_bgr,
-            )
-            cv2.copyTo(view.background, view.background_mask, image)
+            renderer.draw_floor(view, atlas_image, image)
             t1 = time.perf_counter()
             renderer._draw_solids(view, pose, image)
             t2 = time.perf_counter()

@@ -870,6 +870,7 @@ class EyeView:
     key: int
     floor_map: tuple[npt.NDArray[np.int16], npt.NDArray[np.uint16]]  # atlas (col, row) of every pixel, fixed point
     background_mask: Image  # (H, W) 255 where no floor within range is seen
+    floor_top_row: int  # rows above it see no floor (sky, the far wall): background only
     background: Image  # (H, W, 3)
     planes: FloatArray  # (5, 4) clip planes n . p + d >= 0 in the optical frame
     unit_gains: FloatArray  # (3,) fixed white balance of this eye
@@ -1048,6 +1049,8 @@ class SceneRenderer:
 
         background = self._background(rays)
         background_mask = np.where(floor, 0, 255).astype(np.uint8)
+        floor_rows = np.flatnonzero(floor.any(axis=1))
+        floor_top_row = int(floor_rows[0]) if len(floor_rows) else model.height_px
         key = zlib.crc32(model.name.encode())
         rng = np.random.default_rng([self.seed, key, 0x5E75])
         unit_gains = np.exp(rng.standard_normal(3) * self.sensor.unit_white_balance_sigma)
@@ -1067,6 +1070,7 @@ class SceneRenderer:
             key=key,
             floor_map=floor_map,
             background_mask=background_mask,
+            floor_top_row=floor_top_row,
             background=background,
             planes=_frustum_planes(model, near),
             unit_gains=unit_gains,
@@ -1128,19 +1132,29 @@ class SceneRenderer:
     def _render_scene(self, view: EyeView, pose: Pose2D, scene: _Drawable) -> Image:
         model = view.model
         image = np.empty((model.height_px, model.width_px, 3), dtype=np.uint8)
-        cv2.remap(
-            self.floor_atlas(pose),
-            view.floor_map[0],
-            view.floor_map[1],
-            cv2.INTER_LINEAR,
-            dst=image,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=self.texture.mean_bgr,
-        )
-        cv2.copyTo(view.background, view.background_mask, image)
+        self.draw_floor(view, self.floor_atlas(pose), image)
         if scene.solids.count:
             self._draw_solids(view, pose, image, scene)
         return image
+
+    def draw_floor(self, view: EyeView, atlas: Image, image: Image) -> None:
+        """The floor (through the eye's fixed map into ``atlas``) and the background into ``image``."""
+        top = view.floor_top_row
+        # Rows that see no floor are background only: no lookup there (the upper
+        # third of a camera looking at the horizon).
+        image[:top] = view.background[:top]
+        if top < len(image):
+            below = image[top:]
+            cv2.remap(
+                atlas,
+                view.floor_map[0][top:],
+                view.floor_map[1][top:],
+                cv2.INTER_LINEAR,
+                dst=below,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=self.texture.mean_bgr,
+            )
+            cv2.copyTo(view.background[top:], view.background_mask[top:], below)
 
     def floor_atlas(self, pose: Pose2D) -> Image:
         """The floor around the car at ``pose`` (see ``FloorAtlas``), built once per pose.
