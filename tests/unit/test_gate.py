@@ -168,16 +168,16 @@ def test_unknown_speed_counts_as_moving() -> None:
 
 def test_an_armed_mode_passes_its_command_and_a_disarmed_one_holds_the_car() -> None:
     gate, _ = _gate_in(GateState.ENGAGED)
-    out = _tick(gate, 0.01, **{MODE: _mode(0.01, steer=0.2, duty=0.3)})
+    out = _tick(gate, 0.01, mode=_mode(0.01, steer=0.2, duty=0.3))
     assert (out.gate_state, out.steer_angle_rad, out.duty, out.brake_current_a) == (GateState.ENGAGED, 0.2, 0.3, 0.0)
-    out = _tick(gate, 0.02, **{MODE: _mode(0.02, DriveMode.DISARMED)})
+    out = _tick(gate, 0.02, mode=_mode(0.02, DriveMode.DISARMED))
     assert out.gate_state is GateState.STOPPING and out.reasons == ("disarmed",)
     assert out.duty == 0.0 and out.brake_current_a == CONFIG.soft_brake_share * MAX_BRAKE_A
 
 
 def test_the_drivers_brake_is_a_brake_current_while_engaged() -> None:
     gate, _ = _gate_in(GateState.ENGAGED)
-    out = _tick(gate, 0.01, **{MODE: _mode(0.01, DriveMode.MANUAL, steer=-0.1, duty=0.0, brake=0.5)})
+    out = _tick(gate, 0.01, mode=_mode(0.01, DriveMode.MANUAL, steer=-0.1, duty=0.0, brake=0.5))
     assert out.gate_state is GateState.ENGAGED
     assert (out.steer_angle_rad, out.duty, out.brake_current_a) == (-0.1, 0.0, 0.5 * MAX_BRAKE_A)
 
@@ -185,13 +185,13 @@ def test_the_drivers_brake_is_a_brake_current_while_engaged() -> None:
 def test_the_controller_is_judged_only_while_it_commands_an_axis() -> None:
     nan_command = _command(0.01, steer=math.nan)
     gate, _ = _gate_in(GateState.ENGAGED)
-    out = _tick(gate, 0.01, command=nan_command, **{MODE: _mode(0.01, DriveMode.MANUAL)})
+    out = _tick(gate, 0.01, command=nan_command, mode=_mode(0.01, DriveMode.MANUAL))
     assert out.gate_state is GateState.ENGAGED  # the driver drives; the controller is not used
-    out = _tick(gate, 0.02, command=nan_command, **{MODE: _mode(0.02, DriveMode.ASSIST)})
+    out = _tick(gate, 0.02, command=nan_command, mode=_mode(0.02, DriveMode.ASSIST))
     assert out.gate_state is GateState.STOPPING and "non_finite_command" in out.reasons
     assert out.steer_angle_rad == 0.0 and out.brake_current_a == CONFIG.hard_brake_share * MAX_BRAKE_A
     gate, _ = _gate_in(GateState.ENGAGED)
-    out = _tick(gate, 0.01, command=None, **{MODE: _mode(0.01, DriveMode.AUTO)})
+    out = _tick(gate, 0.01, command=None, mode=_mode(0.01, DriveMode.AUTO))
     assert out.gate_state is GateState.STOPPING and "control_stale" in out.reasons
 
 
@@ -199,11 +199,11 @@ def test_after_arming_the_gate_engages_once_inputs_were_calm_for_the_recovery_ti
     gate = SafetyGate(CONFIG, max_steer_rad=MAX_STEER_RAD, max_brake_current_a=MAX_BRAKE_A, arming=True)
     t = 0.0
     for _ in range(20):
-        assert _tick(gate, t, speed=0.0, **{MODE: _mode(t, DriveMode.DISARMED)}).gate_state is GateState.STOPPED
+        assert _tick(gate, t, speed=0.0, mode=_mode(t, DriveMode.DISARMED)).gate_state is GateState.STOPPED
         t += 0.01
     last_disarmed_s = t - 0.01
     while t < last_disarmed_s + CONFIG.recover_after_s - 0.005:
-        assert _tick(gate, t, speed=0.0, **{MODE: _mode(t)}).gate_state is GateState.STOPPED
+        assert _tick(gate, t, speed=0.0, mode=_mode(t)).gate_state is GateState.STOPPED
         t += 0.01
     t = last_disarmed_s + CONFIG.recover_after_s + 0.001
-    assert _tick(gate, t, speed=0.0, **{MODE: _mode(t)}).gate_state is GateState.ENGAGED
+    assert _tick(gate, t, speed=0.0, mode=_mode(t)).gate_state is GateState.ENGAGED
