@@ -10,6 +10,8 @@ deadline.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
+import itertools
 import math
 import os
 from collections.abc import Awaitable, Callable, Iterator
@@ -19,6 +21,7 @@ from typing import TypeVar
 import pytest
 
 from avapp.config import DriversConfig
+from avapp.drivers.base import MotorController
 from avapp.drivers.car import CarResources
 from avapp.drivers.nodes import ActuationNode, MotorTelemetryNode
 from avapp.drivers.registry import driver_factory
@@ -29,9 +32,9 @@ from avapp.messages import ActuatorCommand, ControlCommand, GateState, MotorTele
 from avapp.profiles import R2G
 from avapp.runtime import Inputs
 from avapp.safety.gate import SafetyConfig, SafetyGate
-from avapp.sim.drivers import SimMotorController
+from avapp.sim.drivers import SimMotorController, SimSteeringServo
 from avapp.sim.scenario import load_scenario
-from avapp.sim.vehicle_model import MotorMode
+from avapp.sim.vehicle_model import MotorMode, motor_current
 from avapp.sim.vesc_emulator import VescEmulator, connect_driver, open_emulated_vesc
 from avapp.sim.world import SimWorld
 from avapp.topics import EVENTS, MOTOR_TELEMETRY, Bus
@@ -82,7 +85,7 @@ async def until(condition: Callable[[], bool], what: str) -> None:
         await asyncio.sleep(0.005)
 
 
-async def drive(motor: VescMotorController, world: SimWorld, steps: int) -> MotorTelemetry:
+async def drive(motor: MotorController, world: SimWorld, steps: int) -> MotorTelemetry:
     """Read telemetry (the barrier), step the world, ``steps`` times; the last reading."""
     telemetry = await asyncio.wait_for(motor.read_telemetry(), 1.0)
     for _ in range(steps):
@@ -93,13 +96,16 @@ async def drive(motor: VescMotorController, world: SimWorld, steps: int) -> Moto
 
 def test_commands_reach_the_world_and_telemetry_comes_back_like_the_sim_driver() -> None:
     async def body() -> None:
+        # The twin gets the same commands at the same world time: the wheel
+        # speed depends on the steering too (the tyres' cornering drag).
         world, twin_world = make_world(), make_world()
-        twin = SimMotorController(twin_world, R2G)
+        twin, twin_servo = SimMotorController(twin_world, R2G), SimSteeringServo(twin_world, R2G)
         with emulated(world) as (emulator, motor, servo):
             assert motor.link.firmware == emulator.firmware
             motor.set_duty(0.3)
             servo.set_position(0.62)
             twin.set_duty(0.3)
+            twin_servo.set_position(0.62)
             telemetry = await drive(motor, world, 100)
             for _ in range(100):
                 twin_world.step(DT_S)
@@ -133,6 +139,32 @@ def test_commands_reach_the_world_and_telemetry_comes_back_like_the_sim_driver()
             await until(lambda: world.commanded[1] is MotorMode.DUTY, "the last command arrives")
             assert_motor(world, MotorMode.DUTY, 0.0)
             assert world.commanded[0] == pytest.approx(0.0, abs=1e-3 / abs(R2G.servo_gain_per_rad))
+
+    run(body)
+
+
+def test_duty_now_is_the_applied_duty_held_back_by_the_current_limit() -> None:
+    """A VESC in duty mode reports the duty it applies: under a tight current limit it ramps up."""
+    limited = dataclasses.replace(R2G, max_motor_current_a=20.0, max_battery_current_a=15.0)
+
+    async def body() -> None:
+        world = SimWorld(load_scenario("cone-track"), limited)
+        twin_world = SimWorld(load_scenario("cone-track"), limited)
+        twin = SimMotorController(twin_world, limited)
+        with emulated(world) as (_, motor, _):
+            motor.set_duty(0.5)
+            twin.set_duty(0.5)
+            duties = [(await drive(motor, world, 0)).duty]
+            expected = [(await twin.read_telemetry()).duty]
+            for _ in range(10):
+                duties.append((await drive(motor, world, 1)).duty)
+                twin_world.step(DT_S)
+                expected.append((await twin.read_telemetry()).duty)
+            assert_motor(world, MotorMode.DUTY, 0.5)
+        assert duties == pytest.approx(expected, abs=1e-3)  # duty_now in 1/1000
+        assert duties[0] < 0.4  # at a standstill the limit holds the duty back
+        assert all(b >= a - 1e-3 for a, b in itertools.pairwise(duties))
+        assert duties[-1] == pytest.approx(0.5, abs=1e-3)
 
     run(body)
 
@@ -321,7 +353,16 @@ def test_open_emulated_vesc_for_the_sim_platform() -> None:
             motor.set_duty(0.9)  # clipped by the driver's interface
             servo.set_position(0.5)
             telemetry = await motor.read_telemetry()
+            assert_motor(world, MotorMode.DUTY, 0.5)
+            # duty_now is the duty the firmware applies: at a standstill the
+            # current limit may hold it below the command (the motor's model says by how much).
+            standstill = motor_current(MotorMode.DUTY, 0.5, 0.0, R2G)
+            assert telemetry.duty == pytest.approx(standstill.duty, abs=1e-3)
+            # Once the wheel has spun up the whole command is applied (0.2 s: well within
+            # the firmware's command timeout, whatever the wall-timed keep-alive does).
+            telemetry = await drive(motor, world, 20)
             assert telemetry.duty == pytest.approx(0.5, abs=1e-3)
+            assert telemetry.erpm > 1000.0
         finally:
             close()
         close()  # twice is harmless
