@@ -314,7 +314,9 @@ class Detector(ImageDetector):
         options.intra_op_num_threads = threads
         options.log_severity_level = 3
         try:
-            self.session = ort.InferenceSession(str(self.path), sess_options=options, providers=chosen)
+            self.session = ort.InferenceSession(
+                str(self.path), sess_options=options, providers=[_with_options(p) for p in chosen]
+            )
         except Exception as error:  # onnxruntime raises its own unexported classes
             raise ConfigError(f"{where}: not a usable ONNX model ({_first_line(error)})") from None
         self.providers = self.session.get_providers()
@@ -386,6 +388,18 @@ class Detector(ImageDetector):
         blob, fits = self.preprocess(images)
         outputs = self.infer(blob)
         return self.postprocess(outputs, fits, [(int(image.shape[0]), int(image.shape[1])) for image in images])
+
+
+def _with_options(provider: str) -> str | tuple[str, dict[str, Any]]:
+    """TensorRT builds an engine per input shape, which takes minutes on a Jetson: keep them on disk."""
+    if provider != "TensorrtExecutionProvider":
+        return provider
+    cache = Path.home() / ".cache" / "avapp" / "tensorrt"
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return provider, {"trt_fp16_enable": True}
+    return provider, {"trt_engine_cache_enable": True, "trt_engine_cache_path": str(cache), "trt_fp16_enable": True}
 
 
 def _first_line(error: BaseException) -> str:
