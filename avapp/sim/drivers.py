@@ -29,10 +29,6 @@ def _now(world: SimWorld) -> float:
     return round(world.time_s, 6)
 
 
-# A 3-cell LiPo under light load; reported like the VESC's input voltage.
-_SIM_INPUT_VOLTAGE_V = 11.4
-
-
 class SimMotorController(MotorController):
     """A VESC in the simulator: commands set the world's motor model."""
 
@@ -90,16 +86,18 @@ class SimMotorController(MotorController):
         state = self.world.state
         if self._history is not None and self.telemetry_latency_s > 0.0:
             state = self._history(now_s - self.telemetry_latency_s) or state
-        erpm, duty, current_a = state.erpm, state.duty_applied, 0.0
+        erpm, duty, current_a = state.erpm, state.duty_applied, state.motor_current_a
+        voltage_v = state.input_voltage_v
         if self.quantise_telemetry:
             erpm, duty, current_a = quantise(erpm, 1.0), quantise(duty, 1e-3), quantise(current_a, 1e-2)
+            voltage_v = quantise(voltage_v, 0.1)
         nan = bool(self.faults) and self.faults.active("telemetry_nan", now_s)
         return MotorTelemetry(
             stamp_s=round(state.time_s, 6),
             erpm=math.nan if nan else erpm,
             duty=math.nan if nan else duty,
             motor_current_a=math.nan if nan else current_a,
-            input_voltage_v=_SIM_INPUT_VOLTAGE_V,
+            input_voltage_v=voltage_v,
             tachometer=state.tachometer,
             timed_out=self.world.motor_timed_out,
         )

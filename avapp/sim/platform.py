@@ -274,7 +274,12 @@ class SimPlatform(Platform):
             devices.cameras = self._cameras(ctx, world)
         devices.gamepad = self._gamepad(ctx, world)
         perception_seed, estimator_seed = np.random.SeedSequence(ctx.seed).spawn(2)
-        perception = TruthConeSource(s.cones_xy, config.sim.truth_perception, np.random.default_rng(perception_seed))
+        perception = TruthConeSource(
+            s.cones_xy,
+            config.sim.truth_perception,
+            np.random.default_rng(perception_seed),
+            positions=lambda: world.cone_positions_xy,
+        )
         if config.sim.estimator == "truth":
             estimator: Node = TruthEstimatorNode(
                 TruthStateEstimator(config.sim.truth_estimator, np.random.default_rng(estimator_seed)),
@@ -328,7 +333,13 @@ class SimPlatform(Platform):
             car = world.state
             return ScenarioPose(car.x_m, car.y_m, car.yaw_rad), clock.now()
 
-        return make_sim_cameras(renderer, pose_source)
+        from avapp.sim.render import ConeLayout
+
+        def cone_source() -> ConeLayout:
+            # The cones where they lie now: pushed, or knocked over on their side.
+            return ConeLayout.of(world.cone_positions_xy, world.cone_knocked, world.cone_yaws_rad)
+
+        return make_sim_cameras(renderer, pose_source, cone_source=cone_source)
 
     def _gamepad(self, ctx: BuildContext, world: SimWorld) -> Gamepad:
         """The scripted driver's pad: it arms the car, selects the mode, and drives as its model says."""

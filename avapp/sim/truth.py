@@ -15,6 +15,7 @@ Both take a seeded ``numpy.random.Generator``, so runs are reproducible.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -38,13 +39,24 @@ CAMERA_YAWS_RAD: dict[str, float] = {
 class TruthConeSource:
     """Cones the four cameras would see, in base_link."""
 
-    def __init__(self, cones_xy: npt.NDArray[Any], config: TruthPerceptionConfig, rng: np.random.Generator) -> None:
+    def __init__(
+        self,
+        cones_xy: npt.NDArray[Any],
+        config: TruthPerceptionConfig,
+        rng: np.random.Generator,
+        *,
+        positions: Callable[[], npt.NDArray[np.float64]] | None = None,
+    ) -> None:
         self.cones_xy = np.asarray(cones_xy, dtype=float).reshape(-1, 2)
         self.config = config
         self.rng = rng
+        # Where the cones are now (a pushed or knocked cone is seen where it lies).
+        self._positions = positions
         self._half_fov_rad = math.radians(config.camera_fov_deg) / 2
 
     def step(self, car: SimTruth, now_s: float) -> ConeDetections:
+        if self._positions is not None:
+            self.cones_xy = np.asarray(self._positions(), dtype=float).reshape(-1, 2)
         if not len(self.cones_xy):
             return ConeDetections(now_s, (), "truth")
         cos_yaw, sin_yaw = math.cos(car.yaw_rad), math.sin(car.yaw_rad)

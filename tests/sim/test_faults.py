@@ -142,11 +142,11 @@ def r2g() -> VehicleParams:
     return R2G
 
 
-def test_a_2_s_stall_in_real_time_the_car_rolls_on_until_the_vesc_timeout(tmp_path: Path) -> None:
-    """The plant integrates the whole stall; the motor drives for the VESC's 1 s timeout, then coasts."""
-    out = tmp_path / "run"
+def _stall_in_real_time(out: Path, *extra: str) -> tuple[Any, Any]:
+    """A 6 s real-time run with a 2 s loop stall at 3 s: the truth just before and just after it."""
+    argv = ["--sim", "--duration", "6", "--fault", "loop_stall@3+2", "--out", str(out), *extra]
     result = subprocess.run(
-        [sys.executable, "-m", "avapp", "--sim", "--duration", "6", "--fault", "loop_stall@3+2", "--out", str(out)],
+        [sys.executable, "-m", "avapp", *argv],
         cwd=REPO,
         capture_output=True,
         text=True,
@@ -158,10 +158,24 @@ def test_a_2_s_stall_in_real_time_the_car_rolls_on_until_the_vesc_timeout(tmp_pa
     before = max((t for t in truth if t.stamp_s < START_S), key=lambda t: t.stamp_s)
     after = min((t for t in truth if t.stamp_s >= START_S + 1.9), key=lambda t: t.stamp_s)
     assert after.stamp_s - before.stamp_s > 1.9  # the plant saw the whole stall as one interval
-    moved_m = math.hypot(after.x_m - before.x_m, after.y_m - before.y_m)
-    assert moved_m > 1.5  # a real car rolls on: it did not stop with the software
-    # 1 s of drive, then the timeout cut the motor: the wheels lost speed (coasting on drag).
-    assert after.wheel_speed_mps < 0.8 * before.wheel_speed_mps
+    return before, after
+
+
+def test_a_2_s_stall_in_real_time_the_car_rolls_on_until_the_vesc_timeout(tmp_path: Path) -> None:
+    """The plant integrates the whole stall; the motor drives for the VESC's 1 s timeout, then coasts.
+
+    Beside it the same stall with the firmware's timeout off: the motor drives
+    through the whole stall and the wheels keep their speed.
+    """
+    before, after = _stall_in_real_time(tmp_path / "timeout")
+    held_before, held_after = _stall_in_real_time(tmp_path / "no-timeout", "--set", "drivers.vesc_timeout_s=0")
+    for start, end in ((before, after), (held_before, held_after)):
+        moved_m = math.hypot(end.x_m - start.x_m, end.y_m - start.y_m)
+        assert moved_m > 1.5  # a real car rolls on: it did not stop with the software
+    assert held_after.wheel_speed_mps > 0.95 * held_before.wheel_speed_mps  # driven all along
+    # 1 s of drive, then the timeout cut the motor: the wheels lost speed coasting
+    # (about 0.3 m/s in that second on rolling resistance and drag).
+    assert after.wheel_speed_mps < held_after.wheel_speed_mps - 0.15
 
 
 @pytest.mark.parametrize(

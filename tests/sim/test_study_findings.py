@@ -57,5 +57,24 @@ def test_lookahead_two_metres_is_the_compromise(run_sim: RunSim) -> None:
     long, _ = run_sim("town02", overrides=(f"{SLIDING}.lookahead_m=5.0",), name="l5")
     assert all(s["route_completed"] and s["collisions"] == 0 for s in (short, mid, long))
     # 1 m tracks tighter but steers twice as busily; 5 m cuts the corners.
+    assert short["cte_rms_m"] < 0.6 * mid["cte_rms_m"]
     assert short["steer_cmd_rate_rms_radps"] > 2 * mid["steer_cmd_rate_rms_radps"]
     assert long["cte_rms_m"] > 3 * mid["cte_rms_m"]
+
+
+def test_the_busier_steering_of_a_short_lookahead_is_estimator_noise_amplified(run_sim: RunSim) -> None:
+    """The study's "1 m steers more" comes from the estimate's noise, not from the geometry.
+
+    The truth estimator adds white noise (1 mm, 1 mrad, 5 mm/s, 5 mrad/s per
+    sample); the law differentiates it, and the shorter look-ahead amplifies
+    it more (above: more than twice the rate). On the EKF's estimate, which
+    is smooth (town02 has no cones: the filter dead-reckons on its model),
+    both look-aheads steer at about the same rate; the tighter tracking of
+    1 m holds on both.
+    """
+    ekf = ('sim.estimator="ekf"',)
+    short, _ = run_sim("town02", overrides=(*ekf, f"{SLIDING}.lookahead_m=1.0"), name="ekf-l1")
+    mid, _ = run_sim("town02", overrides=ekf, name="ekf-l2")
+    assert short["route_completed"] and mid["route_completed"]
+    assert short["steer_cmd_rate_rms_radps"] < 1.2 * mid["steer_cmd_rate_rms_radps"]
+    assert short["cte_rms_m"] < mid["cte_rms_m"]

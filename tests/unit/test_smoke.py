@@ -51,7 +51,7 @@ def test_smoke_on_the_sim_passes_every_check(capsys: pytest.CaptureFixture[str])
         "gamepad",
     }
     assert rows["camera front"][1].startswith("192x54 (both eyes), ")
-    assert "input 11.4 V, fault code 0" in rows["motor controller"][1]
+    assert re.search(r"input 1[01]\.\d V, fault code 0", rows["motor controller"][1])  # a 3-cell LiPo at rest
     assert rows["detector"][0] in ("PASS", "SKIP")
 
 
