@@ -75,25 +75,6 @@ class StatePredictor:
             del self._stamps_s[:cut]
             del self._steers_rad[:cut]
 
-    def _command_at(self, time_s: float, fallback_rad: float) -> float:
-        """The steering command in force at ``time_s``: the last one sent at or before it."""
-        i = bisect.bisect_right(self._stamps_s, time_s + 1e-9) - 1
-        return self._steers_rad[i] if i >= 0 else fallback_rad
-
-    def _lateral(self, vx: float, vy: float, r: float, steer: float) -> tuple[float, float]:
-        """d(vy)/dt and d(r)/dt of the single-track model, linear tyres saturating at mu Fz."""
-        p = self.vehicle
-        # Slip angles in each wheel's frame (the front axle's velocity rotated by the steering angle).
-        cos_d, sin_d = math.cos(steer), math.sin(steer)
-        vy_front = vy + p.cg_to_front_m * r
-        alpha_f = math.atan2(-vx * sin_d + vy_front * cos_d, abs(vx * cos_d + vy_front * sin_d))
-        alpha_r = math.atan2(vy - p.cg_to_rear_m * r, abs(vx))
-        fy_f = _clip(-p.cornering_stiffness_front_n_per_rad * alpha_f, self._max_fy_front_n)
-        fy_r = _clip(-p.cornering_stiffness_rear_n_per_rad * alpha_r, self._max_fy_rear_n)
-        vy_dot = (fy_f * cos_d + fy_r) / p.mass_kg - vx * r
-        r_dot = (p.cg_to_front_m * fy_f * cos_d - p.cg_to_rear_m * fy_r) / p.yaw_inertia_kgm2
-        return vy_dot, r_dot
-
     def horizon_s(self, state: VehicleState, now_s: float) -> float:
         age_s = max(now_s - state.stamp_s, 0.0)
         return min(age_s + self.config.actuation_delay_s, self.config.max_horizon_s)
@@ -126,29 +107,60 @@ class StatePredictor:
         t_s = state.stamp_s
         lag = -math.expm1(-h_s / p.steer_time_constant_s)
         max_change_rad = p.max_steer_rate_radps * h_s
+        max_steer = p.max_steer_rad
+        lf, lr, wheelbase = p.cg_to_front_m, p.cg_to_rear_m, p.wheelbase_m
+        cf, cr = p.cornering_stiffness_front_n_per_rad, p.cornering_stiffness_rear_n_per_rad
+        inv_m, inv_iz = 1.0 / p.mass_kg, 1.0 / p.yaw_inertia_kgm2
+        fy_f_max, fy_r_max = self._max_fy_front_n, self._max_fy_rear_n
+        abs_vx = abs(vx)
+        kinematic = abs_vx < _KINEMATIC_BELOW_MPS
+        atan2, cos, sin = math.atan2, math.cos, math.sin
+        # The commands in force over the horizon, walked forward with the time.
+        stamps, steers = self._stamps_s, self._steers_rad
+        i = bisect.bisect_right(stamps, t_s + 1e-9) - 1
+        command = steers[i] if i >= 0 else steer
         for _ in range(steps):
+            while i + 1 < len(stamps) and stamps[i + 1] <= t_s + 1e-9:
+                i += 1
+                command = steers[i]
             # The servo first (a lag with a slew limit), then the body over the
             # step with that steering angle, by Heun's method (second order:
             # an explicit first-order step drifts by degrees over 150 ms).
-            target = _clip(self._command_at(t_s, steer), p.max_steer_rad)
-            steer = _clip(steer + _clip((target - steer) * lag, max_change_rad), p.max_steer_rad)
-            if abs(vx) < _KINEMATIC_BELOW_MPS:
+            target = max(-max_steer, min(max_steer, command))
+            change = max(-max_change_rad, min(max_change_rad, (target - steer) * lag))
+            steer = max(-max_steer, min(max_steer, steer + change))
+            cos_d, sin_d = cos(steer), sin(steer)
+            if kinematic:
                 # Kinematic: no slip, the velocity along the heading.
-                r = vx * math.tan(steer) / p.wheelbase_m
-                vy = r * p.cg_to_rear_m
-                dx1, dy1 = _world_velocity(vx, vy, yaw)
-                dx2, dy2 = _world_velocity(vx, vy, yaw + r * h_s)
-                x += 0.5 * (dx1 + dx2) * h_s
-                y += 0.5 * (dy1 + dy2) * h_s
-                yaw += r * h_s
+                r = vx * sin_d / (cos_d * wheelbase)
+                vy = r * lr
+                yaw2 = yaw + r * h_s
+                cos1, sin1, cos2, sin2 = cos(yaw), sin(yaw), cos(yaw2), sin(yaw2)
+                x += 0.5 * ((vx * cos1 - vy * sin1) + (vx * cos2 - vy * sin2)) * h_s
+                y += 0.5 * ((vx * sin1 + vy * cos1) + (vx * sin2 + vy * cos2)) * h_s
+                yaw = yaw2
             else:
-                vy_dot1, r_dot1 = self._lateral(vx, vy, r, steer)
-                dx1, dy1 = _world_velocity(vx, vy, yaw)
+                # d(vy)/dt, d(r)/dt at the start of the step, then at its Euler end.
+                # Slip angles in each wheel's frame (the front axle's velocity
+                # rotated by the steering angle); linear tyres, clipped at mu Fz.
+                vyf = vy + lf * r
+                fy_f = -cf * atan2(-vx * sin_d + vyf * cos_d, abs(vx * cos_d + vyf * sin_d))
+                fy_r = -cr * atan2(vy - lr * r, abs_vx)
+                fy_f = max(-fy_f_max, min(fy_f_max, fy_f)) * cos_d
+                fy_r = max(-fy_r_max, min(fy_r_max, fy_r))
+                vy_dot1 = (fy_f + fy_r) * inv_m - vx * r
+                r_dot1 = (lf * fy_f - lr * fy_r) * inv_iz
                 vy2, r2, yaw2 = vy + vy_dot1 * h_s, r + r_dot1 * h_s, yaw + r * h_s
-                vy_dot2, r_dot2 = self._lateral(vx, vy2, r2, steer)
-                dx2, dy2 = _world_velocity(vx, vy2, yaw2)
-                x += 0.5 * (dx1 + dx2) * h_s
-                y += 0.5 * (dy1 + dy2) * h_s
+                vyf = vy2 + lf * r2
+                fy_f = -cf * atan2(-vx * sin_d + vyf * cos_d, abs(vx * cos_d + vyf * sin_d))
+                fy_r = -cr * atan2(vy2 - lr * r2, abs_vx)
+                fy_f = max(-fy_f_max, min(fy_f_max, fy_f)) * cos_d
+                fy_r = max(-fy_r_max, min(fy_r_max, fy_r))
+                vy_dot2 = (fy_f + fy_r) * inv_m - vx * r2
+                r_dot2 = (lf * fy_f - lr * fy_r) * inv_iz
+                cos1, sin1, cos2, sin2 = cos(yaw), sin(yaw), cos(yaw2), sin(yaw2)
+                x += 0.5 * ((vx * cos1 - vy * sin1) + (vx * cos2 - vy2 * sin2)) * h_s
+                y += 0.5 * ((vx * sin1 + vy * cos1) + (vx * sin2 + vy2 * cos2)) * h_s
                 yaw += 0.5 * (r + r2) * h_s
                 vy += 0.5 * (vy_dot1 + vy_dot2) * h_s
                 r += 0.5 * (r_dot1 + r_dot2) * h_s
@@ -163,12 +175,3 @@ class StatePredictor:
             yaw_rate_radps=r,
             steer_angle_rad=steer,
         )
-
-
-def _world_velocity(vx: float, vy: float, yaw: float) -> tuple[float, float]:
-    cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
-    return vx * cos_yaw - vy * sin_yaw, vx * sin_yaw + vy * cos_yaw
-
-
-def _clip(value: float, limit: float) -> float:
-    return max(-limit, min(limit, value))
