@@ -77,6 +77,7 @@ class SimCamerasConfig(Settings):
     enabled: bool = setting(False, help="render the rig's stereo cameras (costly: off unless the run needs images)")
     render_width_px: int = setting(640, unit="px", min=16, max=4096, help="width each eye is rendered at (K scaled)")
     render_height_px: int = setting(360, unit="px", min=16, max=4096, help="height each eye is rendered at")
+    render_workers: int = setting(2, min=0, max=16, help="processes rendering the eyes (0: in the app's process)")
 
 
 TIMING_PROFILES = ("realistic", "ideal")

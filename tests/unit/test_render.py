@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import asyncio
 import math
+import multiprocessing
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from functools import cache
+from multiprocessing import shared_memory
 from typing import Any
 
 import cv2
@@ -17,7 +19,7 @@ import pytest
 
 from avapp.camera import CameraModel, Rig, load_rig, split_side_by_side
 from avapp.errors import DriverOperationError
-from avapp.sim.cameras import RigRenderer, SimStereoCamera, make_sim_cameras, render_rig
+from avapp.sim.cameras import RenderWorkers, RigRenderer, SimStereoCamera, make_sim_cameras, render_rig
 from avapp.sim.render import (
     IDEAL_SENSOR,
     R2G_STYLE,
@@ -469,6 +471,83 @@ def test_make_sim_cameras_gives_one_camera_per_pair_and_motion_blur_from_the_las
     front.grab()
     start = front._exposure_start(replace(scenario.start, x_m=scenario.start.x_m + 0.05), 0.05)
     assert start is not None and start.x_m == pytest.approx(scenario.start.x_m + 0.04)
+
+
+def _shared_block_exists(name: str) -> bool:
+    try:
+        block = shared_memory.SharedMemory(name=name)
+    except FileNotFoundError:
+        return False
+    block.close()
+    return True
+
+
+def test_cameras_rendering_in_worker_processes_give_the_same_bytes_and_leave_nothing_running() -> None:
+    rig_renderer, scenario = cone_track_small()
+    cones = np.asarray(scenario.cones_xy, dtype=np.float64)
+    knocked = ConeLayout.of(cones + 0.02, knocked=np.arange(len(cones)) % 4 == 0, yaw_rad=0.3 * np.ones(len(cones)))
+    layouts = iter([ConeLayout.of(cones)] * 4 + [knocked] * 4)
+    poses = iter([(scenario.start, 0.0)] * 4 + [(replace(scenario.start, x_m=scenario.start.x_m + 0.3), 0.1)] * 4)
+    cameras = make_sim_cameras(rig_renderer, lambda: next(poses), cone_source=lambda: next(layouts), render_workers=2)
+    front = cameras["front"]
+    assert isinstance(front, SimStereoCamera) and front.workers is not None
+    workers = front.workers
+    assert all(isinstance(c, SimStereoCamera) and c.workers is workers for c in cameras.values())
+    assert workers.processes == []  # started by the first frame, not before
+
+    async def two_rounds() -> list[Any]:
+        first = await asyncio.gather(*(camera.read() for camera in cameras.values()))
+        return [*first, *await asyncio.gather(*(camera.read() for camera in cameras.values()))]
+
+    frames = asyncio.run(two_rounds())
+    processes = workers.processes
+    assert len(processes) == 2 and all(p.is_alive() for p in processes)
+    blocks = [w.block.name for w in workers._workers]
+    # Byte for byte what the app's process renders (pose, cones and frame number alike).
+    moved = replace(scenario.start, x_m=scenario.start.x_m + 0.3)
+    for k, frame in enumerate(frames):
+        pose, layout = (scenario.start, ConeLayout.of(cones)) if k < 4 else (moved, knocked)
+        expected = rig_renderer.render_pair(frame.camera, pose, sequence=frame.sequence, cones=layout)
+        assert frame.sequence == k // 4
+        assert frame.image.shape == (90, 320, 3) and np.array_equal(frame.image, expected), frame.camera
+    names = [eye.name for eye in rig_renderer.rig.eyes]
+    everything = workers.render_eyes(names, moved, sequence=7, cones=knocked)
+    in_process = render_rig(rig_renderer, moved, sequence=7, cones=knocked)
+    assert list(everything) == names and all(np.array_equal(everything[n], in_process[n]) for n in names)
+    # The workers stay while any camera uses them and end with the last one.
+    for name in ("front", "rear", "left"):
+        cameras[name].close()
+    assert all(p.is_alive() for p in processes)
+    cameras["right"].close()
+    assert workers.processes == []
+    assert all(not p.is_alive() and p.exitcode == 0 for p in processes)
+    assert not any(_shared_block_exists(name) for name in blocks)
+    assert not multiprocessing.active_children()
+    with pytest.raises(DriverOperationError):
+        asyncio.run(front.read())
+    with pytest.raises(DriverOperationError, match="after close"):
+        workers.render_eyes(names[:1], moved)
+
+
+def test_a_render_worker_that_dies_fails_the_frame_in_one_line_and_close_still_ends_the_rest() -> None:
+    rig_renderer, scenario = cone_track_small()
+    workers = RenderWorkers(rig_renderer, 2)
+    camera = SimStereoCamera(rig_renderer, "rear", lambda: (scenario.start, 0.0), workers=workers)
+    first = camera.grab()
+    assert np.array_equal(first.image, rig_renderer.render_pair("rear", scenario.start, sequence=0))
+    processes = workers.processes
+    processes[1].kill()
+    processes[1].join()
+    with pytest.raises(DriverOperationError, match="render worker render-1 exited") as failure:
+        camera.grab()
+    assert "\n" not in str(failure.value)
+    with pytest.raises(DriverOperationError, match="render worker"):  # no frame from half a pool
+        camera.grab()
+    with pytest.raises(ValueError, match="unknown or out of shape"):
+        workers.render_into(["no_such_eye"], [np.empty((90, 160, 3), np.uint8)], scenario.start)
+    camera.close()
+    assert workers.processes == [] and not any(p.is_alive() for p in processes)
+    assert not multiprocessing.active_children()
 
 
 # --- cones where the world has them ---------------------------------------------------------------
