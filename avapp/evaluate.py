@@ -90,13 +90,13 @@ class _Matches:
 
 
 def _match_image(
-    gt: FloatArray, det: FloatArray, scores: FloatArray, size: tuple[float, float]
+    gt: FloatArray, det: FloatArray, scores: FloatArray, size: tuple[float, float], min_height_px: float = 0.0
 ) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_], int]:
     """COCO matching of one image and class: (scores sorted, tp (n, T), ignored (n, T), counted gt)."""
     order = np.argsort(-scores, kind="stable")
     det, scores = det[order], scores[order]
     gt_area = _area(gt)
-    gt_ignore = (gt_area < size[0]) | (gt_area >= size[1])
+    gt_ignore = (gt_area < size[0]) | (gt_area >= size[1]) | (gt[:, 3] - gt[:, 1] < min_height_px)
     # Non-ignored ground truth is preferred: sort it first, as COCO does.
     gt_order = np.argsort(gt_ignore, kind="stable")
     gt, gt_ignore = gt[gt_order], gt_ignore[gt_order]
@@ -105,7 +105,7 @@ def _match_image(
     tp = np.zeros((len(det), n_t), dtype=bool)
     ignored = np.zeros((len(det), n_t), dtype=bool)
     det_area = _area(det)
-    det_out = (det_area < size[0]) | (det_area >= size[1])
+    det_out = (det_area < size[0]) | (det_area >= size[1]) | (det[:, 3] - det[:, 1] < min_height_px)
     for t, threshold in enumerate(IOU_THRESHOLDS):
         taken = np.zeros(len(gt), dtype=bool)
         for d in range(len(det)):
@@ -162,9 +162,16 @@ class Metrics:
 
 
 def compute_metrics(
-    results: Sequence[ImageResult], *, confidence: float, sizes: Sequence[str] = tuple(SIZE_RANGES)
+    results: Sequence[ImageResult],
+    *,
+    confidence: float,
+    sizes: Sequence[str] = tuple(SIZE_RANGES),
+    min_height_px: float = 0.0,
 ) -> Metrics:
     """Every figure of the module docstring for ``results``; P and R at ``confidence``.
+
+    ``min_height_px`` is a detection range: ground truth lower than that is
+    ignored, and so are unmatched detections lower than that (as a size row).
 
     ``sizes`` limits the size rows computed ("all" is always computed).
     """
@@ -182,7 +189,7 @@ def compute_metrics(
             m = _Matches()
             for r in results:
                 gsel, dsel = r.gt_classes == cls, r.det_classes == cls
-                s, tp, ign, n = _match_image(r.gt_xyxy[gsel], r.det_xyxy[dsel], r.det_scores[dsel], size)
+                s, tp, ign, n = _match_image(r.gt_xyxy[gsel], r.det_xyxy[dsel], r.det_scores[dsel], size, min_height_px)
                 m.scores.append(s)
                 m.tp.append(tp)
                 m.ignored.append(ign)
@@ -210,7 +217,7 @@ def compute_metrics(
         else:
             by_size[size_name] = (math.nan, math.nan, 0)
     tp_total = fp_total = 0
-    n_gt = sum(len(r.gt_classes) for r in results)
+    n_gt = sum(curve.n_gt for curve in curves.values())  # without the ignored ones
     for curve in curves.values():
         above = curve.scores >= confidence
         k = int(np.count_nonzero(above))
@@ -373,6 +380,12 @@ def parse_args(argv: Iterable[str]) -> argparse.Namespace:
     parser.add_argument("--save", type=Path, default=None, help="write each image's predictions (YOLO txt) here")
     parser.add_argument("--providers", default="cpu", help="execution providers (default cpu)")
     parser.add_argument("--batch", type=int, default=4, help="images per inference batch")
+    parser.add_argument(
+        "--min-height",
+        type=float,
+        default=0.0,
+        help="detection range: boxes (labels and unmatched detections) lower than this many px are ignored",
+    )
     return parser.parse_args(list(argv))
 
 
@@ -402,7 +415,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 write_predictions(
                     args.save / (p.stem + ".txt"), r.det_xyxy[keep], r.det_scores[keep], r.det_classes[keep], w, h
                 )
-        metrics = compute_metrics(results, confidence=confidence)
+        metrics = compute_metrics(results, confidence=confidence, min_height_px=args.min_height)
         print(format_table(metrics, f"{args.model} on {images_dir}"))
         curve = metrics.curves.get(0)
         if curve is not None:

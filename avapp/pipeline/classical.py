@@ -43,7 +43,7 @@ WORK_LONG_SIDE_PX = 640
 class ClassicalDetector(ImageDetector):
     name = "classical"
 
-    def __init__(self, *, confidence: float = 0.35, max_detections: int = 100) -> None:
+    def __init__(self, *, confidence: float = 0.5, max_detections: int = 100) -> None:
         self.confidence = confidence
         self.max_detections = max_detections
 

@@ -79,7 +79,7 @@ class DetectorConfig(Settings):
         " (tensorrt, cuda, cpu); those this build lacks are skipped",
     )
     confidence: float = setting(
-        0.35, unit="1", above=0.0, below=1.0, help="lowest score kept (chosen from the val PR curve: MODEL_CARD.md)"
+        0.5, unit="1", above=0.0, below=1.0, help="lowest score kept (chosen from the val PR curve: MODEL_CARD.md)"
     )
     nms_iou: float = setting(0.5, unit="1", above=0.0, max=1.0, help="boxes of one class overlapping more are merged")
     max_detections: int = setting(100, unit="1", min=1, max=10000, help="most boxes kept per image")
@@ -293,7 +293,7 @@ class Detector(ImageDetector):
         path: str | Path,
         *,
         providers: Sequence[str] = ("CPUExecutionProvider",),
-        confidence: float = 0.35,
+        confidence: float = 0.5,
         nms_iou: float = 0.5,
         max_detections: int = 100,
         threads: int = 0,

@@ -55,6 +55,13 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--finetune", type=Path, default=None, help="start from this checkpoint (cones.pt; or its .onnx)")
     p.add_argument("--out", type=Path, default=Path("runs/train"), help="output folder (default runs/train)")
     p.add_argument("--input", type=_size, default=None, help="model input WIDTHxHEIGHT (default 320x256)")
+    p.add_argument(
+        "--export-input",
+        type=_size,
+        default=None,
+        help="input WIDTHxHEIGHT of the exported model (default: the training input, or the checkpoint's export"
+        " size with --finetune; the network is fully convolutional)",
+    )
     p.add_argument("--width", type=float, default=1.0, help="channel multiplier of the network (default 1.0)")
     p.add_argument("--epochs", type=int, default=None, help="default 50; 30 with --finetune")
     p.add_argument("--batch", type=int, default=16)
@@ -71,6 +78,9 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         help="CPU threads for torch (default 1: on a shared machine more threads spin)",
     )
     p.add_argument("--export-every", type=int, default=0, help="also export ONNX every N epochs (to OUT/epochs/)")
+    p.add_argument(
+        "--ema-ramp", type=int, default=2000, help="steps over which the weight average's decay grows (default 2000)"
+    )
     p.add_argument("--limit", type=int, default=0, help="use only the first N training images (quick checks)")
     return p.parse_args(list(argv))
 
@@ -129,6 +139,9 @@ def _run(args: argparse.Namespace) -> int:
         stored = meta.get("input_wh", [320, 256])
         assert isinstance(stored, list)
         input_wh: tuple[int, int] = args.input or (int(stored[0]), int(stored[1]))
+        exported = meta.get("export_wh")
+        if args.export_input is None and isinstance(exported, list):
+            args.export_input = (int(exported[0]), int(exported[1]))
     else:
         input_wh = args.input or (320, 256)
         net = ConeNet(1, args.width)
@@ -168,6 +181,7 @@ def _run(args: argparse.Namespace) -> int:
         num_classes=num_classes,
         warmup_epochs=1 if finetune else 3,
         no_mosaic_last=min(10, epochs // 5),
+        ema_ramp_updates=max(1, args.ema_ramp),
         log=log,
     )
     history: list[dict[str, float]] = []
@@ -177,12 +191,17 @@ def _run(args: argparse.Namespace) -> int:
             export_onnx(model, args.out / "epochs" / f"cones_{epoch:03d}.onnx", input_wh)
 
     best = train(net, train_samples, val_samples, opts, history, checkpoint)
+    # The weights are kept in float16 (cones.pt): export and measure those, so that the
+    # ONNX file is the one a re-export of the checkpoint gives.
+    best.load_state_dict({k: v.half().float() if v.is_floating_point() else v for k, v in best.state_dict().items()})
     train_s = time.perf_counter() - started
     args.out.mkdir(parents=True, exist_ok=True)
     onnx_path = args.out / "cones.onnx"
-    export_onnx(best, onnx_path, input_wh)
+    export_wh: tuple[int, int] = args.export_input or input_wh
+    export_onnx(best, onnx_path, export_wh)
     meta = {
         "input_wh": list(input_wh),
+        "export_wh": list(export_wh),
         "epochs": epochs,
         "seed": args.seed,
         "synthetic": n_synth,

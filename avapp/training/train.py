@@ -48,6 +48,7 @@ class TrainOptions:
     mosaic: float = 0.5
     no_mosaic_last: int = 10  # the last epochs without mosaic, closer to what the detector sees
     ema_decay: float = 0.999
+    ema_ramp_updates: int = 2000  # the average's decay grows to ema_decay over about this many steps
     num_classes: int = 1
     log: Callable[[str], None] = field(default=lambda line: print(line, file=sys.stderr, flush=True))
 
@@ -151,11 +152,12 @@ def detection_loss(
 
 
 class Ema:
-    def __init__(self, model: ConeNet, decay: float) -> None:
+    def __init__(self, model: ConeNet, decay: float, ramp_updates: int = 2000) -> None:
         import copy
 
         self.model: ConeNet = copy.deepcopy(model).eval()
         self.decay = decay
+        self.ramp_updates = ramp_updates
         self.updates = 0
         for p in self.model.parameters():
             p.requires_grad_(False)
@@ -163,7 +165,7 @@ class Ema:
     @torch.no_grad()
     def update(self, model: nn.Module) -> None:
         self.updates += 1
-        d = self.decay * (1 - math.exp(-self.updates / 2000))
+        d = self.decay * (1 - math.exp(-self.updates / self.ramp_updates))
         source = model.state_dict()
         for k, v in self.model.state_dict().items():
             if v.dtype.is_floating_point:
@@ -233,7 +235,7 @@ def train(
         lr=opts.lr,
         betas=(0.9, 0.999),
     )
-    ema = Ema(net, opts.ema_decay)
+    ema = Ema(net, opts.ema_decay, opts.ema_ramp_updates)
     steps_per_epoch = len(_batches(len(train_samples), opts.batch, rng))
     total_steps = steps_per_epoch * opts.epochs
     warmup = max(1, steps_per_epoch * opts.warmup_epochs)

@@ -93,6 +93,14 @@ def test_size_rows_count_only_their_own_boxes() -> None:
     assert m.map50 == pytest.approx(51 / 101)
 
 
+def test_a_detection_range_ignores_lower_boxes_and_detections() -> None:
+    # A 4 px tall cone is missed and a 3 px false box found; a range of 6 px ignores both.
+    r = result([[0, 0, 10, 10], [50, 50, 53, 54]], [[0, 0, 10, 10], [80, 80, 83, 83]], [0.9, 0.95])
+    assert compute_metrics([r], confidence=0.5).map50 < 0.5
+    ranged = compute_metrics([r], confidence=0.5, min_height_px=6.0)
+    assert (ranged.map50, ranged.precision, ranged.recall) == (1.0, 1.0, 1.0)
+
+
 def test_average_precision_is_101_point_interpolated() -> None:
     recall = np.array([0.25, 0.5, 0.5, 0.75])
     precision = np.array([1.0, 1.0, 0.66, 0.75])
