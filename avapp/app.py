@@ -112,6 +112,7 @@ class App:
             max_brake_current_a=self.vehicle.max_brake_current_a,
             erpm_per_mps=self.vehicle.erpm_per_mps,
             arming=config.safety.require_arming,
+            top_speed_mps=self.mission.top_speed_mps,
         )
         estimator = self.parts.estimator or ESTIMATORS["odometry"](self.ctx)
         timeout_s = config.drivers.lockstep_read_timeout_s if options.fast else config.drivers.read_timeout_s

@@ -155,7 +155,7 @@ class AppEvent:
     frame_id: str = ""
 
 
-EVENT_KINDS = ("start", "stop", "device_fault", "device_recovered", "crash", "gate", "warning")
+EVENT_KINDS = ("start", "stop", "device_fault", "device_recovered", "crash", "gate", "mode", "fault", "warning")
 
 
 @dataclass(frozen=True, slots=True)
@@ -179,6 +179,17 @@ class RunInfo:
     config_json: str
     course_margin_m: float | None = None  # the largest CTE the course allows (None: none given)
     frame_id: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorStatus:
+    """Whether the last command reached the servo and the motor controller (the actuation node's)."""
+
+    stamp_s: float
+    servo_ok: bool
+    motor_ok: bool
+    detail: str = ""  # the failing write, one line
+    frame_id: str = FRAME_BASE_LINK
 
 
 @dataclass(frozen=True, slots=True)

@@ -22,6 +22,7 @@ from typing import Any, Generic, TypeVar
 
 from avapp.messages import (
     ActuatorCommand,
+    ActuatorStatus,
     AppEvent,
     ConeDetections,
     ControlCommand,
@@ -114,12 +115,21 @@ ROUTE = TopicSpec(
     "the route the car follows; once at start",
 )
 
+ACTUATOR_STATUS = TopicSpec(
+    "actuator_status",
+    ActuatorStatus,
+    100.0,
+    "actuation",
+    "whether each command reached the servo and the motor: a failed write stops the car",
+)
+
 ALL_TOPICS: tuple[TopicSpec[Any], ...] = (
     MOTOR_TELEMETRY,
     CONES,
     VEHICLE_STATE,
     CONTROL_COMMAND,
     ACTUATOR_COMMAND,
+    ACTUATOR_STATUS,
     EVENTS,
     RUN_INFO,
     ROUTE,

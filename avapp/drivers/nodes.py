@@ -22,9 +22,9 @@ import cv2
 from avapp import log
 from avapp.drivers.base import Camera, Gamepad, MotorController, SteeringServo
 from avapp.errors import DriverOperationError, DriverTimeoutError
-from avapp.messages import ActuatorCommand, AppEvent, CompressedImage, camera_frame
+from avapp.messages import ActuatorCommand, ActuatorStatus, AppEvent, CompressedImage, camera_frame
 from avapp.runtime import Inputs, Node, OnMessage, Outputs, Rate
-from avapp.topics import ACTUATOR_COMMAND, EVENTS, MOTOR_TELEMETRY, TopicSpec
+from avapp.topics import ACTUATOR_COMMAND, ACTUATOR_STATUS, EVENTS, MOTOR_TELEMETRY, TopicSpec
 from avapp.vehicle import VehicleParams
 
 T = TypeVar("T")
@@ -119,7 +119,7 @@ class ActuationNode(Node):
 
     name = "actuation"
     inputs = (ACTUATOR_COMMAND,)
-    outputs = (EVENTS,)
+    outputs = (ACTUATOR_STATUS, EVENTS)
     trigger = OnMessage(ACTUATOR_COMMAND)
 
     def __init__(self, motor: MotorController, servo: SteeringServo, vehicle: VehicleParams) -> None:
@@ -132,19 +132,26 @@ class ActuationNode(Node):
         command = inputs.latest(ACTUATOR_COMMAND)
         if command is None:
             return {}
-        events = [event for event in self.actuate(command, now_s) if event is not None]
+        events, status = self.actuate(command, now_s)
+        out: dict[TopicSpec[Any], Any] = {ACTUATOR_STATUS: status}
         # Two faults in one tick are rare; the second is reported on the next change.
-        return {EVENTS: events[0]} if events else {}
+        reported = [event for event in events if event is not None]
+        if reported:
+            out[EVENTS] = reported[0]
+        return out
 
-    def actuate(self, command: ActuatorCommand, now_s: float) -> list[AppEvent | None]:
+    def actuate(self, command: ActuatorCommand, now_s: float) -> tuple[list[AppEvent | None], ActuatorStatus]:
+        """Write the command; the events of changed device health, and whether each write went through."""
         v = self.vehicle
         steer = command.steer_angle_rad if math.isfinite(command.steer_angle_rad) else 0.0
         events: list[AppEvent | None] = []
+        failures: list[str] = []
         try:
             self.servo.set_position(v.servo_offset + v.servo_gain_per_rad * steer)
             events.append(self.health.update("servo", None, now_s))
         except (DriverOperationError, DriverTimeoutError) as error:
             events.append(self.health.update("servo", error, now_s))
+            failures.append(f"servo: {error}")
         # A motor that cannot be written to is stopped by its own firmware
         # timeout; keep trying every tick meanwhile.
         try:
@@ -155,7 +162,10 @@ class ActuationNode(Node):
             events.append(self.health.update("motor_command", None, now_s))
         except (DriverOperationError, DriverTimeoutError) as error:
             events.append(self.health.update("motor_command", error, now_s))
-        return events
+            failures.append(f"motor: {error}")
+        servo_ok = not any(f.startswith("servo") for f in failures)
+        motor_ok = not any(f.startswith("motor") for f in failures)
+        return events, ActuatorStatus(now_s, servo_ok, motor_ok, "; ".join(failures))
 
 
 def camera_topic(name: str, rate_hz: float) -> TopicSpec[CompressedImage]:

@@ -18,15 +18,32 @@ collision-avoidance watchdog adds its events to this same table.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from enum import Enum, IntEnum
 from typing import TYPE_CHECKING, Any
 
 from avapp.configload import Settings, setting
-from avapp.messages import ActuatorCommand, AppEvent, ControlCommand, GateState, MotorTelemetry
+from avapp.messages import (
+    ActuatorCommand,
+    ActuatorStatus,
+    AppEvent,
+    ControlCommand,
+    GateState,
+    MotorTelemetry,
+    VehicleState,
+)
 from avapp.pipeline.odometry import speed_from_erpm
 from avapp.runtime import Inputs, Node, Outputs, Rate
-from avapp.topics import ACTUATOR_COMMAND, CONTROL_COMMAND, EVENTS, MOTOR_TELEMETRY, VEHICLE_STATE, TopicSpec
+from avapp.topics import (
+    ACTUATOR_COMMAND,
+    ACTUATOR_STATUS,
+    CONTROL_COMMAND,
+    EVENTS,
+    MOTOR_TELEMETRY,
+    VEHICLE_STATE,
+    TopicSpec,
+)
 
 if TYPE_CHECKING:
     from avapp.safety.modes import ModeOutput
@@ -50,6 +67,12 @@ class Reason(Enum):
     DUTY_LIMITED = "duty_limited"
     DISARMED = "disarmed"  # the driver has not armed the car (start, restart, after a stop)
     MODE_STALE = "mode_stale"  # the driver modes' output is missing
+    SERVO_FAULT = "servo_fault"  # the last steering command did not reach the servo
+    MOTOR_WRITE_FAULT = "motor_write_fault"  # the last motor command did not reach the motor controller
+    STATE_FROZEN = "state_frozen"  # the estimate stands still while the wheels say the car moves
+    STATE_JUMP = "state_jump"  # the estimate moved much farther than the wheels say
+    OVERSPEED = "overspeed"  # far beyond the course's top speed: a runaway, not a regulation error
+    REVERSE_BLOCKED = "reverse_blocked"  # a reverse command while rolling forward (or the other way): braked
 
 
 SEVERITY: dict[Reason, Severity] = {
@@ -65,6 +88,13 @@ SEVERITY: dict[Reason, Severity] = {
     Reason.DUTY_LIMITED: Severity.INFO,
     Reason.DISARMED: Severity.SOFT_STOP,
     Reason.MODE_STALE: Severity.SOFT_STOP,
+    # The steering is stuck where it was: the only safe thing is to brake straight.
+    Reason.SERVO_FAULT: Severity.IMMEDIATE_STOP,
+    Reason.MOTOR_WRITE_FAULT: Severity.IMMEDIATE_STOP,
+    Reason.STATE_FROZEN: Severity.IMMEDIATE_STOP,
+    Reason.STATE_JUMP: Severity.IMMEDIATE_STOP,
+    Reason.OVERSPEED: Severity.SOFT_STOP,
+    Reason.REVERSE_BLOCKED: Severity.INFO,
 }
 
 # Events that stay until the process restarts: a faulted motor controller or a
@@ -83,6 +113,16 @@ class SafetyConfig(Settings):
         0.5, unit="s", min=0.0, help="inputs must be healthy this long before the gate re-engages"
     )
     stopped_speed_mps: float = setting(0.05, unit="m/s", above=0.0, help="below this the car counts as stopped")
+    overspeed_factor: float = setting(
+        1.5, unit="1", above=1.0, help="speed (from the ERPM) beyond factor x top speed + margin is a runaway: stop"
+    )
+    overspeed_margin_mps: float = setting(0.5, unit="m/s", min=0.0, help="the margin of the runaway speed")
+    plausibility_window_s: float = setting(
+        0.12, unit="s", above=0.0, help="the estimate's displacement is judged against the wheels' over this window"
+    )
+    plausibility_min_distance_m: float = setting(
+        0.12, unit="m", above=0.0, help="judged only once the wheels say the car rolled this far in the window"
+    )
     require_arming: bool = setting(
         True,
         help="commands come through the driver modes (drive_mode): nothing moves until the driver arms the car;"
@@ -118,6 +158,8 @@ class SafetyGate(Node):
 
     name = "safety_gate"
     inputs: tuple[TopicSpec[Any], ...] = (CONTROL_COMMAND, VEHICLE_STATE, MOTOR_TELEMETRY)
+    # Whether the last command reached the devices (the actuation node runs after the gate).
+    feedback = (ACTUATOR_STATUS,)
     outputs = (ACTUATOR_COMMAND, EVENTS)
     assert ACTUATOR_COMMAND.rate_hz is not None
     trigger = Rate(ACTUATOR_COMMAND.rate_hz)
@@ -130,8 +172,11 @@ class SafetyGate(Node):
         max_brake_current_a: float,
         erpm_per_mps: float = 1.0,
         arming: bool = False,
+        top_speed_mps: float = math.inf,
     ) -> None:
         self.config = config
+        self.max_speed_mps = config.overspeed_factor * top_speed_mps + config.overspeed_margin_mps
+        self.plausibility = PosePlausibility(config.plausibility_window_s, config.plausibility_min_distance_m)
         # With arming, the command source is the driver modes' blended command
         # (avapp.safety.modes): the driver arms, and takes over any axis.
         self.arming = arming
@@ -159,6 +204,7 @@ class SafetyGate(Node):
         # Speed from the motor controller, independent of the estimator, so
         # that one failing source does not blind the gate.
         speed_mps = speed_from_erpm(telemetry.erpm, self.erpm_per_mps) if telemetry else math.nan
+        extra = self.input_events(inputs.fresh(VEHICLE_STATE), inputs.latest(ACTUATOR_STATUS), speed_mps, now_s)
         if self.drive_mode is not None:
             command = self.judge_mode(
                 inputs.fresh(self.drive_mode),
@@ -167,6 +213,7 @@ class SafetyGate(Node):
                 telemetry=telemetry,
                 speed_mps=speed_mps,
                 now_s=now_s,
+                extra=extra,
             )
         else:
             command = self.judge(
@@ -175,6 +222,7 @@ class SafetyGate(Node):
                 telemetry=telemetry,
                 speed_mps=speed_mps,
                 now_s=now_s,
+                extra=extra,
             )
         out: dict[TopicSpec[Any], Any] = {ACTUATOR_COMMAND: command}
         key = (command.gate_state, command.reasons)
@@ -183,6 +231,24 @@ class SafetyGate(Node):
             detail = command.gate_state.value + (f": {', '.join(command.reasons)}" if command.reasons else "")
             out[EVENTS] = AppEvent(now_s, "gate", self.name, detail)
         return out
+
+    def input_events(
+        self, state: VehicleState | None, status: ActuatorStatus | None, speed_mps: float, now_s: float
+    ) -> frozenset[Reason]:
+        """Stop events from the inputs' plausibility: failed writes, an estimate at odds with the wheels, a runaway."""
+        events: set[Reason] = set()
+        if status is not None:
+            if not status.servo_ok:
+                events.add(Reason.SERVO_FAULT)
+            if not status.motor_ok:
+                events.add(Reason.MOTOR_WRITE_FAULT)
+        if state is not None:
+            verdict = self.plausibility.step(state, speed_mps, now_s)
+            if verdict is not None:
+                events.add(verdict)
+        if math.isfinite(speed_mps) and abs(speed_mps) > self.max_speed_mps:
+            events.add(Reason.OVERSPEED)
+        return frozenset(events)
 
     def judge_mode(
         self,
@@ -193,6 +259,7 @@ class SafetyGate(Node):
         telemetry: MotorTelemetry | None,
         speed_mps: float,
         now_s: float,
+        extra: frozenset[Reason] = frozenset(),
     ) -> ActuatorCommand:
         """One gate tick on the driver modes' command; ``system`` is the controller's (None when stale).
 
@@ -218,7 +285,7 @@ class SafetyGate(Node):
         if request is not None and not all(math.isfinite(v) for v in request):
             events.add(Reason.NON_FINITE_COMMAND)
         return self._decide(
-            events, request, state_fresh=state_fresh, telemetry=telemetry, speed_mps=speed_mps, now_s=now_s
+            events | extra, request, state_fresh=state_fresh, telemetry=telemetry, speed_mps=speed_mps, now_s=now_s
         )
 
     def judge(
@@ -229,8 +296,9 @@ class SafetyGate(Node):
         telemetry: MotorTelemetry | None,
         speed_mps: float,
         now_s: float,
+        extra: frozenset[Reason] = frozenset(),
     ) -> ActuatorCommand:
-        """One gate tick. ``command``/``telemetry`` are None when stale."""
+        """One gate tick. ``command``/``telemetry`` are None when stale; ``extra``: events of ``input_events``."""
         events: set[Reason] = set()
         request: tuple[float, float, float] | None = None
         if command is None:
@@ -240,7 +308,7 @@ class SafetyGate(Node):
         else:
             request = (command.steer_angle_rad, command.duty, 0.0)
         return self._decide(
-            events, request, state_fresh=state_fresh, telemetry=telemetry, speed_mps=speed_mps, now_s=now_s
+            events | extra, request, state_fresh=state_fresh, telemetry=telemetry, speed_mps=speed_mps, now_s=now_s
         )
 
     def _decide(
@@ -277,6 +345,11 @@ class SafetyGate(Node):
             if abs(duty) > self.config.max_duty:
                 events.add(Reason.DUTY_LIMITED)
                 duty = math.copysign(self.config.max_duty, duty)
+            stopped = self.config.stopped_speed_mps
+            if brake_share == 0.0 and ((duty < 0.0 and speed_mps > stopped) or (duty > 0.0 and speed_mps < -stopped)):
+                # Reversing only from standstill: a reverse command while rolling brakes.
+                events.add(Reason.REVERSE_BLOCKED)
+                duty, brake_share = 0.0, self.config.soft_brake_share
 
         severity = max((SEVERITY[e] for e in events), default=Severity.INFO)
         if severity >= Severity.SOFT_STOP:
@@ -304,3 +377,46 @@ class SafetyGate(Node):
             brake_a = self.config.soft_brake_share * self.max_brake_current_a
             steer_out = self._held_steer_rad
         return ActuatorCommand(now_s, steer_out, 0.0, brake_a, self.state, reasons)
+
+
+class PosePlausibility:
+    """The estimate's displacement against the distance the wheels (ERPM) say the car rolled.
+
+    Every tick, over the last ``window_s``, once the wheels rolled at least
+    ``min_distance_m``: an estimate that moved less than a third of it is
+    frozen (fresh stamps, the same pose), one that moved more than twice it
+    plus 0.2 m jumped. Slip makes the wheels overstate the distance, hence
+    the wide bounds; the estimate's own latency shifts its window by a few
+    tens of ms, which they also cover. A frozen estimate is told within
+    two thirds of the window.
+    """
+
+    def __init__(self, window_s: float, min_distance_m: float) -> None:
+        self.window_s = window_s
+        self.min_distance_m = min_distance_m
+        # (time, x, y, distance rolled since the first sample), oldest first.
+        self._samples: deque[tuple[float, float, float, float]] = deque()
+        self._rolled_m = 0.0
+        self._last_s: float | None = None
+
+    def step(self, state: VehicleState, speed_mps: float, now_s: float) -> Reason | None:
+        if self._last_s is not None and math.isfinite(speed_mps):
+            self._rolled_m += abs(speed_mps) * max(now_s - self._last_s, 0.0)
+        self._last_s = now_s
+        if not (math.isfinite(state.x_m) and math.isfinite(state.y_m)):
+            return None  # a non-finite estimate is the controller's and the gate's NaN check
+        samples = self._samples
+        samples.append((now_s, state.x_m, state.y_m, self._rolled_m))
+        # Keep the newest sample at least a window old as the reference.
+        while len(samples) > 1 and samples[1][0] <= now_s - self.window_s + 1e-9:
+            samples.popleft()
+        t0, x0, y0, rolled0 = samples[0]
+        if now_s - t0 < self.window_s - 1e-9:
+            return None
+        rolled_m = self._rolled_m - rolled0
+        moved_m = math.hypot(state.x_m - x0, state.y_m - y0)
+        if rolled_m >= self.min_distance_m and moved_m < rolled_m / 3.0:
+            return Reason.STATE_FROZEN
+        if moved_m > 2.0 * rolled_m + 0.2:
+            return Reason.STATE_JUMP
+        return None

@@ -8,7 +8,7 @@ from typing import Any
 
 import pytest
 
-from avapp.messages import ActuatorCommand, ControlCommand, GateState, MotorTelemetry
+from avapp.messages import ActuatorCommand, ActuatorStatus, ControlCommand, GateState, MotorTelemetry, VehicleState
 from avapp.safety.gate import LATCHED, SEVERITY, Reason, SafetyConfig, SafetyGate, Severity
 from avapp.safety.modes import ARMED_MODES, DriveMode, ModeOutput, Source
 
@@ -52,8 +52,11 @@ def _tick(gate: SafetyGate, t: float, *, speed: float = 1.0, **over: Any) -> Act
     return gate.judge(inputs.pop("command"), now_s=t, **inputs)
 
 
+TOP_SPEED_MPS = 2.0
+
+
 def _gate_in(state: GateState) -> tuple[SafetyGate, float]:
-    gate = SafetyGate(CONFIG, max_steer_rad=MAX_STEER_RAD, max_brake_current_a=MAX_BRAKE_A)
+    gate = SafetyGate(CONFIG, max_steer_rad=MAX_STEER_RAD, max_brake_current_a=MAX_BRAKE_A, top_speed_mps=TOP_SPEED_MPS)
     assert _tick(gate, 0.0).gate_state is GateState.ENGAGED
     if state is GateState.ENGAGED:
         return gate, 0.0
@@ -69,6 +72,19 @@ def _shutdown(gate: SafetyGate) -> dict[str, Any]:
     return {}
 
 
+def _state(t: float, x: float) -> VehicleState:
+    return VehicleState(t, x, 0.0, 0.0, 1.0, 0.0, 0.0)
+
+
+def _plausibility(gate: SafetyGate, t: float, *, moved_m: float, speed_mps: float) -> dict[str, Any]:
+    """Feed one plausibility window ending at ``t``: the estimate moves ``moved_m`` while the wheels roll."""
+    window = CONFIG.plausibility_window_s
+    for k in range(11):
+        u = t - window + k * window / 10
+        verdict = gate.input_events(_state(u, moved_m * k / 10), None, speed_mps, u)
+    return {"extra": verdict}
+
+
 # How to make each event happen on one tick.
 TRIGGERS: dict[Reason, Callable[[SafetyGate, float], dict[str, Any]]] = {
     Reason.CONTROL_STALE: lambda g, t: {"command": None},
@@ -82,6 +98,12 @@ TRIGGERS: dict[Reason, Callable[[SafetyGate, float], dict[str, Any]]] = {
     Reason.DUTY_LIMITED: lambda g, t: {"command": _command(t, duty=0.95)},
     Reason.DISARMED: lambda g, t: {MODE: _mode(t, DriveMode.DISARMED)},
     Reason.MODE_STALE: lambda g, t: {MODE: None},
+    Reason.SERVO_FAULT: lambda g, t: {"extra": g.input_events(None, ActuatorStatus(t, False, True), 1.0, t)},
+    Reason.MOTOR_WRITE_FAULT: lambda g, t: {"extra": g.input_events(None, ActuatorStatus(t, True, False), 1.0, t)},
+    Reason.STATE_FROZEN: lambda g, t: _plausibility(g, t, moved_m=0.0, speed_mps=1.0),
+    Reason.STATE_JUMP: lambda g, t: _plausibility(g, t, moved_m=1.5, speed_mps=0.5),
+    Reason.OVERSPEED: lambda g, t: {"extra": g.input_events(None, None, 1.5 * TOP_SPEED_MPS + 0.6, t)},
+    Reason.REVERSE_BLOCKED: lambda g, t: {"command": _command(t, duty=-0.2)},
 }
 
 # Expected next state for (state, event) with the car moving, right after the
@@ -107,6 +129,15 @@ def test_state_by_event(state: GateState, reason: Reason, moving: bool) -> None:
     over = TRIGGERS[reason](gate, t)
     out = _tick(gate, t, speed=1.0 if moving else 0.0, **over)
     severity = SEVERITY[reason]
+    if reason is Reason.REVERSE_BLOCKED:
+        # Reversing is for a car at a standstill only; rolling forward, the reverse command brakes.
+        if not moving:
+            assert reason.value not in out.reasons
+            return
+        if out.gate_state is GateState.ENGAGED:
+            assert out.duty == 0.0 and out.brake_current_a == CONFIG.soft_brake_share * MAX_BRAKE_A
+            assert reason.value in out.reasons
+            return
     assert reason.value in out.reasons
     expected = EXPECTED_MOVING[(state, severity)]
     if not moving and expected is GateState.STOPPING:
@@ -207,3 +238,32 @@ def test_after_arming_the_gate_engages_once_inputs_were_calm_for_the_recovery_ti
         t += 0.01
     t = last_disarmed_s + CONFIG.recover_after_s + 0.001
     assert _tick(gate, t, speed=0.0, mode=_mode(t)).gate_state is GateState.ENGAGED
+
+
+def test_a_plausible_estimate_raises_nothing_a_frozen_or_jumping_one_is_told() -> None:
+    def verdict(moved_m: float, speed_mps: float) -> frozenset[Reason]:
+        gate, _ = _gate_in(GateState.ENGAGED)
+        result: frozenset[Reason] = _plausibility(gate, 0.5, moved_m=moved_m, speed_mps=speed_mps)["extra"]
+        return result
+
+    window = CONFIG.plausibility_window_s
+    assert verdict(1.0 * window, 1.0) == frozenset()  # moved as far as it rolled
+    assert verdict(0.5 * window, 1.0) == frozenset()  # slip and latency: half is still plausible
+    assert verdict(0.0, 1.5) == {Reason.STATE_FROZEN}
+    assert verdict(0.0, 0.1) == frozenset()  # standing still: not judged, the wheels rolled too little
+    assert verdict(1.5, 0.5) == {Reason.STATE_JUMP}
+
+
+def test_a_frozen_estimate_is_told_within_two_thirds_of_the_window() -> None:
+    gate, _ = _gate_in(GateState.ENGAGED)
+    frozen_at_s, x_m, t = 1.0, 0.0, 0.0
+    told_at_s = None
+    while t < 2.0 and told_at_s is None:
+        if t < frozen_at_s:
+            x_m = 1.5 * t
+        if Reason.STATE_FROZEN in gate.input_events(_state(t, x_m), None, 1.5, t):
+            told_at_s = t
+        t = round(t + 0.01, 6)
+    assert (
+        told_at_s is not None and frozen_at_s < told_at_s <= frozen_at_s + 2 / 3 * CONFIG.plausibility_window_s + 0.01
+    )

@@ -244,7 +244,7 @@ def test_unplug_and_reconnect_mid_drive() -> None:
                 kinds = [out[EVENTS].kind] if EVENTS in out else []
                 speed_mps = telemetry.erpm / R2G.erpm_per_mps if telemetry else math.nan
                 command = gate.judge(control, state_fresh=True, telemetry=telemetry, speed_mps=speed_mps, now_s=now_s)
-                kinds += [e.kind for e in actuation.actuate(command, now_s) if e is not None]
+                kinds += [e.kind for e in actuation.actuate(command, now_s)[0] if e is not None]
                 return command, kinds
 
             now_s = 0.0
