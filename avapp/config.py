@@ -133,8 +133,9 @@ class SimConfig(Settings):
     seed: int = setting(0, min=0, help="seed of every random source (sensor noise); same seed, same run with --fast")
     perception: str = setting(
         "truth",
-        choices=("truth",),
-        help='cone source: "truth" = simulator ground truth seen through camera-like limits',
+        choices=("truth", "camera"),
+        help='cone source: "truth" = simulator ground truth seen through camera-like limits;'
+        ' "camera" = the rendered cameras through the detector ([detector]) onto the floor (slow: renders every eye)',
     )
     estimator: str = setting(
         "truth",

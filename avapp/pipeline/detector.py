@@ -427,6 +427,18 @@ def make_detector(config: DetectorConfig) -> ImageDetector:
 
 
 @dataclass(frozen=True, slots=True)
+class ImageBox:
+    """One box in an image: corners in pixels (x0, y0, x1, y1), score, class."""
+
+    x0_px: float
+    y0_px: float
+    x1_px: float
+    y1_px: float
+    score: float
+    class_id: int
+
+
+@dataclass(frozen=True, slots=True)
 class ImageBoxes:
     """One camera image's boxes: pixels of that image, with its capture stamp."""
 
@@ -435,9 +447,19 @@ class ImageBoxes:
     sequence: int
     width_px: int
     height_px: int
-    xyxy: tuple[tuple[float, float, float, float], ...]
-    scores: tuple[float, ...]
-    classes: tuple[int, ...]
+    boxes: tuple[ImageBox, ...]
+
+    @property
+    def xyxy(self) -> tuple[tuple[float, float, float, float], ...]:
+        return tuple((b.x0_px, b.y0_px, b.x1_px, b.y1_px) for b in self.boxes)
+
+    @property
+    def scores(self) -> tuple[float, ...]:
+        return tuple(b.score for b in self.boxes)
+
+    @property
+    def classes(self) -> tuple[int, ...]:
+        return tuple(b.class_id for b in self.boxes)
 
 
 @dataclass(frozen=True, slots=True)
@@ -511,9 +533,10 @@ class DetectorNode(Node):
                     sequence=frame.sequence,
                     width_px=int(image.shape[1]),
                     height_px=int(image.shape[0]),
-                    xyxy=tuple((float(a), float(b), float(c), float(d)) for a, b, c, d in boxes.xyxy),
-                    scores=tuple(float(s) for s in boxes.scores),
-                    classes=tuple(int(c) for c in boxes.classes),
+                    boxes=tuple(
+                        ImageBox(float(x0), float(y0), float(x1), float(y1), float(score), int(cls))
+                        for (x0, y0, x1, y1), score, cls in zip(boxes.xyxy, boxes.scores, boxes.classes, strict=True)
+                    ),
                 )
             )
         return out, elapsed

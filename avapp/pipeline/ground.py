@@ -32,11 +32,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from avapp.camera import CameraModel
+from avapp.camera import CameraModel, Rig
+from avapp.messages import Cone, ConeDetections
+from avapp.runtime import Inputs, Node, OnMessage, Outputs
+from avapp.topics import CONES, TopicSpec
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -180,3 +184,108 @@ def to_odom(cones: FloorCones, x_m: float, y_m: float, yaw_rad: float) -> tuple[
     position = cones.position_m @ rotation.T + np.array([x_m, y_m])
     covariance = rotation[None] @ cones.covariance_m2 @ rotation.T[None]
     return position, covariance
+
+
+# --- the node: boxes in the images -> cones on the floor in base_link ---------------------------
+
+
+class FloorConesNode(Node):
+    """Turns each detection cycle's boxes into cones in ``base_link``, on ``cones``.
+
+    Each image's boxes go through its camera (the left eye of the rig's pair
+    named in the image's ``camera_<pair>`` frame, at the image's size) onto
+    the floor; a cone seen by two cameras (their fields overlap at the
+    corners) is one cone, the covariance-weighted mean of both. The message
+    carries the images' capture stamp, so localization fuses it at the
+    time of the exposure.
+    """
+
+    name = "floor_cones"
+    outputs = (CONES,)
+
+    def __init__(
+        self,
+        rig: Rig,
+        boxes_topic: TopicSpec[Any],
+        *,
+        cone_height_m: float,
+        merge_distance_m: float = 0.1,
+        min_score: float = 0.0,
+        reference: str = "centre",
+        noise: FloorNoise | None = None,
+    ) -> None:
+        self.rig = rig
+        self.inputs = (boxes_topic,)
+        self.trigger = OnMessage(boxes_topic)
+        self.boxes_topic = boxes_topic
+        self.cone_height_m = cone_height_m
+        self.merge_distance_m = merge_distance_m
+        self.min_score = min_score
+        self.reference = reference
+        self.noise = noise
+        self._cameras: dict[tuple[str, int, int], CameraModel] = {}
+
+    def camera(self, frame_id: str, width_px: int, height_px: int) -> CameraModel:
+        key = (frame_id, width_px, height_px)
+        if key not in self._cameras:
+            pair = self.rig.pair(frame_id.removeprefix("camera_"))
+            self._cameras[key] = pair.left.scaled(width_px, height_px)
+        return self._cameras[key]
+
+    def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        cycle = inputs.latest(self.boxes_topic)
+        if cycle is None or not cycle.images:
+            return {}
+        positions: list[FloatArray] = []
+        covariances: list[FloatArray] = []
+        scores: list[float] = []
+        for image in cycle.images:
+            keep = [i for i, score in enumerate(image.scores) if score >= self.min_score]
+            if not keep:
+                continue
+            camera = self.camera(image.frame_id, image.width_px, image.height_px)
+            found = cones_from_boxes(
+                camera,
+                np.asarray([image.xyxy[i] for i in keep], dtype=np.float64),
+                cone_height_m=self.cone_height_m,
+                reference=self.reference,
+                noise=self.noise,
+            )
+            for k in np.flatnonzero(found.valid):
+                positions.append(found.position_m[k])
+                covariances.append(found.covariance_m2[k])
+                scores.append(image.scores[keep[int(k)]])
+        stamp_s = min(image.stamp_s for image in cycle.images)
+        cones = merge_cones(positions, covariances, scores, self.merge_distance_m)
+        return {CONES: ConeDetections(stamp_s, cones, "camera")}
+
+
+def merge_cones(
+    positions: list[FloatArray], covariances: list[FloatArray], scores: list[float], merge_distance_m: float
+) -> tuple[Cone, ...]:
+    """One cone per cluster of positions closer than ``merge_distance_m``: the information-weighted mean."""
+    used = [False] * len(positions)
+    out: list[Cone] = []
+    for i in range(len(positions)):
+        if used[i]:
+            continue
+        group = [i]
+        used[i] = True
+        for j in range(i + 1, len(positions)):
+            if not used[j] and float(np.hypot(*(positions[j] - positions[i]))) < merge_distance_m:
+                group.append(j)
+                used[j] = True
+        info = sum(np.linalg.inv(covariances[k]) for k in group)
+        cov = np.linalg.inv(info)
+        mean = cov @ sum(np.linalg.inv(covariances[k]) @ positions[k] for k in group)
+        out.append(
+            Cone(
+                float(mean[0]),
+                float(mean[1]),
+                max(scores[k] for k in group),
+                var_x_m2=float(cov[0, 0]),
+                cov_xy_m2=float(cov[0, 1]),
+                var_y_m2=float(cov[1, 1]),
+            )
+        )
+    return tuple(out)

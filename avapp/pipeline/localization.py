@@ -550,7 +550,10 @@ class LocalizationNode(Node):
         cones = inputs.latest(CONES)
         if cones is not None and cones.stamp_s > self._cones_stamp_s:
             self._cones_stamp_s = cones.stamp_s
-            ekf.add_cones(cones.stamp_s, [ekf.observation_from(c.x_m, c.y_m) for c in cones.cones])
+            ekf.add_cones(
+                cones.stamp_s,
+                [ekf.observation_from(c.x_m, c.y_m, (c.var_x_m2, c.cov_xy_m2, c.var_y_m2)) for c in cones.cones],
+            )
         ekf.advance(now_s, sent.steer_angle_rad if sent is not None else 0.0)
         odom = self.odometry.step(telemetry, sent.steer_angle_rad if sent is not None else 0.0, now_s)
         s, cov = ekf.state, ekf.cov

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -37,7 +38,7 @@ from avapp.sim.timing import DelayLine, History
 from avapp.sim.topics import SIM_SCENE, SIM_TRUTH, Polygon, SimScene, SimTruth
 from avapp.sim.truth import TruthConeSource, TruthStateEstimator
 from avapp.sim.world import CarState, SimWorld
-from avapp.topics import CONES, VEHICLE_STATE
+from avapp.topics import CONES, VEHICLE_STATE, TopicSpec
 
 # After the route end is reached the run waits for the car to stop, at most this long.
 SETTLE_AFTER_DONE_S = 3.0
@@ -270,7 +271,7 @@ class SimPlatform(Platform):
             devices = Devices(motor=motor, servo=servo, shared_closers=[close_link])
         else:
             devices = Devices(motor=sim_motor(config.drivers, shared), servo=sim_servo(config.drivers, shared))
-        if config.sim.cameras.enabled:
+        if config.sim.cameras.enabled or config.sim.perception == "camera":
             devices.cameras = self._cameras(ctx, world)
         devices.gamepad = self._gamepad(ctx, world)
         perception_seed, estimator_seed = np.random.SeedSequence(ctx.seed).spawn(2)
@@ -300,14 +301,20 @@ class SimPlatform(Platform):
             obstacles=tuple(_polygon(box.corners_xy()) for box in s.obstacles),
             walls=tuple(Polygon((w.x1_m, w.x2_m), (w.y1_m, w.y2_m)) for w in s.walls),
         )
-        truth_perception = TruthPerceptionNode(perception, latency_s=timing.latency_s("cones_latency_s"))
-        nodes: list[Node] = [plant, self.faults.wrap_node(truth_perception), referee]
+        extra_topics: list[TopicSpec[Any]] = []
+        if config.sim.perception == "camera":
+            # The car's own pipeline: rendered images, the detector, the floor.
+            perception_nodes = self._camera_perception(ctx, devices)
+            extra_topics.append(perception_nodes[0].outputs[0])
+        else:
+            perception_nodes = [TruthPerceptionNode(perception, latency_s=timing.latency_s("cones_latency_s"))]
+        nodes: list[Node] = [plant, *(self.faults.wrap_node(n) for n in perception_nodes), referee]
         if self.faults:
             nodes.append(FaultEvents(self.faults))
         return Parts(
             devices=devices,
             nodes=nodes,
-            topics=[SIM_TRUTH, SIM_SCENE],
+            topics=[SIM_TRUTH, SIM_SCENE, *extra_topics],
             once=[(SIM_SCENE, scene)],
             estimator=estimator,
             course_margin_m=s.margin_m,
@@ -340,6 +347,25 @@ class SimPlatform(Platform):
             return ConeLayout.of(world.cone_positions_xy, world.cone_knocked, world.cone_yaws_rad)
 
         return make_sim_cameras(renderer, pose_source, cone_source=cone_source)
+
+    def _camera_perception(self, ctx: BuildContext, devices: Devices) -> list[Node]:
+        """The detector on the cameras' frames and the floor projection after it: [detector, floor_cones]."""
+        from avapp.camera import load_rig
+        from avapp.drivers.nodes import camera_topic
+        from avapp.pipeline.detector import DetectorNode, make_detector
+        from avapp.pipeline.ground import FloorConesNode
+        from avapp.sim.render import style_for
+
+        config = self.config
+        topics = [camera_topic(name, config.drivers.camera_rate_hz) for name in devices.cameras]
+        detector = DetectorNode(make_detector(config.detector), topics, rate_hz=config.detector.rate_hz)
+        floor = FloorConesNode(
+            load_rig(ctx.vehicle.name),
+            detector.topic,
+            cone_height_m=style_for(self.scenario).cone_height_m,
+            min_score=config.detector.confidence,
+        )
+        return [detector, floor]
 
     def _gamepad(self, ctx: BuildContext, world: SimWorld) -> Gamepad:
         """The scripted driver's pad: it arms the car, selects the mode, and drives as its model says."""
