@@ -40,8 +40,9 @@ import math
 import multiprocessing
 import threading
 import weakref
+from collections import deque
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import Executor
+from concurrent.futures import Executor, Future, wait
 from dataclasses import dataclass
 from multiprocessing import shared_memory
 from multiprocessing.connection import Connection
@@ -125,6 +126,8 @@ def render_rig(
 
 # --- rendering in worker processes ---------------------------------------------------------------
 
+# Shared floor atlases: one per pose being rendered (the four cameras read one pose a tick).
+_ATLAS_SLOTS = 4
 # How often a wait for a worker looks whether it is still alive (s).
 _POLL_S = 0.2
 # How long close() waits for a worker to finish its frame and exit before ending it (s).
@@ -149,20 +152,61 @@ class _Recipe:
     rig: Rig  # at the render size
 
 
-def _worker_main(conn: Connection, recipe: _Recipe, shm_name: str) -> None:
-    """A render worker's loop: ("render", names, pose, sequence, blur_from, cones) requests,
-    each eye's image into its slot of the shared block, then ("ok",) or ("error", line)."""
+def _atlas_at(block: shared_memory.SharedMemory, slot: int, shape: tuple[int, int, int]) -> Image:
+    """Slot ``slot`` of the shared floor atlases, as the atlas image (a view: drop it before ``block.close()``)."""
+    size = shape[0] * shape[1] * shape[2]
+    return _bytes_of(block)[slot * size : (slot + 1) * size].reshape(shape)
+
+
+class _WorkerState:
+    """A worker's renderer, its eyes' views (prepared at their first frame) and the shared blocks."""
+
+    def __init__(
+        self, recipe: _Recipe, out: shared_memory.SharedMemory, atlases: shared_memory.SharedMemory, slot_bytes: int
+    ) -> None:
+        self.slot_bytes = slot_bytes
+        self.renderer = SceneRenderer(recipe.scenario, seed=recipe.seed, style=recipe.style, sensor=recipe.sensor)
+        self.models = {eye.name: eye for eye in recipe.rig.eyes}
+        self.views: dict[str, EyeView] = {}
+        self.out = out
+        self.atlases = atlases
+
+    def render(
+        self,
+        names: list[str],
+        slots: list[int],
+        pose: Pose2D,
+        sequence: int,
+        blur_from: Pose2D | None,
+        cones: ConeLayout | None,
+        atlas_slot: int | None,
+    ) -> None:
+        """Each eye's image into its slot of the output block, one after another."""
+        renderer = self.renderer
+        atlas = None if atlas_slot is None else _atlas_at(self.atlases, atlas_slot, renderer.atlas.shape)
+        data = _bytes_of(self.out)
+        for name, slot in zip(names, slots, strict=True):
+            view = self.views.get(name)
+            if view is None:
+                view = self.views[name] = renderer.eye(self.models[name])
+            image = renderer.render(view, pose, sequence=sequence, blur_from=blur_from, cones=cones, atlas=atlas)
+            start = slot * self.slot_bytes
+            data[start : start + image.nbytes] = image.reshape(-1)
+
+
+def _worker_main(conn: Connection, recipe: _Recipe, out_name: str, atlas_name: str, slot_bytes: int) -> None:
+    """A render worker's loop: ("render", names, slots, pose, sequence, blur_from, cones, atlas_slot)
+    requests, each eye's image into its slot of the shared output block, then ("ok",) or ("error", line)."""
     # One OpenCV thread per worker: the workers are the parallelism.
     cv2.setNumThreads(1)
-    block = shared_memory.SharedMemory(name=shm_name)
+    out = shared_memory.SharedMemory(name=out_name)
+    atlases = shared_memory.SharedMemory(name=atlas_name)
     try:
         try:
-            renderer = SceneRenderer(recipe.scenario, seed=recipe.seed, style=recipe.style, sensor=recipe.sensor)
+            state = _WorkerState(recipe, out, atlases, slot_bytes)
         except Exception as exc:  # the parent reports it as the camera's error
             conn.send(("error", f"building the scene failed: {type(exc).__name__}: {exc}"))
             return
-        models = {eye.name: eye for eye in recipe.rig.eyes}
-        views: dict[str, EyeView] = {}
         conn.send(("ready",))
         while True:
             try:
@@ -171,66 +215,162 @@ def _worker_main(conn: Connection, recipe: _Recipe, shm_name: str) -> None:
                 return
             if message[0] != "render":
                 return
-            _, names, pose, sequence, blur_from, cones = message
             try:
-                offset = 0
-                for name in names:
-                    view = views.get(name)
-                    if view is None:
-                        view = views[name] = renderer.eye(models[name])
-                    image = renderer.render(view, pose, sequence=sequence, blur_from=blur_from, cones=cones)
-                    slots = _bytes_of(block)
-                    slots[offset : offset + image.nbytes] = image.reshape(-1)
-                    del slots  # no view of the block may outlive it
-                    offset += image.nbytes
+                state.render(*message[1:])
             except Exception as exc:
                 conn.send(("error", f"{type(exc).__name__}: {exc}"))
             else:
                 conn.send(("ok",))
     finally:
-        block.close()
+        out.close()
+        atlases.close()
 
 
 @dataclass(eq=False)
+class _Request:
+    slots: list[int]
+    outs: list[Image]
+    done: Future[None]
+
+
 class _Worker:
-    process: BaseProcess
-    conn: Connection
-    block: shared_memory.SharedMemory
-    lock: threading.Lock
+    """One render process, its link and output block, and the requests it has not answered yet.
 
+    Requests queue up in the worker's pipe (it renders them one after
+    another, never idle while one waits); a reader thread takes the replies
+    in order and copies each image out of its slot of the block.
+    """
 
-def _stop_workers(workers: list[_Worker]) -> None:
-    """Ask every worker to stop, end those that do not, free the shared blocks (idempotent)."""
-    while workers:
-        worker = workers.pop()
-        held = worker.lock.acquire(timeout=_STOP_WAIT_S)  # let a frame in flight finish
+    def __init__(
+        self, process: BaseProcess, conn: Connection, block: shared_memory.SharedMemory, slot_bytes: int, slots: int
+    ) -> None:
+        self.process = process
+        self.name = process.name
+        self.conn = conn
+        self.block = block
+        self.slot_bytes = slot_bytes
+        self.send_lock = threading.Lock()  # a request's place in ``pending`` is its place in the pipe
+        self.state = threading.Condition()  # guards free_slots, pending, failed
+        self.free_slots = list(range(slots))
+        self.pending: deque[_Request] = deque()
+        self.failed: str | None = None
+        self.reader: threading.Thread | None = None
+
+    def lost(self, exc: BaseException | None = None) -> str:
+        """What a broken link means, in one line: the worker exited (its pipe's far end closed)."""
+        self.process.join(_POLL_S)  # a worker that died: its exit code (another thread may reap it)
+        code = self.process.exitcode
+        if code is not None or exc is None or isinstance(exc, (EOFError, BrokenPipeError, ConnectionResetError)):
+            return f"render worker {self.name} exited" + (f" (code {code})" if code is not None else "")
+        return f"render worker {self.name}: connection lost ({exc})"
+
+    def wait_ready(self) -> None:
+        """The worker's first message, once it has built its scene; a one-line error if it failed or died."""
         try:
-            with contextlib.suppress(OSError, ValueError):
-                worker.conn.send(("stop",))
-            if worker.process.pid is not None:  # started
-                worker.process.join(_STOP_WAIT_S)
-                if worker.process.is_alive():
-                    worker.process.terminate()
-                    worker.process.join(_STOP_WAIT_S)
-                if worker.process.is_alive():
-                    worker.process.kill()
-                    worker.process.join()
-            worker.conn.close()
-            worker.block.close()
-            with contextlib.suppress(FileNotFoundError):
-                worker.block.unlink()
-        finally:
-            if held:
-                worker.lock.release()
+            while not self.conn.poll(_POLL_S):
+                if not self.process.is_alive():
+                    raise DriverOperationError(self.lost())
+            reply: tuple[Any, ...] = self.conn.recv()
+        except (EOFError, OSError) as exc:
+            raise DriverOperationError(self.lost(exc)) from exc
+        if reply[0] != "ready":
+            raise DriverOperationError(f"render worker {self.name}: {reply[1]}")
+        self.reader = threading.Thread(target=self._read, name=f"{self.name}-replies", daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        while True:
+            try:
+                reply: tuple[Any, ...] = self.conn.recv()
+            except (EOFError, OSError) as exc:  # stopped, or died
+                self._fail(self.lost(exc))
+                return
+            with self.state:
+                request = self.pending.popleft()
+            if reply[0] == "ok":
+                data = _bytes_of(self.block)
+                for slot, out in zip(request.slots, request.outs, strict=True):
+                    start = slot * self.slot_bytes
+                    out[...] = data[start : start + out.size].reshape(out.shape)
+                del data  # no view of the block may outlive it
+                request.done.set_result(None)
+            else:
+                request.done.set_exception(DriverOperationError(f"render worker {self.name}: {reply[1]}"))
+            with self.state:
+                self.free_slots.extend(request.slots)
+                self.state.notify_all()
+
+    def _fail(self, message: str) -> None:
+        with self.state:
+            if self.failed is None:
+                self.failed = message
+            pending = list(self.pending)
+            self.pending.clear()
+            self.state.notify_all()
+        for request in pending:
+            request.done.set_exception(DriverOperationError(message))
+
+    def submit(self, names: list[str], outs: list[Image], frame: tuple[Any, ...]) -> Future[None]:
+        """Queue the eyes ``names`` (into ``outs``) of ``frame`` (pose, sequence, blur_from, cones, atlas slot)."""
+        with self.state:
+            while len(self.free_slots) < len(names) and self.failed is None:
+                self.state.wait()  # replies free slots; a failure wakes it too
+            if self.failed is not None:
+                raise DriverOperationError(self.failed)
+            slots = [self.free_slots.pop() for _ in names]
+        request = _Request(slots, outs, Future())
+        with self.send_lock:
+            with self.state:
+                self.pending.append(request)
+            try:
+                self.conn.send(("render", names, slots, *frame))
+            except (OSError, ValueError) as exc:
+                self._fail(self.lost(exc))
+        return request.done
+
+    def stop(self) -> None:
+        """End the process (after the requests queued before) and free the block."""
+        with self.send_lock, contextlib.suppress(OSError, ValueError):
+            self.conn.send(("stop",))
+        if self.process.pid is not None:  # started
+            self.process.join(_STOP_WAIT_S)
+            if self.process.is_alive():
+                self.process.terminate()
+                self.process.join(_STOP_WAIT_S)
+            if self.process.is_alive():
+                self.process.kill()
+                self.process.join()
+        if self.reader is not None and self.reader is not threading.current_thread():
+            self.reader.join(_STOP_WAIT_S)
+        self._fail(f"render worker {self.name}: stopped")
+        self.conn.close()
+        _free(self.block)
+
+
+def _stop_workers(
+    workers: list[_Worker], blocks: list[shared_memory.SharedMemory], blocks_lock: threading.Lock
+) -> None:
+    """Stop every worker, free the shared blocks (idempotent)."""
+    while workers:
+        workers.pop().stop()
+    with blocks_lock:  # after the workers: none of them maps a block any more, nor does a build here
+        while blocks:
+            _free(blocks.pop())
+
+
+def _free(block: shared_memory.SharedMemory) -> None:
+    block.close()
+    with contextlib.suppress(FileNotFoundError):
+        block.unlink()
 
 
 class RenderWorkers:
     """``count`` worker processes rendering the eyes of ``rig_renderer``'s rig (see the module docstring).
 
     Eye k of a request goes to worker k % count, so both eyes of a pair
-    render at once; each worker builds a pose's floor atlas once for all its
-    eyes. Thread-safe: requests from several threads (the cameras' executor
-    tasks) take the workers in index order. The processes start at the first
+    render at once; the floor atlas of a pose is built here once, into shared
+    memory, for every worker. Thread-safe: requests from several threads (the
+    cameras' executor tasks) queue up at the workers. The processes start at the first
     request (or ``start()``) and end at ``close()``, when the last user
     (``acquire``/``release``) lets go, or when this object is collected.
     """
@@ -243,15 +383,24 @@ class RenderWorkers:
         self.count = count
         self._recipe = _Recipe(renderer.scenario, renderer.seed, renderer.style, renderer.sensor, rig_renderer.rig)
         self._shapes = {eye.name: (eye.height_px, eye.width_px, 3) for eye in rig_renderer.rig.eyes}
-        # Room for every eye of the rig in each block (a whole rig frame in one request).
-        slots = -(-len(self._shapes) // count)
-        self._block_bytes = slots * max(h * w * c for h, w, c in self._shapes.values())
+        # Room in each block for as many eyes as the rig has (a whole rig frame, or
+        # every camera's pair, in flight at once).
+        self._slots = len(self._shapes)
+        self._slot_bytes = max(h * w * c for h, w, c in self._shapes.values())
         self._workers: list[_Worker] = []
+        # The floor atlas of a pose, built once here (not once per worker) into a
+        # shared slot; a slot is reused once no request in flight reads it.
+        self._atlases: list[shared_memory.SharedMemory] = []
+        self._atlas_lock = threading.Lock()
+        self._atlas_keys: list[tuple[float, float, float] | None] = [None] * _ATLAS_SLOTS
+        self._atlas_readers = [0] * _ATLAS_SLOTS
+        self._atlas_used = [0] * _ATLAS_SLOTS
+        self._atlas_clock = 0
         self._lock = threading.Lock()
         self._closed = False
         self._failed: str | None = None
         self._users = 0
-        self._finalizer = weakref.finalize(self, _stop_workers, self._workers)
+        self._finalizer = weakref.finalize(self, _stop_workers, self._workers, self._atlases, self._atlas_lock)
 
     @property
     def processes(self) -> list[BaseProcess]:
@@ -283,47 +432,57 @@ class RenderWorkers:
             # event loop, executors, OpenCV's pool), which a fork would copy mid-state.
             context = multiprocessing.get_context("spawn")
             try:
+                shape = self.rig_renderer.renderer.atlas.shape
+                atlases = shared_memory.SharedMemory(create=True, size=_ATLAS_SLOTS * shape[0] * shape[1] * shape[2])
+                self._atlases.append(atlases)
                 for k in range(self.count):
-                    block = shared_memory.SharedMemory(create=True, size=self._block_bytes)
+                    block = shared_memory.SharedMemory(create=True, size=self._slots * self._slot_bytes)
                     parent, child = context.Pipe()
                     process = context.Process(
-                        target=_worker_main, args=(child, self._recipe, block.name), name=f"render-{k}", daemon=True
+                        target=_worker_main,
+                        args=(child, self._recipe, block.name, atlases.name, self._slot_bytes),
+                        name=f"render-{k}",
+                        daemon=True,
                     )
-                    self._workers.append(_Worker(process, parent, block, threading.Lock()))
+                    self._workers.append(_Worker(process, parent, block, self._slot_bytes, self._slots))
                     process.start()
                     child.close()
                 for worker in self._workers:
-                    reply = self._reply(worker)
-                    if reply[0] != "ready":
-                        raise DriverOperationError(f"render worker {worker.process.name}: {reply[1]}")
+                    worker.wait_ready()
             except BaseException as exc:
                 self._failed = str(exc) or type(exc).__name__
-                _stop_workers(self._workers)
+                _stop_workers(self._workers, self._atlases, self._atlas_lock)
                 raise
 
-    @staticmethod
-    def _lost(worker: _Worker, exc: BaseException | None = None) -> DriverOperationError:
-        worker.process.join(_POLL_S)  # a worker that died: its exit code
-        if not worker.process.is_alive():
-            return DriverOperationError(f"render worker {worker.process.name} exited (code {worker.process.exitcode})")
-        return DriverOperationError(f"render worker {worker.process.name}: connection lost ({exc})")
+    def _take_atlas(self, pose: Pose2D, blur_from: Pose2D | None) -> int | None:
+        """The shared slot holding ``pose``'s floor atlas, built now if new (None: the workers build their own,
+        for motion blur's sub-frames or when every slot is being read)."""
+        renderer = self.rig_renderer.renderer
+        if blur_from is not None and renderer.sensor.motion_blur_subframes > 1:
+            return None
+        key = (pose.x_m, pose.y_m, pose.yaw_rad)
+        with self._atlas_lock:  # held while building: a request for the same pose waits for it
+            self._atlas_clock += 1
+            if key in self._atlas_keys:
+                slot = self._atlas_keys.index(key)
+            else:
+                free = [k for k in range(_ATLAS_SLOTS) if self._atlas_readers[k] == 0]
+                if not free or not self._atlases:
+                    return None
+                slot = min(free, key=lambda k: self._atlas_used[k])
+                self._atlas_keys[slot] = None
+                into = _atlas_at(self._atlases[0], slot, renderer.atlas.shape)
+                renderer.atlas.build(renderer.texture, pose, out=into)
+                del into  # no view of the block may outlive it
+                self._atlas_keys[slot] = key
+            self._atlas_readers[slot] += 1
+            self._atlas_used[slot] = self._atlas_clock
+            return slot
 
-    def _send(self, worker: _Worker, message: tuple[Any, ...]) -> None:
-        try:
-            worker.conn.send(message)
-        except (OSError, ValueError) as exc:
-            raise self._lost(worker, exc) from exc
-
-    def _reply(self, worker: _Worker) -> tuple[Any, ...]:
-        """The worker's next message; a one-line error if it died instead."""
-        try:
-            while not worker.conn.poll(_POLL_S):
-                if not worker.process.is_alive():
-                    raise self._lost(worker)
-            reply: tuple[Any, ...] = worker.conn.recv()
-        except (EOFError, OSError) as exc:
-            raise self._lost(worker, exc) from exc
-        return reply
+    def _drop_atlas(self, slot: int | None) -> None:
+        if slot is not None:
+            with self._atlas_lock:
+                self._atlas_readers[slot] -= 1
 
     def render_into(
         self,
@@ -343,37 +502,26 @@ class RenderWorkers:
         workers = list(self._workers)
         if not workers:  # closed while this request started
             raise DriverOperationError("render workers: used after close")
-        jobs = [(w, list(range(k, len(names), self.count))) for k, w in enumerate(workers[: len(names)])]
-        taken: list[_Worker] = []
-        error: str | None = None
+        atlas = self._take_atlas(pose, blur_from)
+        futures: list[Future[None]] = []
+        errors: list[BaseException | None] = []
         try:
-            for worker, idx in jobs:  # index order: no two requests wait on each other's workers
-                worker.lock.acquire()
-                taken.append(worker)
-                self._send(worker, ("render", [names[i] for i in idx], pose, sequence, blur_from, cones))
-            for worker, idx in jobs:
-                reply = self._reply(worker)
-                if reply[0] != "ok":
-                    error = f"render worker {worker.process.name}: {reply[1]}"
-                    continue
-                offset = 0
-                for i in idx:
-                    out = outs[i]
-                    out[...] = _bytes_of(worker.block)[offset : offset + out.size].reshape(out.shape)
-                    offset += out.nbytes
-        except (DriverOperationError, OSError, ValueError) as exc:
-            # A worker died or its link broke: the others may hold unread replies, so no
-            # request can follow; the cameras report it until closed.
-            self._failed = f"render workers: {exc}" if not isinstance(exc, DriverOperationError) else str(exc)
-            for worker in taken:
-                worker.lock.release()
-            taken.clear()
-            raise DriverOperationError(self._failed) from exc
+            for k, worker in enumerate(workers[: len(names)]):
+                idx = range(k, len(names), self.count)
+                frame = (pose, sequence, blur_from, cones, atlas)
+                futures.append(worker.submit([names[i] for i in idx], [outs[i] for i in idx], frame))
+        except DriverOperationError as exc:  # that worker had failed
+            errors.append(exc)
         finally:
-            for worker in taken:
-                worker.lock.release()
-        if error is not None:
-            raise DriverOperationError(error)
+            wait(futures)  # the atlas slot is read until every request is answered
+            self._drop_atlas(atlas)
+        errors += [f.exception() for f in futures if f.exception() is not None]
+        failed = next((w.failed for w in workers if w.failed is not None), None)
+        if failed is not None:
+            # A worker died: no frame from half a pool; the cameras report it until closed.
+            self._failed = failed
+        if errors:
+            raise DriverOperationError(str(errors[0]))
 
     def render_eyes(
         self,

@@ -330,10 +330,18 @@ class FloorAtlas:
         out: FloatArray = np.stack([col, row], axis=-1)
         return out
 
-    def build(self, texture: FloorTexture, pose: Pose2D) -> Image:
-        """The atlas image of the floor under the car at ``pose``."""
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(rows, cols, 3) of the atlas image."""
         tile = self.size_px + 2 * self.pad_px
-        image = np.empty((tile, tile * self.levels, 3), dtype=np.uint8)
+        return (tile, tile * self.levels, 3)
+
+    def build(self, texture: FloorTexture, pose: Pose2D, out: Image | None = None) -> Image:
+        """The atlas image of the floor under the car at ``pose`` (into ``out``, of ``shape``, if given)."""
+        tile = self.size_px + 2 * self.pad_px
+        image = np.empty(self.shape, dtype=np.uint8) if out is None else out
+        if image.shape != self.shape or image.dtype != np.uint8:
+            raise ValueError(f"floor atlas: out is {image.shape} {image.dtype}, not {self.shape} uint8")
         for k in range(self.levels):
             t = self.texel_m * 2.0**k
             half = self.size_px / 2.0 * t
@@ -1103,6 +1111,7 @@ class SceneRenderer:
         sequence: int = 0,
         blur_from: Pose2D | None = None,
         cones: ConeLayout | None = None,
+        atlas: Image | None = None,
     ) -> Image:
         """The image (H, W, 3) BGR uint8 of ``view``'s eye with the car at ``pose`` (map frame).
 
@@ -1110,11 +1119,13 @@ class SceneRenderer:
         balance and noise; ``blur_from`` is the pose at the start of the
         exposure (motion blur with ``SensorStyle.motion_blur_subframes`` > 1);
         ``cones`` where the cones are now (None: where the scenario put them).
+        ``atlas``: ``floor_atlas(pose)`` when the caller has it (built elsewhere,
+        e.g. once for several processes); motion blur builds its own per sub-frame.
         """
         subframes = self.sensor.motion_blur_subframes
         scene = self.drawable(cones)
         if blur_from is None or subframes <= 1:
-            image = self._render_scene(view, pose, scene)
+            image = self._render_scene(view, pose, scene, atlas)
         else:
             total = np.zeros((view.model.height_px, view.model.width_px, 3), dtype=np.float32)
             for k in range(subframes):
@@ -1129,10 +1140,10 @@ class SceneRenderer:
             image = np.clip(np.rint(total / subframes), 0, 255).astype(np.uint8)
         return self._sensor(view, image, sequence)
 
-    def _render_scene(self, view: EyeView, pose: Pose2D, scene: _Drawable) -> Image:
+    def _render_scene(self, view: EyeView, pose: Pose2D, scene: _Drawable, atlas: Image | None = None) -> Image:
         model = view.model
         image = np.empty((model.height_px, model.width_px, 3), dtype=np.uint8)
-        self.draw_floor(view, self.floor_atlas(pose), image)
+        self.draw_floor(view, self.floor_atlas(pose) if atlas is None else atlas, image)
         if scene.solids.count:
             self._draw_solids(view, pose, image, scene)
         return image

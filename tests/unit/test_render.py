@@ -502,7 +502,8 @@ def test_cameras_rendering_in_worker_processes_give_the_same_bytes_and_leave_not
     frames = asyncio.run(two_rounds())
     processes = workers.processes
     assert len(processes) == 2 and all(p.is_alive() for p in processes)
-    blocks = [w.block.name for w in workers._workers]
+    blocks = [w.block.name for w in workers._workers] + [b.name for b in workers._atlases]
+    assert len(blocks) == 3
     # Byte for byte what the app's process renders (pose, cones and frame number alike).
     moved = replace(scenario.start, x_m=scenario.start.x_m + 0.3)
     for k, frame in enumerate(frames):
@@ -527,6 +528,29 @@ def test_cameras_rendering_in_worker_processes_give_the_same_bytes_and_leave_not
         asyncio.run(front.read())
     with pytest.raises(DriverOperationError, match="after close"):
         workers.render_eyes(names[:1], moved)
+
+
+def test_motion_blurred_frames_from_the_workers_are_those_of_the_process() -> None:
+    scenario = load_scenario("cone-track")
+    renderer = SceneRenderer(scenario, seed=5, sensor=SensorStyle(motion_blur_subframes=3))
+    rig_renderer = RigRenderer(renderer, r2g_rig(), render_size=(160, 90))
+    moved = replace(scenario.start, x_m=scenario.start.x_m + 0.1, yaw_rad=scenario.start.yaw_rad + 0.05)
+    poses = iter([(scenario.start, 0.0), (moved, 0.05)])
+    cameras = make_sim_cameras(
+        rig_renderer, lambda: next(poses), pairs=["left"], exposure_time_s=0.02, render_workers=2
+    )
+    camera = cameras["left"]
+    assert isinstance(camera, SimStereoCamera)
+    try:
+        camera.grab()
+        start = camera._exposure_start(moved, 0.05)
+        blurred = camera.grab()  # the sub-frames' floor atlases built in the workers
+    finally:
+        camera.close()
+    assert start is not None
+    expected = rig_renderer.render_pair("left", moved, sequence=1, blur_from=start)
+    assert np.array_equal(blurred.image, expected)
+    assert not np.array_equal(blurred.image, rig_renderer.render_pair("left", moved, sequence=1))
 
 
 def test_a_render_worker_that_dies_fails_the_frame_in_one_line_and_close_still_ends_the_rest() -> None:
