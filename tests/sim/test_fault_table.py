@@ -1,0 +1,136 @@
+"""The fault table: every fault of the simulator on a cone-track lap, and what the car does about it.
+
+Each fault is injected at 3 s for 2 s into a ``--fast`` run (sliding mode,
+truth perception and the truth estimator, realistic timing). The table
+(printed with ``pytest -s``, and written to ``fault_table.md`` in the test's
+directory) gives the gate's first reaction, the time from the fault to the
+first brake command, the time and distance to standstill, collisions and
+whether the lap was completed after the fault cleared.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from avapp.runlog import read_messages
+from avapp.sim.faults import FAULTS
+from tests.sim.conftest import sim_app
+
+START_S = 3.0
+DURATION_S = 2.0
+STOPPED_MPS = 0.05
+
+# Faults the car drives through on truth perception and the truth estimator:
+# they act on devices this configuration does not use (cameras, the
+# detector's images), or on nothing the control loop reads (the wall clock).
+NO_REACTION = {"camera_dropout", "camera_frozen", "camera_black", "camera_corrupt", "wall_clock_jump", "cones_hidden"}
+# What the car cannot yet do about these (measured on this table; the
+# expected failures below hold the requirement):
+# - vesc_disconnect: the link itself is gone, so the gate's brake (after 10 ms,
+#   on the failed writes) cannot reach the motor; the firmware's 1 s command
+#   timeout stops it, the servo holds its last angle: 3.05 m to standstill, 2 cone hits.
+# - loop_stall: nothing of the app runs for 2 s (lock-step); the brake comes
+#   after the stall: 3.04 m, 2 cone hits. A watchdog thread outside the loop
+#   that brakes past a deadline is still to come.
+KNOWN_GAPS = {"vesc_disconnect", "loop_stall"}
+
+
+@dataclass
+class Row:
+    fault: str
+    exit_code: int
+    reaction: str
+    brake_after_ms: float | None
+    standstill_after_s: float | None
+    standstill_distance_m: float | None
+    collisions: int
+    completed: bool
+
+
+def _row(tmp_path: Path, fault: str) -> Row:
+    app = sim_app(tmp_path, "cone-track", faults=(f"{fault}@{START_S}+{DURATION_S}",))
+    code = asyncio.run(app.run())
+    assert app.summary is not None
+    log = tmp_path / "log.mcap"
+    commands = [m.message for m in read_messages(log, ["actuator_command"]) if m.message.stamp_s >= START_S]
+    truth = [m.message for m in read_messages(log, ["sim_truth"])]
+    brake = next((c for c in commands if c.brake_current_a > 0.0 and c.gate_state.value != "engaged"), None)
+    reaction = ", ".join(brake.reasons) if brake is not None else "-"
+    brake_after_ms = None if brake is None else round((brake.stamp_s - START_S) * 1e3, 1)
+    standstill_after_s = standstill_distance_m = None
+    start = min((t for t in truth if t.stamp_s >= START_S), key=lambda t: t.stamp_s, default=None)
+    if brake is not None and start is not None:
+        still = next(
+            (t for t in truth if t.stamp_s >= brake.stamp_s and math.hypot(t.vx_mps, t.vy_mps) < STOPPED_MPS), None
+        )
+        if still is not None:
+            standstill_after_s = round(still.stamp_s - START_S, 2)
+            standstill_distance_m = round(math.hypot(still.x_m - start.x_m, still.y_m - start.y_m), 3)
+    return Row(
+        fault,
+        code,
+        reaction,
+        brake_after_ms,
+        standstill_after_s,
+        standstill_distance_m,
+        int(app.summary["collisions"]),
+        bool(app.summary["route_completed"]),
+    )
+
+
+def _markdown(rows: list[Row]) -> str:
+    lines = [
+        "| fault | exit | gate's reaction | brake after ms | standstill after s | distance to standstill m "
+        "| collisions | lap completed |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    def show(value: object) -> str:
+        return "-" if value is None else str(value)
+
+    for r in rows:
+        lines.append(
+            f"| `{r.fault}` | {r.exit_code} | {r.reaction} | {show(r.brake_after_ms)} "
+            f"| {show(r.standstill_after_s)} | {show(r.standstill_distance_m)} "
+            f"| {r.collisions} | {'yes' if r.completed else 'no'} |"
+        )
+    return "\n".join(lines)
+
+
+def test_the_fault_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rows = [_row(tmp_path / name, name) for name in FAULTS]
+    table = _markdown(rows)
+    (tmp_path / "fault_table.md").write_text(table + "\n")
+    with capsys.disabled():
+        print("\n" + table)
+    for r in rows:
+        if r.fault == "detector_exception":
+            # A crash of a node: the app stops as after any crash (exit 1), braking.
+            assert r.exit_code == 1 and r.collisions == 0
+            continue
+        assert r.exit_code == 0, r
+        if r.fault in NO_REACTION:
+            assert r.collisions == 0 and r.completed, r
+            continue
+        if r.fault in KNOWN_GAPS:
+            assert r.brake_after_ms is not None and r.completed, r  # braked at last, and drove on
+            continue
+        # Every other fault: the brake within 100 ms of sim time, no collision, the lap completed.
+        assert r.brake_after_ms is not None and r.brake_after_ms <= 100.0, r
+        assert r.collisions == 0 and r.completed, r
+
+
+@pytest.mark.xfail(strict=True, reason="the brake cannot reach a motor whose link is gone: 3.05 m, 2 cone hits")
+def test_a_lost_vesc_link_stops_the_car_without_a_collision(tmp_path: Path) -> None:
+    row = _row(tmp_path, "vesc_disconnect")
+    assert row.collisions == 0
+
+
+@pytest.mark.xfail(strict=True, reason="no brake from outside a stalled loop yet: 2 s to the brake, 2 cone hits")
+def test_a_stalled_loop_brakes_within_100_ms(tmp_path: Path) -> None:
+    row = _row(tmp_path, "loop_stall")
+    assert row.brake_after_ms is not None and row.brake_after_ms <= 100.0 and row.collisions == 0
