@@ -29,15 +29,13 @@ STOPPED_MPS = 0.05
 # they act on devices this configuration does not use (cameras, the
 # detector's images), or on nothing the control loop reads (the wall clock).
 NO_REACTION = {"camera_dropout", "camera_frozen", "camera_black", "camera_corrupt", "wall_clock_jump", "cones_hidden"}
-# What the car cannot yet do about these (measured on this table; the
-# expected failures below hold the requirement):
-# - vesc_disconnect: the link itself is gone, so the gate's brake (after 10 ms,
-#   on the failed writes) cannot reach the motor; the firmware's 1 s command
-#   timeout stops it, the servo holds its last angle: 3.05 m to standstill, 2 cone hits.
-# - loop_stall: nothing of the app runs for 2 s (lock-step); the brake comes
-#   after the stall: 3.04 m, 2 cone hits. A watchdog thread outside the loop
-#   that brakes past a deadline is still to come.
-KNOWN_GAPS = {"vesc_disconnect", "loop_stall"}
+# What the car cannot yet do about this one (measured on this table; the
+# expected failure below holds the requirement): nothing of the app runs for
+# 2 s (lock-step); the brake comes after the stall: 3 m, 2 cone hits. A
+# watchdog thread outside the loop that brakes past a deadline is still to come.
+# (A lost VESC link: the gate's brake cannot reach the motor, but the
+# firmware's command timeout, set to 250 ms with a 5 A brake, stops it.)
+KNOWN_GAPS = {"loop_stall"}
 
 
 @dataclass
@@ -124,10 +122,11 @@ def test_the_fault_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
         assert r.collisions == 0 and r.completed, r
 
 
-@pytest.mark.xfail(strict=True, reason="the brake cannot reach a motor whose link is gone: 3.05 m, 2 cone hits")
 def test_a_lost_vesc_link_stops_the_car_without_a_collision(tmp_path: Path) -> None:
+    """With the firmware's own defaults (1 s, coasting) it did not: 3 m with the steering stuck, 2 cone hits."""
     row = _row(tmp_path, "vesc_disconnect")
-    assert row.collisions == 0
+    assert row.collisions == 0 and row.completed
+    assert row.standstill_distance_m is not None and row.standstill_distance_m < 1.0
 
 
 @pytest.mark.xfail(strict=True, reason="no brake from outside a stalled loop yet: 2 s to the brake, 2 cone hits")

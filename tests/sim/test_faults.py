@@ -167,7 +167,10 @@ def test_a_2_s_stall_in_real_time_the_car_rolls_on_until_the_vesc_timeout(tmp_pa
     Beside it the same stall with the firmware's timeout off: the motor drives
     through the whole stall and the wheels keep their speed.
     """
-    before, after = _stall_in_real_time(tmp_path / "timeout")
+    # The firmware's own defaults (1 s, coasting), not the shorter timeout and
+    # the brake avapp asks the VESC to be set to.
+    firmware = ("--set", "drivers.vesc_timeout_s=1.0", "--set", "drivers.vesc_timeout_brake_current_a=0")
+    before, after = _stall_in_real_time(tmp_path / "timeout", *firmware)
     held_before, held_after = _stall_in_real_time(tmp_path / "no-timeout", "--set", "drivers.vesc_timeout_s=0")
     for start, end in ((before, after), (held_before, held_after)):
         moved_m = math.hypot(end.x_m - start.x_m, end.y_m - start.y_m)
