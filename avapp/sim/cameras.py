@@ -128,6 +128,8 @@ def render_rig(
 
 # Shared floor atlases: one per pose being rendered (the four cameras read one pose a tick).
 _ATLAS_SLOTS = 4
+# Requests in flight per worker: one rendering, one on its way.
+_DEPTH = 2
 # How often a wait for a worker looks whether it is still alive (s).
 _POLL_S = 0.2
 # How long close() waits for a worker to finish its frame and exit before ending it (s).
@@ -228,17 +230,22 @@ def _worker_main(conn: Connection, recipe: _Recipe, out_name: str, atlas_name: s
 
 @dataclass(eq=False)
 class _Request:
-    slots: list[int]
-    outs: list[Image]
+    """One eye of a frame: rendered by whichever worker is free first."""
+
+    name: str
+    out: Image
+    frame: tuple[Any, ...]  # pose, sequence, blur_from, cones, atlas slot
     done: Future[None]
+    slot: int = -1
 
 
 class _Worker:
     """One render process, its link and output block, and the requests it has not answered yet.
 
-    Requests queue up in the worker's pipe (it renders them one after
-    another, never idle while one waits); a reader thread takes the replies
-    in order and copies each image out of its slot of the block.
+    Up to ``_DEPTH`` requests wait in the worker's pipe (it is not idle
+    while the next one is on its way); a reader thread takes the replies in
+    order, copies each image out of its slot of the block and asks the pool
+    for more (``on_idle``).
     """
 
     def __init__(
@@ -255,6 +262,7 @@ class _Worker:
         self.pending: deque[_Request] = deque()
         self.failed: str | None = None
         self.reader: threading.Thread | None = None
+        self.on_idle: Callable[[], None] = lambda: None
 
     def lost(self, exc: BaseException | None = None) -> str:
         """What a broken link means, in one line: the worker exited (its pipe's far end closed)."""
@@ -288,17 +296,14 @@ class _Worker:
             with self.state:
                 request = self.pending.popleft()
             if reply[0] == "ok":
-                data = _bytes_of(self.block)
-                for slot, out in zip(request.slots, request.outs, strict=True):
-                    start = slot * self.slot_bytes
-                    out[...] = data[start : start + out.size].reshape(out.shape)
-                del data  # no view of the block may outlive it
+                out, start = request.out, request.slot * self.slot_bytes
+                out[...] = _bytes_of(self.block)[start : start + out.size].reshape(out.shape)
                 request.done.set_result(None)
             else:
                 request.done.set_exception(DriverOperationError(f"render worker {self.name}: {reply[1]}"))
             with self.state:
-                self.free_slots.extend(request.slots)
-                self.state.notify_all()
+                self.free_slots.append(request.slot)
+            self.on_idle()
 
     def _fail(self, message: str) -> None:
         with self.state:
@@ -310,23 +315,24 @@ class _Worker:
         for request in pending:
             request.done.set_exception(DriverOperationError(message))
 
-    def submit(self, names: list[str], outs: list[Image], frame: tuple[Any, ...]) -> Future[None]:
-        """Queue the eyes ``names`` (into ``outs``) of ``frame`` (pose, sequence, blur_from, cones, atlas slot)."""
+    def busy(self) -> int | None:
+        """Requests in flight, None if the worker has failed."""
         with self.state:
-            while len(self.free_slots) < len(names) and self.failed is None:
-                self.state.wait()  # replies free slots; a failure wakes it too
-            if self.failed is not None:
-                raise DriverOperationError(self.failed)
-            slots = [self.free_slots.pop() for _ in names]
-        request = _Request(slots, outs, Future())
+            return None if self.failed is not None else len(self.pending)
+
+    def send(self, request: _Request) -> None:
+        """Send ``request`` (the caller keeps fewer than ``_DEPTH`` <= slots in flight)."""
         with self.send_lock:
             with self.state:
+                if self.failed is not None:
+                    request.done.set_exception(DriverOperationError(self.failed))
+                    return
+                request.slot = self.free_slots.pop()
                 self.pending.append(request)
             try:
-                self.conn.send(("render", names, slots, *frame))
+                self.conn.send(("render", [request.name], [request.slot], *request.frame))
             except (OSError, ValueError) as exc:
                 self._fail(self.lost(exc))
-        return request.done
 
     def stop(self) -> None:
         """End the process (after the requests queued before) and free the block."""
@@ -356,6 +362,13 @@ def _stop_workers(
     with blocks_lock:  # after the workers: none of them maps a block any more, nor does a build here
         while blocks:
             _free(blocks.pop())
+
+
+def _call(method: weakref.WeakMethod[Callable[[], None]]) -> None:
+    """Call a weakly held method if its object is alive (a worker's reader thread keeps no pool alive)."""
+    bound = method()
+    if bound is not None:
+        bound()
 
 
 def _free(block: shared_memory.SharedMemory) -> None:
@@ -396,6 +409,8 @@ class RenderWorkers:
         self._atlas_readers = [0] * _ATLAS_SLOTS
         self._atlas_used = [0] * _ATLAS_SLOTS
         self._atlas_clock = 0
+        self._queue: deque[_Request] = deque()
+        self._dispatch = threading.Lock()
         self._lock = threading.Lock()
         self._closed = False
         self._failed: str | None = None
@@ -447,12 +462,29 @@ class RenderWorkers:
                     self._workers.append(_Worker(process, parent, block, self._slot_bytes, self._slots))
                     process.start()
                     child.close()
+                pump = weakref.WeakMethod(self._pump)
                 for worker in self._workers:
+                    worker.on_idle = lambda: _call(pump)
                     worker.wait_ready()
             except BaseException as exc:
                 self._failed = str(exc) or type(exc).__name__
                 _stop_workers(self._workers, self._atlases, self._atlas_lock)
                 raise
+
+    def _pump(self) -> None:
+        """Hand queued eyes to the least busy workers, up to ``_DEPTH`` each (a fast worker takes more)."""
+        with self._dispatch:
+            while self._queue:
+                busy = [(b, k) for k, w in enumerate(self._workers) if (b := w.busy()) is not None]
+                if not busy:  # every worker has failed (or the pool is closed)
+                    for request in self._queue:
+                        request.done.set_exception(DriverOperationError(self._failed or "render workers: closed"))
+                    self._queue.clear()
+                    return
+                least, k = min(busy)
+                if least >= _DEPTH:
+                    return
+                self._workers[k].send(self._queue.popleft())
 
     def _take_atlas(self, pose: Pose2D, blur_from: Pose2D | None) -> int | None:
         """The shared slot holding ``pose``'s floor atlas, built now if new (None: the workers build their own,
@@ -503,23 +535,23 @@ class RenderWorkers:
         if not workers:  # closed while this request started
             raise DriverOperationError("render workers: used after close")
         atlas = self._take_atlas(pose, blur_from)
-        futures: list[Future[None]] = []
-        errors: list[BaseException | None] = []
+        frame = (pose, sequence, blur_from, cones, atlas)
+        requests = [_Request(name, out, frame, Future()) for name, out in zip(names, outs, strict=True)]
+        futures = [r.done for r in requests]
         try:
-            for k, worker in enumerate(workers[: len(names)]):
-                idx = range(k, len(names), self.count)
-                frame = (pose, sequence, blur_from, cones, atlas)
-                futures.append(worker.submit([names[i] for i in idx], [outs[i] for i in idx], frame))
-        except DriverOperationError as exc:  # that worker had failed
-            errors.append(exc)
+            with self._dispatch:
+                self._queue.extend(requests)
+            self._pump()
         finally:
             wait(futures)  # the atlas slot is read until every request is answered
             self._drop_atlas(atlas)
-        errors += [f.exception() for f in futures if f.exception() is not None]
+        errors = [f.exception() for f in futures if f.exception() is not None]
         failed = next((w.failed for w in workers if w.failed is not None), None)
         if failed is not None:
-            # A worker died: no frame from half a pool; the cameras report it until closed.
+            # A worker died: no frame from half a pool (even one the others finished);
+            # the cameras report it until closed.
             self._failed = failed
+            raise DriverOperationError(failed)
         if errors:
             raise DriverOperationError(str(errors[0]))
 
@@ -565,6 +597,7 @@ class RenderWorkers:
         with self._lock:
             self._closed = True
         self._finalizer()
+        self._pump()  # fails what is still queued
 
 
 class SimStereoCamera(Camera):
