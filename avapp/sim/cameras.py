@@ -151,7 +151,7 @@ class _Recipe:
     seed: int
     style: SceneStyle
     sensor: SensorStyle
-    rig: Rig  # at the render size
+    views: dict[str, EyeView]  # the eyes prepared at the render size (any worker may render any eye)
 
 
 def _atlas_at(block: shared_memory.SharedMemory, slot: int, shape: tuple[int, int, int]) -> Image:
@@ -161,15 +161,14 @@ def _atlas_at(block: shared_memory.SharedMemory, slot: int, shape: tuple[int, in
 
 
 class _WorkerState:
-    """A worker's renderer, its eyes' views (prepared at their first frame) and the shared blocks."""
+    """A worker's renderer, the eyes' views (the parent's, sent once) and the shared blocks."""
 
     def __init__(
         self, recipe: _Recipe, out: shared_memory.SharedMemory, atlases: shared_memory.SharedMemory, slot_bytes: int
     ) -> None:
         self.slot_bytes = slot_bytes
         self.renderer = SceneRenderer(recipe.scenario, seed=recipe.seed, style=recipe.style, sensor=recipe.sensor)
-        self.models = {eye.name: eye for eye in recipe.rig.eyes}
-        self.views: dict[str, EyeView] = {}
+        self.views = recipe.views
         self.out = out
         self.atlases = atlases
 
@@ -188,10 +187,9 @@ class _WorkerState:
         atlas = None if atlas_slot is None else _atlas_at(self.atlases, atlas_slot, renderer.atlas.shape)
         data = _bytes_of(self.out)
         for name, slot in zip(names, slots, strict=True):
-            view = self.views.get(name)
-            if view is None:
-                view = self.views[name] = renderer.eye(self.models[name])
-            image = renderer.render(view, pose, sequence=sequence, blur_from=blur_from, cones=cones, atlas=atlas)
+            image = renderer.render(
+                self.views[name], pose, sequence=sequence, blur_from=blur_from, cones=cones, atlas=atlas
+            )
             start = slot * self.slot_bytes
             data[start : start + image.nbytes] = image.reshape(-1)
 
@@ -394,7 +392,7 @@ class RenderWorkers:
         renderer = rig_renderer.renderer
         self.rig_renderer = rig_renderer
         self.count = count
-        self._recipe = _Recipe(renderer.scenario, renderer.seed, renderer.style, renderer.sensor, rig_renderer.rig)
+        self._recipe = _Recipe(renderer.scenario, renderer.seed, renderer.style, renderer.sensor, rig_renderer.views)
         self._shapes = {eye.name: (eye.height_px, eye.width_px, 3) for eye in rig_renderer.rig.eyes}
         # Room in each block for as many eyes as the rig has (a whole rig frame, or
         # every camera's pair, in flight at once).
