@@ -86,11 +86,11 @@ class Cone:
     x_m: float
     y_m: float
     confidence: float = 1.0
-    # The position's covariance (m^2) where perception knows it; NaN: the
-    # consumer's own range-dependent model.
-    var_x_m2: float = math.nan
-    cov_xy_m2: float = math.nan
-    var_y_m2: float = math.nan
+    # The position's covariance (m^2) where perception knows it; variances of
+    # 0 (not given): the consumer's own range-dependent model.
+    var_x_m2: float = 0.0
+    cov_xy_m2: float = 0.0
+    var_y_m2: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)

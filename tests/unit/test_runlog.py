@@ -380,7 +380,10 @@ def test_float_like_values_inside_arrays_and_objects_are_written_as_floats() -> 
     text = json.loads(codec.to_bytes(tree))
     assert text["stamp_s"] == 3.0 and isinstance(text["stamp_s"], float)
     branch = text["branches"][0]
-    assert branch["leaves"][0] == {"xs": [0.5, 2.0, "nan"], "maybe": {"x_m": 1.5, "y_m": 1.0, "confidence": "-inf"}}
+    assert branch["leaves"][0] == {
+        "xs": [0.5, 2.0, "nan"],
+        "maybe": {"x_m": 1.5, "y_m": 1.0, "confidence": "-inf", "var_x_m2": 0.0, "cov_xy_m2": 0.0, "var_y_m2": 0.0},
+    }
     assert branch["pair"] == [1.0, -0.0] and math.copysign(1.0, branch["pair"][1]) == -1.0
     assert (text["maybe_branch"], text["maybe_cones"], text["maybe_count"]) == (None, [None], None)
     with pytest.raises(TypeError, match="float"):
@@ -479,8 +482,9 @@ def test_schemas_map_each_field_type() -> None:
     cones = json_schema(ConeDetections)["properties"]["cones"]
     assert cones["type"] == "array"
     assert cones["items"]["type"] == "object"
-    assert list(cones["items"]["properties"]) == ["x_m", "y_m", "confidence"]
-    assert cones["items"]["required"] == ["x_m", "y_m", "confidence"]
+    cone_fields = ["x_m", "y_m", "confidence", "var_x_m2", "cov_xy_m2", "var_y_m2"]
+    assert list(cones["items"]["properties"]) == cone_fields
+    assert cones["items"]["required"] == cone_fields
 
 
 # --- the file is MCAP ----------------------------------------------------------------------

@@ -40,7 +40,8 @@ def _split(line: str) -> tuple[str, str, str]:
 def test_smoke_on_the_sim_passes_every_check(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["smoke", "--sim", "--spin", *SMALL]) == 0
     rows = _rows(capsys.readouterr().out)
-    assert {name for name, (result, _) in rows.items() if result == "PASS"} == {
+    # The detector passes with the shipped model, and skips in a build without one.
+    assert {name for name, (result, _) in rows.items() if result == "PASS"} - {"detector"} == {
         "camera front",
         "camera rear",
         "camera left",
