@@ -378,10 +378,11 @@ def _free(block: shared_memory.SharedMemory) -> None:
 class RenderWorkers:
     """``count`` worker processes rendering the eyes of ``rig_renderer``'s rig (see the module docstring).
 
-    Eye k of a request goes to worker k % count, so both eyes of a pair
-    render at once; the floor atlas of a pose is built here once, into shared
-    memory, for every worker. Thread-safe: requests from several threads (the
-    cameras' executor tasks) queue up at the workers. The processes start at the first
+    Each eye of a request goes to the least busy worker (both eyes of a pair
+    render at once; a worker slowed by other load takes fewer); the floor
+    atlas of a pose is built here once, into shared memory, for every worker.
+    Thread-safe: requests from several threads (the cameras' executor tasks)
+    queue up for the workers. A failed worker fails every frame after it. The processes start at the first
     request (or ``start()``) and end at ``close()``, when the last user
     (``acquire``/``release``) lets go, or when this object is collected.
     """
