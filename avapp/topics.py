@@ -118,9 +118,9 @@ ROUTE = TopicSpec(
 ACTUATOR_STATUS = TopicSpec(
     "actuator_status",
     ActuatorStatus,
-    100.0,
+    None,
     "actuation",
-    "whether each command reached the servo and the motor: a failed write stops the car",
+    "whether the commands reach the servo and the motor, on change: a failed write stops the car",
 )
 
 ALL_TOPICS: tuple[TopicSpec[Any], ...] = (

@@ -127,13 +127,18 @@ class ActuationNode(Node):
         self.servo = servo
         self.vehicle = vehicle
         self.health = DeviceHealth(self.name)
+        self._last_status: tuple[bool, bool, str] | None = None
 
     def step(self, inputs: Inputs, now_s: float) -> Outputs:
         command = inputs.latest(ACTUATOR_COMMAND)
         if command is None:
             return {}
         events, status = self.actuate(command, now_s)
-        out: dict[TopicSpec[Any], Any] = {ACTUATOR_STATUS: status}
+        out: dict[TopicSpec[Any], Any] = {}
+        key = (status.servo_ok, status.motor_ok, status.detail)
+        if key != self._last_status:  # on change only: the gate reads the latest
+            self._last_status = key
+            out[ACTUATOR_STATUS] = status
         # Two faults in one tick are rare; the second is reported on the next change.
         reported = [event for event in events if event is not None]
         if reported:

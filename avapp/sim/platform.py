@@ -346,7 +346,7 @@ class SimPlatform(Platform):
             # The cones where they lie now: pushed, or knocked over on their side.
             return ConeLayout.of(world.cone_positions_xy, world.cone_knocked, world.cone_yaws_rad)
 
-        return make_sim_cameras(renderer, pose_source, cone_source=cone_source)
+        return make_sim_cameras(renderer, pose_source, cone_source=cone_source, render_workers=c.render_workers)
 
     def _camera_perception(self, ctx: BuildContext, devices: Devices) -> list[Node]:
         """The detector on the cameras' frames and the floor projection after it: [detector, floor_cones]."""
