@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 
 from avapp.config import SimTimingConfig
@@ -18,7 +19,7 @@ from tests.sim.conftest import RunSim
 DEFAULTS = SimTimingConfig()
 
 
-def _lags_s(out: Path, topic: str) -> np.ndarray:
+def _lags_s(out: Path, topic: str) -> npt.NDArray[np.float64]:
     """log time (the app clock at publication) minus capture stamp of every message of ``topic``."""
     return np.array([m.log_time_s - m.message.stamp_s for m in read_messages(out / "log.mcap", [topic])])
 

@@ -13,6 +13,7 @@ from typing import TypeVar
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 import pytest
 
 from avapp.camera import Rig, load_rig, split_side_by_side, write_rig
@@ -37,7 +38,7 @@ def _run(coro: Awaitable[T], timeout_s: float = 5.0) -> T:
     return asyncio.run(bounded())
 
 
-def _frame(k: int) -> np.ndarray:
+def _frame(k: int) -> npt.NDArray[np.uint8]:
     """A side-by-side frame: left eye dark, right eye bright, both carrying k."""
     image = np.zeros((EYE_H, 2 * EYE_W, 3), np.uint8)
     image[:, :EYE_W] = (10 + 10 * k) % 120
@@ -243,7 +244,7 @@ class _Scripted(ThreadedCamera):
     def _open(self) -> None:
         pass
 
-    def _grab(self) -> tuple[np.ndarray, float]:
+    def _grab(self) -> tuple[npt.NDArray[np.uint8], float]:
         slot = next(self.slots, None)
         if slot is None:
             raise RuntimeError("the backend broke")
