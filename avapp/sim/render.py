@@ -1497,6 +1497,9 @@ def _inset(px: FloatArray, delta_px: float) -> FloatArray:
 
 def _project(model: CameraModel, points_camera: FloatArray) -> FloatArray:
     """cv2.projectPoints of optical-frame points (all in front: clipped already)."""
+    if len(points_camera) == 0:
+        # OpenCV 4.11 answers an empty input with a one-element array.
+        return np.empty((0, 2), dtype=np.float64)
     px, _ = cv2.projectPoints(
         np.ascontiguousarray(points_camera).reshape(-1, 1, 3),
         np.zeros(3),
