@@ -97,6 +97,13 @@ class SimTimingConfig(Settings):
         max=1.0,
         help="the truth estimator's state, capture to delivery: the camera's latency (a pose from the cones)",
     )
+    camera_latency_s: float = setting(
+        0.06,
+        unit="s",
+        min=0.0,
+        max=1.0,
+        help="the rendered cameras: a frame read now was exposed this long ago (USB capture and transfer)",
+    )
     cones_latency_s: float = setting(
         0.08,
         unit="s",

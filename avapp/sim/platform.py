@@ -272,7 +272,7 @@ class SimPlatform(Platform):
         else:
             devices = Devices(motor=sim_motor(config.drivers, shared), servo=sim_servo(config.drivers, shared))
         if config.sim.cameras.enabled or config.sim.perception == "camera":
-            devices.cameras = self._cameras(ctx, world)
+            devices.cameras = self._cameras(ctx, world, plant, timing.latency_s("camera_latency_s"))
         devices.gamepad = self._gamepad(ctx, world)
         perception_seed, estimator_seed = np.random.SeedSequence(ctx.seed).spawn(2)
         perception = TruthConeSource(
@@ -321,7 +321,7 @@ class SimPlatform(Platform):
             wrap_node=self.faults.wrap_node if self.faults else None,
         )
 
-    def _cameras(self, ctx: BuildContext, world: SimWorld) -> dict[str, Camera]:
+    def _cameras(self, ctx: BuildContext, world: SimWorld, plant: PlantNode, latency_s: float) -> dict[str, Camera]:
         """The rig's stereo cameras, rendered from the true pose at the clock's time."""
         from avapp.camera import load_rig
         from avapp.sim.cameras import RigRenderer, make_sim_cameras
@@ -337,8 +337,13 @@ class SimPlatform(Platform):
         clock = ctx.clock
 
         def pose_source() -> tuple[ScenarioPose, float]:
+            # The frame read now was exposed ``latency_s`` ago: the car as it was then, with that stamp.
+            now_s = clock.now()
             car = world.state
-            return ScenarioPose(car.x_m, car.y_m, car.yaw_rad), clock.now()
+            if latency_s > 0.0:
+                car = plant.history.at(now_s - latency_s) or car
+                now_s = max(now_s - latency_s, 0.0)
+            return ScenarioPose(car.x_m, car.y_m, car.yaw_rad), now_s
 
         from avapp.sim.render import ConeLayout
 

@@ -7,7 +7,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
+from avapp.config import SimTimingConfig
 from avapp.runlog import read_messages, topic_counts
 from tests.sim.conftest import sim_app
 
@@ -25,7 +27,9 @@ def test_every_camera_publishes_jpeg_frames_at_its_rate(tmp_path: Path) -> None:
     counts = topic_counts(tmp_path / "log.mcap")
     assert all(counts[f"camera_{name}"] == 6 for name in CAMERAS)  # 10 Hz over 0.5 s, both ends
     frames = [m.message for m in read_messages(tmp_path / "log.mcap", topics=["camera_front"])]
-    assert [f.stamp_s for f in frames] == [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]
+    # Read every 0.1 s; each frame was exposed the camera's latency before it was read.
+    latency_s = SimTimingConfig().camera_latency_s
+    assert [f.stamp_s for f in frames] == pytest.approx([max(k * 0.1 - latency_s, 0.0) for k in range(6)])
     assert [f.sequence for f in frames] == list(range(6))
     image = cv2.imdecode(np.frombuffer(frames[-1].data, np.uint8), cv2.IMREAD_COLOR)
     assert image is not None

@@ -288,6 +288,7 @@ def test_a_detector_exception_stops_the_car_as_a_crash(tmp_path: Path) -> None:
 # --- cameras ------------------------------------------------------------------------------------
 
 CAMERAS_ON = (
+    'sim.timing.profile="ideal"',  # frames stamped when read: the windows line up with the reads
     "sim.cameras.enabled=true",
     "sim.cameras.render_width_px=160",
     "sim.cameras.render_height_px=90",
