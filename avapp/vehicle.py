@@ -114,6 +114,15 @@ class VehicleParams(Settings):
                 )
 
     @property
+    def axle_grip_n(self) -> tuple[float, float]:
+        """Front and rear axle friction limits (N): mu times the static axle load, the controller's tyre limit."""
+        mu_g = self.tire_friction_coeff * 9.81
+        return (
+            mu_g * self.mass_kg * self.cg_to_rear_m / self.wheelbase_m,
+            mu_g * self.mass_kg * self.cg_to_front_m / self.wheelbase_m,
+        )
+
+    @property
     def max_turn_curvature_per_m(self) -> float:
         """Kinematic curvature at full lock, tan(max_steer) / wheelbase (1/m)."""
         return math.tan(self.max_steer_rad) / self.wheelbase_m

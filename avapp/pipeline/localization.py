@@ -56,7 +56,6 @@ Matrix = npt.NDArray[np.float64]
 
 X, Y, YAW, VX, VY, R = range(6)
 N_STATE = 6
-_G_MPS2 = 9.81
 # Below this speed slip angles are ill-defined: the velocities relax to the kinematic car's.
 _KINEMATIC_BELOW_MPS = 0.3
 _KINEMATIC_RELAX_S = 0.02
@@ -165,9 +164,7 @@ class ConeEkf:
         self._measurements: list[_Measurement] = []
         self._seq = 0
         self.counters = _Counters()
-        mu_g = vehicle.tire_friction_coeff * _G_MPS2
-        self._max_fy_front_n = mu_g * vehicle.mass_kg * vehicle.cg_to_rear_m / vehicle.wheelbase_m
-        self._max_fy_rear_n = mu_g * vehicle.mass_kg * vehicle.cg_to_front_m / vehicle.wheelbase_m
+        self._max_fy_front_n, self._max_fy_rear_n = vehicle.axle_grip_n
 
     # -- what the filter knows -------------------------------------------------
 

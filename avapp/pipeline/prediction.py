@@ -24,7 +24,6 @@ from avapp.configload import Settings, setting
 from avapp.messages import VehicleState
 from avapp.vehicle import VehicleParams
 
-_G_MPS2 = 9.81
 # Below this speed the tyre slip angles are ill-defined: move kinematically.
 _KINEMATIC_BELOW_MPS = 0.3
 
@@ -55,9 +54,7 @@ class StatePredictor:
     def __init__(self, vehicle: VehicleParams, config: PredictionConfig) -> None:
         self.vehicle = vehicle
         self.config = config
-        mu_g = vehicle.tire_friction_coeff * _G_MPS2
-        self._max_fy_front_n = mu_g * vehicle.mass_kg * vehicle.cg_to_rear_m / vehicle.wheelbase_m
-        self._max_fy_rear_n = mu_g * vehicle.mass_kg * vehicle.cg_to_front_m / vehicle.wheelbase_m
+        self._max_fy_front_n, self._max_fy_rear_n = vehicle.axle_grip_n
         # The commands sent, oldest first: their stamps and steering angles.
         self._stamps_s: list[float] = []
         self._steers_rad: list[float] = []
@@ -114,6 +111,8 @@ class StatePredictor:
         fy_f_max, fy_r_max = self._max_fy_front_n, self._max_fy_rear_n
         abs_vx = abs(vx)
         kinematic = abs_vx < _KINEMATIC_BELOW_MPS
+        # The single-track model of the EKF's ``_derivatives`` (avapp/pipeline/localization.py),
+        # inlined: this loop runs 16 times per control tick.
         atan2, cos, sin = math.atan2, math.cos, math.sin
         # The commands in force over the horizon, walked forward with the time.
         stamps, steers = self._stamps_s, self._steers_rad
