@@ -27,6 +27,7 @@ from pathlib import Path as FsPath
 from typing import Any
 
 from avapp import __version__, log
+from avapp.addons import build_addons
 from avapp.clock import Clock, LockstepClock, PeriodStats, RealClock
 from avapp.config import Config
 from avapp.drivers.nodes import ActuationNode, CameraNode, Devices, MotorTelemetryNode
@@ -134,6 +135,7 @@ class App:
         ]
         own.extend(cameras)
         own.extend(self._driver_nodes())
+        own.extend(build_addons(self.ctx, self.devices))
         if options.status_line:
             own.append(StatusLine(self.mission.name, config.logging.status_line_hz))
         wrap = self.parts.wrap_node

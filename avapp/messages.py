@@ -104,6 +104,51 @@ class ConeDetections:
 
 
 @dataclass(frozen=True, slots=True)
+class Obstacle:
+    """Something in the way that is not a cone (a box, a wall, a shoe): its footprint as a circle and its height."""
+
+    x_m: float
+    y_m: float
+    radius_m: float
+    height_m: float
+    track_id: int = -1  # the same id over frames while the producer tracks it; -1: untracked
+
+
+@dataclass(frozen=True, slots=True)
+class ObstacleList:
+    """Every obstacle one sensor cycle saw (stereo depth), positions in the message's frame."""
+
+    stamp_s: float
+    obstacles: tuple[Obstacle, ...]
+    source: str
+    frame_id: str = FRAME_BASE_LINK
+
+
+@dataclass(frozen=True, slots=True)
+class CollisionVerdict:
+    """The collision watchdog's judgement of this tick's command (``avapp.safety.watchdog``).
+
+    The footprint of the car swept along ``curvature_1pm`` for ``stopping_distance_m`` is the stop
+    zone; ``contact_distance_m`` is how far along that arc the footprint first touches a known
+    obstacle (inf: nothing within range). ``allowed_speed_mps`` is the speed from which the car can
+    still stop before contact; ``brake`` asks the gate to brake now. The top view draws the zones.
+    """
+
+    stamp_s: float
+    speed_mps: float
+    curvature_1pm: float
+    direction: int  # +1 forward, -1 reverse: the way the command moves the car
+    stopping_distance_m: float
+    contact_distance_m: float
+    allowed_speed_mps: float
+    brake: bool
+    warn: bool  # a veto is near (haptic warning): the car would have to brake within the warning time
+    reasons: tuple[str, ...] = field(default_factory=tuple)
+    obstacles_considered: int = 0
+    frame_id: str = FRAME_BASE_LINK
+
+
+@dataclass(frozen=True, slots=True)
 class ControlCommand:
     """What the controller asks for; the safety gate decides what is sent."""
 

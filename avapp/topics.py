@@ -24,9 +24,11 @@ from avapp.messages import (
     ActuatorCommand,
     ActuatorStatus,
     AppEvent,
+    CollisionVerdict,
     ConeDetections,
     ControlCommand,
     MotorTelemetry,
+    ObstacleList,
     Route,
     RunInfo,
     VehicleState,
@@ -121,6 +123,21 @@ ACTUATOR_STATUS = TopicSpec(
     None,
     "actuation",
     "whether the commands reach the servo and the motor, on change: a failed write stops the car",
+)
+
+OBSTACLES = TopicSpec(
+    "obstacles",
+    ObstacleList,
+    10.0,
+    "stereo",
+    "what is not a cone (boxes, walls) from stereo depth, in base_link at the capture stamp",
+)
+COLLISION_VERDICT = TopicSpec(
+    "collision_verdict",
+    CollisionVerdict,
+    100.0,
+    "collision_watchdog",
+    "the watchdog's judgement of each command: stopping distance, contact distance, allowed speed, brake",
 )
 
 ALL_TOPICS: tuple[TopicSpec[Any], ...] = (
