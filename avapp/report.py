@@ -384,9 +384,7 @@ class _EstimateErrors:
         }
 
 
-def analyse(
-    log_path: FsPath, *, course_margin_m: float | None = None, csv_path: FsPath | None = None
-) -> RunReport:
+def analyse(log_path: FsPath, *, course_margin_m: float | None = None, csv_path: FsPath | None = None) -> RunReport:
     """Read a run log and compute its summary and plot data; the trajectory rows go to ``csv_path``."""
     from avapp.runlog import read_messages, topic_counts
 

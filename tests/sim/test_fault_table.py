@@ -87,6 +87,7 @@ def _markdown(rows: list[Row]) -> str:
         "| collisions | lap completed |",
         "|---|---|---|---|---|---|---|---|",
     ]
+
     def show(value: object) -> str:
         return "-" if value is None else str(value)
 
