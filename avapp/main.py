@@ -161,6 +161,7 @@ SUBCOMMANDS: dict[str, str] = {
     "smoke": "avapp.smoke:main",
     "train": "avapp.training.cli:main",
     "evaluate": "avapp.evaluate:main",
+    "replay": "avapp.replay:main",
 }
 
 

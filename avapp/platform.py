@@ -30,6 +30,7 @@ from avapp.topics import TopicSpec
 PLATFORMS: dict[str, str] = {
     "sim": "avapp.sim.platform:SimPlatform",
     "car": "avapp.drivers.car:CarPlatform",
+    "replay": "avapp.replay:ReplayPlatform",
 }
 
 
