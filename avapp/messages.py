@@ -77,6 +77,11 @@ class MotorTelemetry:
     fault_code: int = 0
     timed_out: bool = False
     frame_id: str = FRAME_BASE_LINK
+    # What the VESC measures beside the motion (0: not reported, e.g. the simulated motor):
+    # the pack current, and the MOSFETs' (the hottest of them) and the motor's temperature.
+    input_current_a: float = 0.0
+    temp_fet_c: float = 0.0
+    temp_motor_c: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -21,7 +21,11 @@ Where a fault acts:
   with the camera's name appended (``camera_dropout_front``), on one;
 - the sim gamepad itself: ``SimGamepad(..., dropouts=plan.gamepad_dropouts())``
   disconnects it over the ``gamepad_loss`` windows (and re-arms after them);
-- the process's wall clock (``FaultEvents``): ``wall_clock_jump``.
+- the process's wall clock (``FaultEvents``): ``wall_clock_jump``;
+- the VESC emulator (``avapp.sim.vesc_emulator``, with ``--vesc emulator`` and
+  ``avapp hil --vesc emulator``): ``vesc_disconnect`` pulls its pty (the USB
+  cable) over the window, through ``FaultPlan.on_change``; ``vesc_low_battery``
+  and ``vesc_over_temperature`` change what it measures.
 
 ``avapp --list-faults`` prints the table.
 """
@@ -44,6 +48,12 @@ from avapp.errors import ConfigError, DriverOperationError
 from avapp.messages import AppEvent, VehicleState
 from avapp.runtime import Inputs, Node, Outputs, Rate
 from avapp.topics import CONES, EVENTS, VEHICLE_STATE
+
+# What the VESC emulator reports under vesc_low_battery and vesc_over_temperature:
+# a 3-cell pack at 3.1 V a cell; a controller and a motor past the firmware's derating.
+LOW_BATTERY_V = 9.3
+HOT_FET_C = 92.0
+HOT_MOTOR_C = 95.0
 
 
 @dataclass(frozen=True)
@@ -112,6 +122,18 @@ FAULTS: dict[str, FaultSpec] = {
             "gamepad",
             "the driver's pad is disconnected: the gamepad topic says connected = false, sticks neutral, no "
             "buttons (the sim gamepad takes the windows as its dropouts)",
+        ),
+        FaultSpec(
+            "vesc_low_battery",
+            "motor controller",
+            f"the VESC emulator (--vesc emulator, avapp hil --vesc emulator) reports a pack of {LOW_BATTERY_V:g} V, "
+            "below drivers.vesc_low_battery_v",
+        ),
+        FaultSpec(
+            "vesc_over_temperature",
+            "motor controller",
+            f"the VESC emulator reports its MOSFETs at {HOT_FET_C:g} degC and the motor at {HOT_MOTOR_C:g} degC, "
+            "above drivers.vesc_max_fet_temp_c and vesc_max_motor_temp_c",
         ),
         FaultSpec(
             "wall_clock_jump",
@@ -201,6 +223,12 @@ class FaultPlan:
         self._names = frozenset(w.name for w in self.windows)
         self.stalls_done: set[int] = set()  # windows whose real-time stall has happened
         self.announced: set[int] = set()  # windows whose injection is in the log (FaultEvents)
+        # Called with True at a window's start and False at its end (FaultEvents' tick), by fault name.
+        self.hooks: dict[str, list[Callable[[bool], None]]] = {}
+
+    def on_change(self, name: str, hook: Callable[[bool], None]) -> None:
+        """Call ``hook(True)`` when a ``name`` window starts and ``hook(False)`` when it ends (the VESC's cable)."""
+        self.hooks.setdefault(name, []).append(hook)
 
     def __bool__(self) -> bool:
         return bool(self.windows)
@@ -277,6 +305,8 @@ class FaultEvents(Node):
                 else:
                     self._active.discard(index)
                     self.plan.announced.discard(index)
+                for hook in self.plan.hooks.get(window.name, ()):
+                    hook(on)
                 kind = "injected" if on else "cleared"
                 detail = f"{kind}: {window.describe()}"
                 if window.name == "wall_clock_jump":

@@ -266,7 +266,12 @@ class SimPlatform(Platform):
             from avapp.sim.vesc_emulator import open_emulated_vesc
 
             motor, servo, close_link = open_emulated_vesc(
-                world, ctx.vehicle, config.drivers, sync=shared.sync, max_duty=config.safety.max_duty
+                world,
+                ctx.vehicle,
+                config.drivers,
+                sync=shared.sync,
+                max_duty=config.safety.max_duty,
+                faults=self.faults,
             )
             devices = Devices(motor=motor, servo=servo, shared_closers=[close_link])
         else:

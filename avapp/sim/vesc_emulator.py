@@ -55,6 +55,7 @@ from avapp.drivers.vesc.protocol import (
     parse_command,
 )
 from avapp.errors import DriverError
+from avapp.sim.faults import HOT_FET_C, HOT_MOTOR_C, LOW_BATTERY_V, FaultPlan
 from avapp.sim.vehicle_model import MotorMode
 from avapp.sim.world import SimWorld
 from avapp.vehicle import VehicleParams
@@ -78,8 +79,10 @@ class VescEmulator:
         timeout_brake_current_a: float = 0.0,
         firmware: FirmwareVersion = EMULATED_FIRMWARE,
         loop_source: Callable[[], asyncio.AbstractEventLoop | None] = lambda: None,
+        faults: FaultPlan | None = None,
     ) -> None:
         self.world = world
+        self.faults = faults or FaultPlan()
         self.vehicle = vehicle
         self.sync = sync
         self.command_timeout_s = command_timeout_s
@@ -109,6 +112,9 @@ class VescEmulator:
         self._stop_w: int | None = None
         self._thread: threading.Thread | None = None
         self.plug()
+        if self.faults:
+            # vesc_disconnect is the cable pulled out over its window and put back after it.
+            self.faults.on_change("vesc_disconnect", lambda on: self.unplug() if on else self.plug())
 
     # --- the cable ------------------------------------------------------------------------
 
@@ -249,21 +255,28 @@ class VescEmulator:
         if self._last_tacho is not None:
             self._tacho_abs += abs(state.tachometer - self._last_tacho)
         self._last_tacho = state.tachometer
+        input_voltage_v, temp_fet_c, temp_motor_c = self.input_voltage_v, self.temp_fet_c, self.temp_motor_c
+        if self.faults:
+            now_s = round(state.time_s, 6)
+            if self.faults.active("vesc_low_battery", now_s):
+                input_voltage_v = min(input_voltage_v, LOW_BATTERY_V)
+            if self.faults.active("vesc_over_temperature", now_s):
+                temp_fet_c, temp_motor_c = max(temp_fet_c, HOT_FET_C), max(temp_motor_c, HOT_MOTOR_C)
         try:
             values = Values(
-                temp_fet_c=self.temp_fet_c,
-                temp_motor_c=self.temp_motor_c,
+                temp_fet_c=temp_fet_c,
+                temp_motor_c=temp_motor_c,
                 motor_current_a=motor_current_a,
                 input_current_a=motor_current_a * abs(state.duty_applied),
                 duty=state.duty_applied,
                 erpm=state.erpm,
-                input_voltage_v=self.input_voltage_v,
+                input_voltage_v=input_voltage_v,
                 tachometer=state.tachometer,
                 tachometer_abs=self._tacho_abs,
                 fault_code=self.fault_code,
-                temp_fet1_c=self.temp_fet_c,
-                temp_fet2_c=self.temp_fet_c,
-                temp_fet3_c=self.temp_fet_c,
+                temp_fet1_c=temp_fet_c,
+                temp_fet2_c=temp_fet_c,
+                temp_fet3_c=temp_fet_c,
                 status=STATUS_TIMEOUT if self.timed_out else 0,
             )
             values.payload()
@@ -279,8 +292,12 @@ def open_emulated_vesc(
     *,
     sync: Callable[[], None] = lambda: None,
     max_duty: float = 1.0,
+    faults: FaultPlan | None = None,
 ) -> tuple[MotorController, SteeringServo, Callable[[], None]]:
     """The car's VESC driver on an emulated VESC: (motor, servo, close).
+
+    ``faults``: the run's plan, for the faults the emulator acts out (the
+    cable of ``vesc_disconnect``, low battery, over-temperature).
 
     ``close`` closes both devices (zero throttle, neutral steering; a no-op
     if the app closed them already) and then the emulator.
@@ -291,6 +308,7 @@ def open_emulated_vesc(
         sync=sync,
         command_timeout_s=drivers.vesc_timeout_s,
         timeout_brake_current_a=drivers.vesc_timeout_brake_current_a,
+        faults=faults,
     )
     motor, servo, close_devices = connect_driver(emulator, drivers, max_duty=max_duty)
 

@@ -88,7 +88,8 @@ class VescMotorController(MotorController):
         super().__init__(max_duty=max_duty, max_current_a=max_current_a)
         self.link = link
         self.watch = LimitWatch(limits)
-        self.values: Values | None = None  # the whole last reading: temperatures, currents, status
+        # The whole last reading (temperatures, currents, status); None before one and after a failed one.
+        self.values: Values | None = None
         link.acquire()
 
     def _send_duty(self, duty: float) -> None:
@@ -104,9 +105,14 @@ class VescMotorController(MotorController):
         self.link.send(SetRpm(erpm).payload())
 
     async def read_telemetry(self) -> MotorTelemetry:
-        payload = await self.link.get_values()
+        try:
+            payload = await self.link.get_values()
+        except DriverOperationError:
+            self.values = None  # the last reading went with the link: nobody may take it for a fresh one
+            raise
         values = Values.parse(payload)
         if values is None:
+            self.values = None
             raise DriverOperationError(f"COMM_GET_VALUES reply of {len(payload)} bytes: not the 5.x/6.x layout")
         self.values = values
         return MotorTelemetry(
@@ -118,6 +124,9 @@ class VescMotorController(MotorController):
             tachometer=values.tachometer,
             fault_code=self.watch.fault_code(values),
             timed_out=values.timed_out,
+            input_current_a=values.input_current_a,
+            temp_fet_c=max(values.temp_fet_c, values.temp_fet1_c, values.temp_fet2_c, values.temp_fet3_c),
+            temp_motor_c=values.temp_motor_c,
         )
 
     def _release(self) -> None:
