@@ -155,13 +155,12 @@ def report_main(argv: Sequence[str]) -> int:
 # dependencies (OpenCV's calibration, a serial port) never load for a drive.
 # The function takes the remaining arguments and returns the exit code.
 SUBCOMMANDS: dict[str, str] = {
-    "report": "avapp.report:main",
+    "report": "avapp.main:report_main",
     "calibrate": "avapp.calibration:main",
     "gamepad": "avapp.drivers.gamepad:main",
     "smoke": "avapp.smoke:main",
     "train": "avapp.training.cli:main",
     "evaluate": "avapp.evaluate:main",
-    "topview-calibrate": "avapp.view.calibrate:main",
     "replay": "avapp.replay:main",
     "hil": "avapp.hil:main",
 }
