@@ -161,6 +161,7 @@ SUBCOMMANDS: dict[str, str] = {
     "smoke": "avapp.smoke:main",
     "train": "avapp.training.cli:main",
     "evaluate": "avapp.evaluate:main",
+    "topview-calibrate": "avapp.view.calibrate:main",
     "replay": "avapp.replay:main",
     "hil": "avapp.hil:main",
 }
