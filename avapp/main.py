@@ -155,7 +155,7 @@ def report_main(argv: Sequence[str]) -> int:
 # dependencies (OpenCV's calibration, a serial port) never load for a drive.
 # The function takes the remaining arguments and returns the exit code.
 SUBCOMMANDS: dict[str, str] = {
-    "report": "avapp.main:report_main",
+    "report": "avapp.report:main",
     "calibrate": "avapp.calibration:main",
     "gamepad": "avapp.drivers.gamepad:main",
     "smoke": "avapp.smoke:main",

@@ -465,3 +465,236 @@ def _draw_steering(canvas: Image, layout: _Layout, data: PlotData) -> None:
             ("dashed", "steering limit", _LIMIT),
         ],
     )
+
+
+# --- charts: the report's figures, several runs overlaid ----------------------
+
+CHART_WIDTH = 1400
+"""Width of every chart, px (its height follows its panels)."""
+
+_CHART_LEFT, _CHART_RIGHT = 90, 1100
+_PANEL_H, _PANEL_GAP, _CHART_TOP = 260, 90, 70
+
+# One colour per run or grid value, in order (BGR), distinct and readable on white.
+PALETTE: tuple[Color, ...] = (
+    (200, 90, 20),
+    (40, 40, 210),
+    (40, 150, 40),
+    (160, 40, 160),
+    (0, 140, 255),
+    (120, 120, 0),
+    (90, 90, 90),
+    (200, 160, 0),
+)
+
+
+def palette(i: int) -> Color:
+    return PALETTE[i % len(PALETTE)]
+
+
+@dataclass(frozen=True)
+class Series:
+    """One line of a panel: ``y`` over ``x`` (NaN leaves a gap)."""
+
+    label: str
+    x: FloatArray
+    y: FloatArray
+    color: Color
+    width: int = 2
+    style: str = "line"  # "line", "dashed" (drawn as a thin line with a dashed legend), "dots"
+
+
+@dataclass(frozen=True)
+class Band:
+    """A shaded stretch of the x axis (a curve of the route), with a short label at its top."""
+
+    x0: float
+    x1: float
+    label: str
+    color: Color = (235, 225, 205)
+
+
+@dataclass(frozen=True)
+class Panel:
+    """One chart panel: series, shaded bands, dashed horizontal lines, and a fixed y range if given."""
+
+    y_label: str
+    series: tuple[Series, ...] = ()
+    bands: tuple[Band, ...] = ()
+    hlines: tuple[tuple[float, str], ...] = ()  # (y, label) dashed, e.g. the steering limit
+    y_range: tuple[float, float] | None = None
+    # Discrete rows instead of a y axis: row labels top to bottom; each series' y is its row index.
+    rows: tuple[str, ...] = ()
+
+
+def render_chart(title: str, panels: list[Panel], x_label: str = "time t [s]") -> Image:
+    """Stacked panels over one shared x axis, a legend beside each; every input may be empty."""
+    height = _CHART_TOP + len(panels) * (_PANEL_H + _PANEL_GAP) + 10
+    canvas: Image = np.full((height, CHART_WIDTH, 3), _BG, dtype=np.uint8)
+    _draw_chart_title(canvas, title)
+    xs = [np.asarray(s.x, float) for p in panels for s in p.series]
+    xs += [np.array([b.x0, b.x1]) for p in panels for b in p.bands]
+    finite = np.concatenate([x[np.isfinite(x)] for x in xs]) if xs else np.zeros(0)
+    x_lo, x_hi = (float(finite.min()), float(finite.max())) if len(finite) else (0.0, 1.0)
+    if x_hi - x_lo < 1e-9:
+        x_hi = x_lo + 1.0
+    for i, panel in enumerate(panels):
+        top = _CHART_TOP + i * (_PANEL_H + _PANEL_GAP)
+        _draw_panel(canvas, panel, (_CHART_LEFT, top, _CHART_RIGHT, top + _PANEL_H), x_lo, x_hi, x_label)
+    return canvas
+
+
+def write_image(path: pathlib.Path, image: Image) -> None:
+    if not cv2.imwrite(str(path), image):
+        raise OSError(f"could not write the image to {path}")
+
+
+def _draw_chart_title(canvas: Image, title: str) -> None:
+    scale = _TITLE_SCALE
+    (w, _), _ = cv2.getTextSize(title, _FONT, scale, 2)
+    room = canvas.shape[1] - 40
+    if w > room:
+        scale *= room / w
+    _text(canvas, title, (20, 34), scale, thickness=2)
+
+
+def _draw_panel(
+    canvas: Image, panel: Panel, box: tuple[int, int, int, int], x_lo: float, x_hi: float, x_label: str
+) -> None:
+    left, top, right, bottom = box
+    if panel.rows:
+        y_lo, y_hi = -0.5, len(panel.rows) - 0.5
+    elif panel.y_range is not None:
+        y_lo, y_hi = panel.y_range
+    else:
+        ys = [np.asarray(s.y, float) for s in panel.series] + [np.array([y for y, _ in panel.hlines])]
+        finite = np.concatenate([y[np.isfinite(y)] for y in ys]) if ys else np.zeros(0)
+        y_lo, y_hi = (float(finite.min()), float(finite.max())) if len(finite) else (-1.0, 1.0)
+        pad = 0.08 * max(y_hi - y_lo, 1e-6)
+        y_lo, y_hi = y_lo - pad, y_hi + pad
+    if y_hi - y_lo < 1e-9:
+        y_lo, y_hi = y_lo - 1.0, y_hi + 1.0
+
+    def col(x: npt.ArrayLike) -> FloatArray:
+        out: FloatArray = left + (np.asarray(x, float) - x_lo) / (x_hi - x_lo) * (right - left)
+        return out
+
+    def row(y: npt.ArrayLike) -> FloatArray:
+        if panel.rows:  # row 0 at the top
+            out: FloatArray = top + (np.asarray(y, float) - y_lo) / (y_hi - y_lo) * (bottom - top)
+            return out
+        out = bottom - (np.asarray(y, float) - y_lo) / (y_hi - y_lo) * (bottom - top)
+        return out
+
+    _text(canvas, panel.y_label, (left, top - 12), _LABEL_SCALE)
+    for band in panel.bands:
+        c0, c1 = (round(float(c)) for c in col([band.x0, band.x1]))
+        c0, c1 = max(c0, left), min(c1, right)
+        if c1 > c0:
+            cv2.rectangle(canvas, (c0, top + 1), (c1, bottom - 1), band.color, -1)
+            _text(canvas, band.label, ((c0 + c1) // 2, top + 18), _TICK_SCALE, (120, 100, 60), align="centre")
+    x_ticks, x_dec = _ticks(x_lo, x_hi, nice_step((x_hi - x_lo) / 12))
+    for c in col(x_ticks):
+        cv2.line(canvas, (round(c), top), (round(c), bottom), _GRID, 1)
+    if panel.rows:
+        for i, name in enumerate(panel.rows):
+            r = round(float(row(i)))
+            cv2.line(canvas, (left, r), (right, r), _GRID, 1)
+            _text(canvas, name, (left + 6, r - 9), _TICK_SCALE)  # inside: reason codes are long
+    else:
+        y_ticks, y_dec = _ticks(y_lo, y_hi, nice_step((y_hi - y_lo) / 5))
+        for value, r in zip(y_ticks, row(y_ticks), strict=True):
+            cv2.line(canvas, (left, round(r)), (right, round(r)), _GRID, 1)
+            cv2.line(canvas, (left - 6, round(r)), (left, round(r)), _FRAME, 1)
+            _text(canvas, f"{value:.{y_dec}f}" if value else "0", (left - 10, round(r) + 6), align="right")
+        if y_lo < 0.0 < y_hi:
+            zero = round(float(row(0.0)))
+            cv2.line(canvas, (left, zero), (right, zero), _ZERO, 1)
+    for value, label in panel.hlines:
+        r = round(float(row(value)))
+        if top <= r <= bottom:
+            _dashed_hline(canvas, left, right, r, _LIMIT)
+            _text(canvas, label, (right + 8, r + 5), _TICK_SCALE, _LIMIT)
+    plot = canvas[top : bottom + 1, left : right + 1]
+    for s in panel.series:
+        x, y = np.asarray(s.x, float), np.asarray(s.y, float)
+        n = min(len(x), len(y))
+        x, y = x[:n], y[:n]
+        ok = np.isfinite(x) & np.isfinite(y)
+        pts = _to_int(np.stack([col(np.nan_to_num(x)) - left, row(np.nan_to_num(y)) - top], axis=1))
+        if s.style == "dots":
+            for px, py in pts[ok]:
+                cv2.rectangle(plot, (int(px), int(py) - 5), (int(px) + 1, int(py) + 5), s.color, -1)
+        else:
+            _polyline(plot, pts, ok, s.color, 1 if s.style == "dashed" else s.width)
+    cv2.rectangle(canvas, (left, top), (right, bottom), _FRAME, 1)
+    for value, c in zip(x_ticks, col(x_ticks), strict=True):
+        cv2.line(canvas, (round(c), bottom), (round(c), bottom + 6), _FRAME, 1)
+        _text(canvas, f"{value:.{x_dec}f}", (round(c), bottom + 22), align="centre")
+    _text(canvas, x_label, ((left + right) // 2, bottom + 44), _LABEL_SCALE, align="centre")
+    entries: list[tuple[str, str, Color]] = []
+    seen: set[str] = set()
+    for s in panel.series:
+        if s.label and s.label not in seen:
+            seen.add(s.label)
+            kind = "thin" if s.style == "dashed" else "fill" if s.style == "dots" else "line"
+            entries.append((kind, s.label, s.color))
+    if entries:
+        _legend(canvas, top, entries[:9])
+
+
+def render_tracks(
+    title: str,
+    route_xy: FloatArray,
+    cones_xy: FloatArray,
+    tracks: list[tuple[str, FloatArray, FloatArray, Color]],
+) -> Image:
+    """The route, the cones and several runs' paths on one map (equal aspect), a legend beside it."""
+    canvas: Image = np.full((HEIGHT - 300, WIDTH, 3), _BG, dtype=np.uint8)
+    _draw_chart_title(canvas, title)
+    left, top, right, bottom = _MAP_BOX
+    parts = [_xy(route_xy), _xy(cones_xy)] + [_xy(np.stack([x, y], axis=-1)) for _, x, y, _ in tracks]
+    pts = np.vstack(parts) if parts else np.zeros((0, 2))
+    lo, hi = (pts.min(axis=0), pts.max(axis=0)) if len(pts) else (np.array([-1.0, -1.0]), np.array([1.0, 1.0]))
+    span = np.maximum(hi - lo, 1e-3)
+    inner = np.array([right - left, bottom - top], dtype=float) - 2 * _MAP_PAD_PX
+    scale = float(min(inner / span))
+    origin = (lo + hi) / 2 - np.array([right - left, bottom - top], dtype=float) / 2 / scale
+
+    def px(xy: npt.ArrayLike) -> npt.NDArray[np.int32]:
+        p = (np.asarray(xy, dtype=float).reshape(-1, 2) - origin) * scale
+        return _to_int(np.stack([left + p[:, 0], bottom - p[:, 1]], axis=1))
+
+    view_hi = origin + np.array([right - left, bottom - top], dtype=float) / scale
+    step = nice_step(_MAP_TICK_PX / scale)
+    for axis in (0, 1):
+        ticks, dec = _ticks(float(origin[axis]), float(view_hi[axis]), step)
+        for value in ticks:
+            a = px([[value, origin[1]]])[0] if axis == 0 else px([[origin[0], value]])[0]
+            if axis == 0:
+                cv2.line(canvas, (int(a[0]), top), (int(a[0]), bottom), _GRID, 1)
+                _text(canvas, f"{value:.{dec}f}", (int(a[0]), bottom + 22), align="centre")
+            else:
+                cv2.line(canvas, (left, int(a[1])), (right, int(a[1])), _GRID, 1)
+                _text(canvas, f"{value:.{dec}f}", (left - 10, int(a[1]) + 6), align="right")
+    _text(canvas, "x [m]", ((left + right) // 2, bottom + 46), _LABEL_SCALE, align="centre")
+    _text(canvas, "y [m]", (left, top - 12), _LABEL_SCALE)
+    route = _xy(route_xy)
+    if len(route) > 1:
+        cv2.polylines(canvas, [px(route)], False, _ROUTE, 6, cv2.LINE_AA)
+    for c in px(_xy(cones_xy)):
+        cv2.circle(canvas, (int(c[0]), int(c[1])), 4, _CONE, -1, cv2.LINE_AA)
+    entries: list[tuple[str, str, Color]] = [("thick", "route", _ROUTE)]
+    if len(_xy(cones_xy)):
+        entries.append(("dot", "cones", _CONE))
+    for label, x, y, color in tracks:
+        xy = np.stack([np.asarray(x, float), np.asarray(y, float)], axis=-1)
+        ok = np.isfinite(xy).all(axis=1)
+        _polyline(canvas, px(np.nan_to_num(xy)), ok, color, 2)
+        if ok.any():
+            s = px(xy[ok][:1])[0]
+            _start_marker(canvas, int(s[0]), int(s[1]))
+        entries.append(("line", label, color))
+    cv2.rectangle(canvas, (left, top), (right, bottom), _FRAME, 1)
+    _legend(canvas, top, entries[:12])
+    return canvas

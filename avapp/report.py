@@ -564,3 +564,248 @@ def report_run(run_dir: FsPath, *, course_margin_m: float | None = None) -> dict
     report = analyse(run_dir / LOG_NAME, course_margin_m=course_margin_m, csv_path=csv_tmp)
     write_report(run_dir, report, csv_tmp)
     return report.summary
+
+
+# --- figures: ``avapp report RUN...`` ----------------------------------------------------------
+
+FIGURES = ("report_trajectory.png", "report_cte.png", "report_steering.png", "report_speed.png", "report_gate.png")
+# A route stretch curves when its curvature passes this (1/m): radius under 50 m.
+CURVE_KAPPA_PER_M = 0.02
+_GATE_ROWS = ("engaged", "stopping", "stopped")
+
+
+@dataclass
+class RunSeries:
+    """What the figures show of one run: its trajectory rows, route, cones, margin and the gate's vetoes."""
+
+    label: str
+    columns: dict[str, np.ndarray[Any, np.dtype[np.float64]]]
+    gate_state: list[str]
+    route_xy: np.ndarray[Any, np.dtype[np.float64]]
+    cones_xy: np.ndarray[Any, np.dtype[np.float64]]
+    margin_m: float | None
+    max_steer_rad: float
+    vetoes: dict[str, list[float]]  # reason -> log times of the gate commands that carried it
+
+    @classmethod
+    def load(cls, run_dir: FsPath, label: str | None = None) -> RunSeries:
+        """A run's series from its trajectory.csv and log (the report is redone first if it is missing)."""
+        import csv
+
+        from avapp.runlog import read_messages
+
+        if not (run_dir / "trajectory.csv").is_file() or not (run_dir / "summary.json").is_file():
+            report_run(run_dir)
+        with open(run_dir / "trajectory.csv", encoding="utf-8", newline="") as handle:
+            rows = list(csv.DictReader(handle))
+        numeric = [c for c in TRAJECTORY_COLUMNS if c != "gate_state"]
+        columns = {c: np.array([float(r[c]) for r in rows], dtype=float) for c in numeric}
+        route = np.zeros((0, 2))
+        cones = np.zeros((0, 2))
+        max_steer = math.nan
+        vetoes: dict[str, list[float]] = {}
+        for item in read_messages(run_dir / LOG_NAME, topics={"route", "sim_scene", "run_info", "actuator_command"}):
+            m = item.message
+            if item.topic == "route":
+                route = np.column_stack([m.x_m, m.y_m]).astype(float)
+            elif item.topic == "sim_scene" and m.cones_x_m:
+                cones = np.column_stack([m.cones_x_m, m.cones_y_m]).astype(float)
+            elif item.topic == "run_info":
+                max_steer = m.max_steer_rad
+            elif item.topic == "actuator_command":
+                for reason in m.reasons:
+                    vetoes.setdefault(reason, []).append(item.log_time_s)
+        summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+        return cls(
+            label or run_dir.name,
+            columns,
+            [r["gate_state"] for r in rows],
+            route,
+            cones,
+            summary.get("course_margin_m"),
+            max_steer,
+            vetoes,
+        )
+
+
+def route_curvature(route_xy: np.ndarray[Any, np.dtype[np.float64]]) -> tuple[Any, Any]:
+    """Arc length (m) at each route point and the signed curvature there (1/m, + = left, REP 103)."""
+    xy = np.asarray(route_xy, dtype=float).reshape(-1, 2)
+    if len(xy) < 3:
+        return np.zeros(len(xy)), np.zeros(len(xy))
+    seg = np.diff(xy, axis=0)
+    length = np.hypot(seg[:, 0], seg[:, 1])
+    s = np.concatenate([[0.0], np.cumsum(length)])
+    heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+    turn = np.diff(heading)
+    ds = np.maximum(0.5 * (length[:-1] + length[1:]), 1e-9)
+    kappa = np.concatenate([[0.0], turn / ds, [0.0]])
+    return s, kappa
+
+
+def curve_bands(run: RunSeries) -> list[Any]:
+    """The stretches of time during which the car was in a curve of the route, labelled R or L."""
+    from avapp.plot import Band
+
+    t, progress = run.columns["t_s"], run.columns["progress_m"]
+    if len(t) == 0 or len(run.route_xy) < 3:
+        return []
+    s, kappa = route_curvature(run.route_xy)
+    k = np.interp(progress, s, kappa)
+    side = np.where(k > CURVE_KAPPA_PER_M, 1, np.where(k < -CURVE_KAPPA_PER_M, -1, 0))
+    bands = []
+    start = 0
+    for i in range(1, len(side) + 1):
+        if i == len(side) or side[i] != side[start]:
+            if side[start] != 0 and t[i - 1] - t[start] > 0.05:
+                bands.append(Band(float(t[start]), float(t[i - 1]), "L" if side[start] > 0 else "R"))
+            start = i
+    return bands
+
+
+def figure_panels(runs: list[RunSeries]) -> dict[str, Any]:
+    """The report's figures (name -> image): trajectory, CTE, delta(t) with the curves, speed, gate and vetoes."""
+    from avapp.plot import Panel, Series, palette, render_chart, render_tracks
+
+    one = len(runs) == 1
+    names = ", ".join(r.label for r in runs)
+    title = names if one else f"{len(runs)} runs: {names}"
+    colors = [palette(i) for i in range(len(runs))]
+    out: dict[str, Any] = {}
+    first = runs[0]
+    out["report_trajectory.png"] = render_tracks(
+        f"trajectory over the route: {title}",
+        first.route_xy,
+        first.cones_xy,
+        [(r.label, r.columns["x_m"], r.columns["y_m"], c) for r, c in zip(runs, colors, strict=True)],
+    )
+    margin = first.margin_m
+    hlines = ((margin, f"+{margin:.2f} m margin"), (-margin, f"-{margin:.2f} m")) if margin else ()
+    out["report_cte.png"] = render_chart(
+        f"cross-track error: {title}",
+        [
+            Panel(
+                "cross-track error [m], + = left of the route",
+                tuple(
+                    Series(r.label, r.columns["t_s"], r.columns["cte_m"], c) for r, c in zip(runs, colors, strict=True)
+                ),
+                hlines=hlines,
+            ),
+            Panel(
+                "|cross-track error| [m]",
+                tuple(
+                    Series(r.label, r.columns["t_s"], np.abs(r.columns["cte_m"]), c)
+                    for r, c in zip(runs, colors, strict=True)
+                ),
+            ),
+        ],
+    )
+    limit = first.max_steer_rad
+    steer: list[Series] = []
+    for r, c in zip(runs, colors, strict=True):
+        if one:
+            steer.append(
+                Series("commanded", r.columns["t_s"], r.columns["steer_cmd_rad"], (60, 170, 60), style="dashed")
+            )
+        steer.append(Series(r.label if not one else "actual (wheel)", r.columns["t_s"], r.columns["steer_rad"], c))
+    lim = abs(limit) * 1.1 if math.isfinite(limit) and limit > 0 else None
+    out["report_steering.png"] = render_chart(
+        f"steering delta(t), the route's curves shaded (R right, L left; REP 103: right is negative): {title}",
+        [
+            Panel(
+                "steering angle delta [rad], + = left",
+                tuple(steer),
+                bands=tuple(curve_bands(first)),
+                hlines=((limit, f"+{limit:.3f} rad"), (-limit, f"-{limit:.3f} rad")) if lim else (),
+                y_range=(-lim, lim) if lim else None,
+            )
+        ],
+    )
+    speed: list[Series] = []
+    for r, c in zip(runs, colors, strict=True):
+        speed.append(Series(r.label, r.columns["t_s"], r.columns["vx_mps"], c))
+        speed.append(Series(f"{r.label} target", r.columns["t_s"], r.columns["target_speed_mps"], c, style="dashed"))
+    out["report_speed.png"] = render_chart(
+        f"speed and its target: {title}", [Panel("speed [m/s] (target: thin)", tuple(speed))]
+    )
+    reasons = sorted({reason for r in runs for reason in r.vetoes})
+    rows = (*_GATE_ROWS, *reasons)
+    marks: list[Series] = []
+    for k, (r, c) in enumerate(zip(runs, colors, strict=True)):
+        t = r.columns["t_s"]
+        offset = (k - (len(runs) - 1) / 2) * min(0.6 / max(len(runs), 1), 0.2)
+        for i, state in enumerate(_GATE_ROWS):
+            y = np.where(np.array([g == state for g in r.gate_state], dtype=bool), i + offset, np.nan)
+            marks.append(Series(r.label, t, y, c, width=6))
+        for reason, times in r.vetoes.items():
+            marks.append(
+                Series(
+                    r.label, np.asarray(times, float), np.full(len(times), rows.index(reason) + offset), c, style="dots"
+                )
+            )
+    out["report_gate.png"] = render_chart(
+        f"gate states and vetoes (actuator_command.reasons): {title}",
+        [Panel("gate state, and each veto reason while it acted", tuple(marks), rows=rows)],
+    )
+    return out
+
+
+def write_figures(run_dirs: list[FsPath], out_dir: FsPath, labels: list[str] | None = None) -> list[FsPath]:
+    """The report's PNGs of one run, or of several overlaid, into ``out_dir``; returns their paths."""
+    from avapp.plot import write_image
+
+    runs = [RunSeries.load(d, labels[i] if labels else None) for i, d in enumerate(run_dirs)]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, image in figure_panels(runs).items():
+        tmp = out_dir / f".{name}.tmp.png"
+        write_image(tmp, image)
+        os.replace(tmp, out_dir / name)
+        written.append(out_dir / name)
+    return written
+
+
+def main(argv: list[str] | tuple[str, ...]) -> int:
+    """``avapp report RUN...``: summary.json, trajectory.csv and trajectory.png again, and the report's PNGs.
+
+    One run: its PNGs go into the run. Several: each run's outputs again, and
+    the PNGs with the runs overlaid into ``--out`` (default: ``compare`` beside the first run).
+    """
+    import argparse
+    import sys
+
+    from avapp.errors import AvappError, ConfigError
+
+    class Parser(argparse.ArgumentParser):
+        def error(self, message: str) -> Any:
+            raise ConfigError(message)
+
+    parser = Parser(prog="avapp report", description=(main.__doc__ or "").splitlines()[0])
+    parser.add_argument("runs", type=FsPath, nargs="+", metavar="RUN", help="run directories holding log.mcap")
+    parser.add_argument("--out", type=FsPath, metavar="DIR", help="where the overlaid PNGs of several runs go")
+    parser.add_argument("--label", action="append", default=[], help="a run's name in the legends (one per RUN)")
+    where: FsPath | None = None
+    try:
+        args = parser.parse_args(list(argv))
+        if args.label and len(args.label) != len(args.runs):
+            raise ConfigError(f"--label: give one per RUN ({len(args.runs)}), got {len(args.label)}")
+        for run in args.runs:
+            where = run
+            if not (run / LOG_NAME).is_file():
+                raise ConfigError(f"{run}: no {LOG_NAME} there")
+            summary = report_run(run)
+            print(
+                f"{run}: {summary['exit_reason']}, completed {summary['route_completed']}, "
+                f"collisions {summary['collisions']}, duration {summary['duration_s']:.2f} s"
+            )
+        out = args.runs[0] if len(args.runs) == 1 else (args.out or args.runs[0].parent / "compare")
+        where = out
+        written = write_figures(args.runs, out, args.label or None)
+    except AvappError as error:
+        print(f"avapp report: {error}", file=sys.stderr)
+        return 2
+    except OSError as error:
+        print(f"avapp report: {where}: {error.strerror or error}", file=sys.stderr)
+        return 2
+    print(f"figures: {', '.join(str(p) for p in written)}")
+    return 0
