@@ -16,6 +16,12 @@ Two clocks implement it:
 Periodic tasks pace against an absolute schedule (``start + k * period``) so
 timing errors do not accumulate; a late tick skips the missed ones instead of
 bursting.
+
+A periodic task whose step never awaits (``run_periodic(..., inline=True)``)
+is stepped by the lock-step clock itself when its turn comes, in the same
+order and at the same instants, without a trip through the event loop per
+step (the loop still turns once per instant); this is most of what a
+lock-step run's scheduling costs.
 """
 
 from __future__ import annotations
@@ -132,6 +138,21 @@ class RealClock(Clock):
             await asyncio.sleep(remaining_s)
 
 
+class _Inline:
+    """A periodic task that the lock-step clock steps itself (``LockstepClock.run_inline``).
+
+    ``tick()`` runs one step at the clock's time and returns the next
+    deadline; ``done`` is what the task awaits: cancelled with the task, or
+    failed with what a step raised.
+    """
+
+    __slots__ = ("done", "tick")
+
+    def __init__(self, tick: Callable[[], float], done: asyncio.Future[None]) -> None:
+        self.tick = tick
+        self.done = done
+
+
 class LockstepClock(Clock):
     """Virtual time that advances only when every participant waits."""
 
@@ -139,10 +160,13 @@ class LockstepClock(Clock):
         super().__init__()
         self._now_s = start_s
         self._participants: set[int] = set()
-        self._waiting: list[tuple[float, int, asyncio.Future[None]]] = []
+        # Who waits for which deadline: a task's future to wake it, or a task the clock steps itself.
+        self._waiting: list[tuple[float, int, asyncio.Future[None] | _Inline]] = []
         self._advance_scheduled = False
         self._instant_end: list[Callable[[], None]] = []
         self._started = False
+        # A step the clock ran itself raised: the run is over, nothing steps any more.
+        self._halted = False
 
     @property
     def lockstep(self) -> bool:
@@ -185,6 +209,24 @@ class LockstepClock(Clock):
             heapq.heapify(self._waiting)
             raise
 
+    async def run_inline(self, handle: Participant, first_deadline_s: float, tick: Callable[[], float]) -> None:
+        """Let the clock step ``handle``'s task: ``tick()`` at each deadline, until cancelled.
+
+        ``tick`` runs one step at the clock's time (which is its deadline) and
+        returns the next deadline. It runs when the task would have woken,
+        so the order of the steps is that of ``sleep_until`` and a step;
+        only the trip through the event loop is saved. What a tick raises
+        ends the task with that error, and the clock stops stepping anyone.
+        """
+        entry = _Inline(tick, asyncio.get_running_loop().create_future())
+        heapq.heappush(self._waiting, (max(first_deadline_s, self._now_s), handle.order, entry))
+        self._advance_if_all_wait()
+        try:
+            await entry.done
+        finally:
+            self._waiting = [w for w in self._waiting if w[2] is not entry]
+            heapq.heapify(self._waiting)
+
     def _advance_if_all_wait(self) -> None:
         if self._advance_scheduled or len(self._waiting) < len(self._participants):
             return
@@ -200,29 +242,57 @@ class LockstepClock(Clock):
         self._advance_scheduled = True
         asyncio.get_running_loop().call_soon(self._advance)
 
-    def _advance(self) -> None:
+    def _advance(self, turned: bool = False) -> None:
+        """Wake (or step) whoever is due next, if every participant waits.
+
+        ``turned``: the event loop has turned since the last step, so a step
+        the clock runs itself may begin a new instant.
+        """
         self._advance_scheduled = False
         self._started = True
-        if len(self._waiting) < len(self._participants):
+        waiting = self._waiting
+        # Steps the clock runs itself follow one another here until a task
+        # must wake, or a new instant begins (the loop gets its turn first).
+        while not self._halted and len(waiting) >= len(self._participants):
+            if self._instant_end and (not waiting or waiting[0][0] > self._now_s):
+                # Everyone due now has stepped: the instant is over.
+                callbacks, self._instant_end = self._instant_end, []
+                for callback in callbacks:
+                    callback()
+                continue
+            if not waiting:
+                return
+            # One participant at a time: the next one due wakes only once this one
+            # waits again, so a step that awaits (a device, an executor) still
+            # finishes before the steps after it in the tick begin.
+            deadline_s, order, item = waiting[0]
+            if isinstance(item, _Inline):
+                if item.done.done():  # cancelled meanwhile: move on to the next
+                    heapq.heappop(waiting)
+                    continue
+                if deadline_s > self._now_s:
+                    if not turned:
+                        # As a task's wake-up would, let the loop turn before a new instant.
+                        self._advance_scheduled = True
+                        asyncio.get_running_loop().call_soon(self._advance, True)
+                        return
+                    turned = False
+                heapq.heappop(waiting)
+                self._now_s = deadline_s
+                try:
+                    next_s = item.tick()
+                except Exception as error:
+                    self._halted = True
+                    item.done.set_exception(error)
+                    return
+                heapq.heappush(waiting, (max(next_s, self._now_s), order, item))
+                continue
+            heapq.heappop(waiting)
+            if item.done():  # cancelled meanwhile: move on to the next
+                continue
+            self._now_s = deadline_s
+            item.set_result(None)
             return
-        if self._instant_end and (not self._waiting or self._waiting[0][0] > self._now_s):
-            # Everyone due now has stepped: the instant is over.
-            callbacks, self._instant_end = self._instant_end, []
-            for callback in callbacks:
-                callback()
-            self._advance_if_all_wait()
-            return
-        if not self._waiting:
-            return
-        # One participant at a time: the next one due wakes only once this one
-        # waits again, so a step that awaits (a device, an executor) still
-        # finishes before the steps after it in the tick begin.
-        deadline_s, _, future = heapq.heappop(self._waiting)
-        if future.done():  # cancelled meanwhile: move on to the next
-            self._advance_if_all_wait()
-            return
-        self._now_s = deadline_s
-        future.set_result(None)
 
 
 @dataclass
@@ -262,17 +332,39 @@ async def run_periodic(
     step: StepFn,
     *,
     stats: PeriodStats | None = None,
+    inline: bool = False,
 ) -> None:
     """Call ``step(now_s)`` at ``rate_hz`` on ``clock`` until cancelled.
 
     ``step`` may be a plain function or a coroutine function; a coroutine
     (executor work, say) holds a lockstep clock until it finishes.
+    ``inline``: ``step`` never returns an awaitable, so a lock-step clock
+    may call it itself (same order, same instants, no loop trip per step).
     """
     period_s = 1.0 / rate_hz
     handle = clock.participant(name)
     try:
         start_s = clock.now()
         tick = 0
+        if inline and isinstance(clock, LockstepClock):
+
+            def step_inline() -> float:
+                nonlocal tick
+                now_s = clock.now()
+                if stats is not None:
+                    stats.record(now_s)
+                if step(now_s) is not None:
+                    raise TypeError(f"{name}: an inline step returned an awaitable")
+                tick += 1
+                missed = math.floor((clock.now() - start_s) / period_s) - tick
+                if missed > 0:
+                    tick += missed
+                    if stats is not None:
+                        stats.overruns += missed
+                return round(start_s + tick * period_s, 9)
+
+            await clock.run_inline(handle, round(start_s + tick * period_s, 9), step_inline)
+            return
         while True:
             # Rounded so that tasks at different rates agree on shared instants.
             await handle.sleep_until(round(start_s + tick * period_s, 9))
@@ -280,7 +372,7 @@ async def run_periodic(
             if stats is not None:
                 stats.record(now_s)
             result = step(now_s)
-            if inspect.isawaitable(result):
+            if result is not None and inspect.isawaitable(result):
                 await result
             tick += 1
             missed = math.floor((clock.now() - start_s) / period_s) - tick

@@ -217,7 +217,8 @@ async def run_node(
 
     trigger = node.trigger
     if not isinstance(trigger, OnMessage):
-        await run_periodic(clock, node.name, trigger.hz, step_at, stats=stats)
+        # A plain step may be run by a lock-step clock itself, without a loop trip per tick.
+        await run_periodic(clock, node.name, trigger.hz, step_at, stats=stats, inline=not is_async)
         return
     handle = clock.participant(node.name)
     try:

@@ -55,6 +55,10 @@ class StatePredictor:
         self.vehicle = vehicle
         self.config = config
         self._max_fy_front_n, self._max_fy_rear_n = vehicle.axle_grip_n
+        # The constant parts of the lateral modes' rates (see ``predict``), worked out once.
+        cf, cr = vehicle.cornering_stiffness_front_n_per_rad, vehicle.cornering_stiffness_rear_n_per_rad
+        self._stiffness_sum = cf + cr
+        self._stiffness_moment = cf * vehicle.cg_to_front_m**2 + cr * vehicle.cg_to_rear_m**2
         # The commands sent, oldest first: their stamps and steering angles.
         self._stamps_s: list[float] = []
         self._steers_rad: list[float] = []
@@ -88,12 +92,8 @@ class StatePredictor:
         # explicit step well inside their stability bound.
         speed = max(abs(state.vx_mps), _KINEMATIC_BELOW_MPS)
         fastest_per_s = max(
-            (p.cornering_stiffness_front_n_per_rad + p.cornering_stiffness_rear_n_per_rad) / (p.mass_kg * speed),
-            (
-                p.cornering_stiffness_front_n_per_rad * p.cg_to_front_m**2
-                + p.cornering_stiffness_rear_n_per_rad * p.cg_to_rear_m**2
-            )
-            / (p.yaw_inertia_kgm2 * speed),
+            self._stiffness_sum / (p.mass_kg * speed),
+            self._stiffness_moment / (p.yaw_inertia_kgm2 * speed),
         )
         step_s = min(self.config.step_s, 0.5 / fastest_per_s)
         steps = max(1, math.ceil(horizon_s / step_s - 1e-9))
@@ -112,22 +112,34 @@ class StatePredictor:
         abs_vx = abs(vx)
         kinematic = abs_vx < _KINEMATIC_BELOW_MPS
         # The single-track model of the EKF's ``_derivatives`` (avapp/pipeline/localization.py),
-        # inlined: this loop runs 16 times per control tick.
+        # inlined: this loop runs 16 times per control tick. The clips are written out as
+        # ``max(-a, min(a, v))`` evaluates them (NaN included), without the two calls.
         atan2, cos, sin = math.atan2, math.cos, math.sin
         # The commands in force over the horizon, walked forward with the time.
         stamps, steers = self._stamps_s, self._steers_rad
+        last = len(stamps) - 1
         i = bisect.bisect_right(stamps, t_s + 1e-9) - 1
         command = steers[i] if i >= 0 else steer
+        # The command whose clip to the steering range ``target`` holds (the same object, the same clip).
+        clipped_of: float | None = None
+        target = 0.0
         for _ in range(steps):
-            while i + 1 < len(stamps) and stamps[i + 1] <= t_s + 1e-9:
+            while i < last and stamps[i + 1] <= t_s + 1e-9:
                 i += 1
                 command = steers[i]
             # The servo first (a lag with a slew limit), then the body over the
             # step with that steering angle, by Heun's method (second order:
             # an explicit first-order step drifts by degrees over 150 ms).
-            target = max(-max_steer, min(max_steer, command))
-            change = max(-max_change_rad, min(max_change_rad, (target - steer) * lag))
-            steer = max(-max_steer, min(max_steer, steer + change))
+            if command is not clipped_of:
+                clipped_of = command
+                target = command if command < max_steer else max_steer
+                target = target if target > -max_steer else -max_steer
+            change = (target - steer) * lag
+            change = change if change < max_change_rad else max_change_rad
+            change = change if change > -max_change_rad else -max_change_rad
+            steer += change
+            steer = steer if steer < max_steer else max_steer
+            steer = steer if steer > -max_steer else -max_steer
             cos_d, sin_d = cos(steer), sin(steer)
             if kinematic:
                 # Kinematic: no slip, the velocity along the heading.
@@ -142,19 +154,24 @@ class StatePredictor:
                 # d(vy)/dt, d(r)/dt at the start of the step, then at its Euler end.
                 # Slip angles in each wheel's frame (the front axle's velocity
                 # rotated by the steering angle); linear tyres, clipped at mu Fz.
+                vx_cos_d, vx_sin_d = vx * cos_d, vx * sin_d
                 vyf = vy + lf * r
-                fy_f = -cf * atan2(-vx * sin_d + vyf * cos_d, abs(vx * cos_d + vyf * sin_d))
+                fy_f = -cf * atan2(-vx_sin_d + vyf * cos_d, abs(vx_cos_d + vyf * sin_d))
                 fy_r = -cr * atan2(vy - lr * r, abs_vx)
-                fy_f = max(-fy_f_max, min(fy_f_max, fy_f)) * cos_d
-                fy_r = max(-fy_r_max, min(fy_r_max, fy_r))
+                fy_f = fy_f if fy_f < fy_f_max else fy_f_max
+                fy_f = (fy_f if fy_f > -fy_f_max else -fy_f_max) * cos_d
+                fy_r = fy_r if fy_r < fy_r_max else fy_r_max
+                fy_r = fy_r if fy_r > -fy_r_max else -fy_r_max
                 vy_dot1 = (fy_f + fy_r) * inv_m - vx * r
                 r_dot1 = (lf * fy_f - lr * fy_r) * inv_iz
                 vy2, r2, yaw2 = vy + vy_dot1 * h_s, r + r_dot1 * h_s, yaw + r * h_s
                 vyf = vy2 + lf * r2
-                fy_f = -cf * atan2(-vx * sin_d + vyf * cos_d, abs(vx * cos_d + vyf * sin_d))
+                fy_f = -cf * atan2(-vx_sin_d + vyf * cos_d, abs(vx_cos_d + vyf * sin_d))
                 fy_r = -cr * atan2(vy2 - lr * r2, abs_vx)
-                fy_f = max(-fy_f_max, min(fy_f_max, fy_f)) * cos_d
-                fy_r = max(-fy_r_max, min(fy_r_max, fy_r))
+                fy_f = fy_f if fy_f < fy_f_max else fy_f_max
+                fy_f = (fy_f if fy_f > -fy_f_max else -fy_f_max) * cos_d
+                fy_r = fy_r if fy_r < fy_r_max else fy_r_max
+                fy_r = fy_r if fy_r > -fy_r_max else -fy_r_max
                 vy_dot2 = (fy_f + fy_r) * inv_m - vx * r2
                 r_dot2 = (lf * fy_f - lr * fy_r) * inv_iz
                 cos1, sin1, cos2, sin2 = cos(yaw), sin(yaw), cos(yaw2), sin(yaw2)
@@ -164,13 +181,10 @@ class StatePredictor:
                 vy += 0.5 * (vy_dot1 + vy_dot2) * h_s
                 r += 0.5 * (r_dot1 + r_dot2) * h_s
             t_s += h_s
-        return replace(
-            state,
-            stamp_s=state.stamp_s + horizon_s,
-            x_m=x,
-            y_m=y,
-            yaw_rad=yaw,
-            vy_mps=vy,
-            yaw_rate_radps=r,
-            steer_angle_rad=steer,
-        )
+        stamp_s = state.stamp_s + horizon_s
+        if state.__class__ is not VehicleState:
+            return replace(
+                state, stamp_s=stamp_s, x_m=x, y_m=y, yaw_rad=yaw, vy_mps=vy, yaw_rate_radps=r, steer_angle_rad=steer
+            )
+        # ``replace`` without its cost (it inspects the fields on every call).
+        return VehicleState(stamp_s, x, y, yaw, state.vx_mps, vy, r, steer, state.frame_id)

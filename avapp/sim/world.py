@@ -231,6 +231,7 @@ class SimWorld:
         self._clearance_start_m = params.body_width_m
         self._last_clearance_m = math.inf
         self._state_cache: CarState | None = None
+        self._cone_boxes: dict[int, tuple[tuple[float, float, float, float, float], _BoxGeometry]] = {}
 
     def _add_static(self, shape: pymunk.Shape, collision_type: int, index: int) -> pymunk.Shape:
         shape.collision_type = collision_type
@@ -297,10 +298,8 @@ class SimWorld:
     @property
     def cone_positions_xy(self) -> npt.NDArray[np.float64]:
         """Where each cone is now, (M, 2) m in the map frame (its footprint's centre)."""
-        out = np.empty((len(self._cone_bodies), 2), dtype=np.float64)
-        for i, cone_body in enumerate(self._cone_bodies):
-            out[i] = cone_body.position
-        return out
+        # One array from a list of (x, y) pairs: assigning row by row costs half as much again.
+        return np.array([cone_body.position for cone_body in self._cone_bodies], dtype=np.float64).reshape(-1, 2)
 
     @property
     def cone_yaws_rad(self) -> npt.NDArray[np.float64]:
@@ -504,7 +503,15 @@ class SimWorld:
         cone_body = self._cone_bodies[index]
         half_l, half_w = self._cone_half_m[index]
         x, y = cone_body.position
-        return _BoxGeometry.make(float(x), float(y), half_l, half_w, float(cone_body.angle))
+        angle = cone_body.angle
+        # Most cones never move: their box is made once, and again only where it changed.
+        key = (x, y, angle, half_l, half_w)
+        cached = self._cone_boxes.get(index)
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        box = _BoxGeometry.make(float(x), float(y), half_l, half_w, float(angle))
+        self._cone_boxes[index] = (key, box)
+        return box
 
     def _clearance_search(self, car_bb: pymunk.BB, car: _BoxGeometry, reach_m: float, static_bb: pymunk.BB) -> float:
         while True:
@@ -515,11 +522,13 @@ class SimWorld:
             # bound of the true distance, so shapes are examined nearest box
             # first and the search stops once no box can beat the best.
             bounded: list[tuple[float, pymunk.Shape]] = []
+            car_left, car_bottom, car_right, car_top = car_bb
+            shape_ids = self._shape_ids
             for shape in self._space.bb_query(search_bb, self._query_filter):
-                if shape in self._shape_ids:
-                    bb = shape.bb
-                    gap_x = max(bb.left - car_bb.right, car_bb.left - bb.right, 0.0)
-                    gap_y = max(bb.bottom - car_bb.top, car_bb.bottom - bb.top, 0.0)
+                if shape in shape_ids:
+                    left, bottom, right, top = shape.bb
+                    gap_x = max(left - car_right, car_left - right, 0.0)
+                    gap_y = max(bottom - car_top, car_bottom - top, 0.0)
                     bounded.append((math.hypot(gap_x, gap_y), shape))
             bounded.sort(key=lambda item: item[0])
             best_m = math.inf
@@ -606,10 +615,20 @@ def _floor_friction(static: pymunk.Body, body: pymunk.Body, lever_m: float) -> t
 # shallow overlap puts a vertex inside and gives 0. (A deep "plus sign"
 # crossing would be missed, but solid shapes stop the car long before.)
 def _box_box_distance(a: _BoxGeometry, b: _BoxGeometry) -> float:
-    return min(
-        min(b.point_distance(x, y) for x, y in a.corners),
-        min(a.point_distance(x, y) for x, y in b.corners),
-    )
+    return min(_corners_to_box(b, a.corners), _corners_to_box(a, b.corners))
+
+
+def _corners_to_box(box: _BoxGeometry, corners: tuple[tuple[float, float], ...]) -> float:
+    """``min(box.point_distance(x, y) for x, y in corners)``, inlined (the clearance's inner loop)."""
+    cx, cy, c, s, half_l, half_w = box.cx, box.cy, box.cos_yaw, box.sin_yaw, box.half_l, box.half_w
+    hypot = math.hypot
+    distances = []
+    for x, y in corners:
+        dx, dy = x - cx, y - cy
+        gap_l = abs(c * dx + s * dy) - half_l
+        gap_w = abs(-s * dx + c * dy) - half_w
+        distances.append(hypot(0.0 if gap_l < 0.0 else gap_l, 0.0 if gap_w < 0.0 else gap_w))
+    return min(distances)
 
 
 def _box_segment_distance(box: _BoxGeometry, seg: _SegmentGeometry) -> float:

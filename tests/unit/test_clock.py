@@ -107,3 +107,94 @@ def test_cancelled_waiter_does_not_block_the_others() -> None:
     # "a" registered before the stopper, so it also runs at the stop instant.
     assert ticks[-1] == pytest.approx(0.05)
     assert len(ticks) == 6
+
+
+def _ticks_of(inline: bool) -> list[tuple[str, float]]:
+    log: list[tuple[str, float]] = []
+
+    async def scenario() -> None:
+        clock = LockstepClock()
+
+        async def awaits(now_s: float) -> None:
+            await asyncio.sleep(0)
+            log.append(("awaits", now_s))
+
+        tasks = [
+            asyncio.create_task(run_periodic(clock, "fast", 100.0, lambda t: log.append(("fast", t)), inline=inline)),
+            asyncio.create_task(run_periodic(clock, "awaits", 50.0, awaits)),
+            asyncio.create_task(run_periodic(clock, "slow", 25.0, lambda t: log.append(("slow", t)), inline=inline)),
+        ]
+        await _run_for(clock, 0.085, tasks)
+
+    asyncio.run(scenario())
+    return log
+
+
+def test_inline_steps_keep_the_order_and_the_instants() -> None:
+    """The clock stepping a plain step itself changes nothing but the cost."""
+    inline = _ticks_of(inline=True)
+    assert inline == _ticks_of(inline=False)
+    assert inline[:4] == [("fast", 0.0), ("awaits", 0.0), ("slow", 0.0), ("fast", 0.01)]
+
+
+def test_an_inline_step_that_raises_ends_its_task_and_stops_the_clock() -> None:
+    ticks: list[float] = []
+
+    async def scenario() -> BaseException | None:
+        clock = LockstepClock()
+
+        def fails(now_s: float) -> None:
+            if now_s >= 0.03:
+                raise RuntimeError("boom")
+
+        failing = asyncio.create_task(run_periodic(clock, "fails", 100.0, fails, inline=True))
+        other = asyncio.create_task(run_periodic(clock, "other", 100.0, ticks.append, inline=True))
+        done, _ = await asyncio.wait([failing, other], timeout=5, return_when=asyncio.FIRST_COMPLETED)
+        for _ in range(5):
+            await asyncio.sleep(0)
+        other.cancel()
+        await asyncio.gather(other, return_exceptions=True)
+        assert done == {failing}
+        return failing.exception()
+
+    error = asyncio.run(scenario())
+    assert isinstance(error, RuntimeError) and str(error) == "boom"
+    # Nothing steps after the failed step: "other" ran up to the instant before.
+    assert ticks == pytest.approx([0.0, 0.01, 0.02])
+
+
+def test_a_lone_inline_participant_yields_to_the_loop_each_instant() -> None:
+    async def scenario() -> int:
+        clock = LockstepClock()
+        count = 0
+
+        def step(now_s: float) -> None:
+            nonlocal count
+            count += 1
+
+        task = asyncio.create_task(run_periodic(clock, "alone", 1000.0, step, inline=True))
+        for _ in range(20):
+            await asyncio.sleep(0)
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+        return count
+
+    ticks = asyncio.run(scenario())
+    assert 5 < ticks <= 21
+
+
+def test_a_cancelled_inline_task_does_not_block_the_others() -> None:
+    ticks: list[float] = []
+
+    async def scenario() -> None:
+        clock = LockstepClock()
+        a = asyncio.create_task(run_periodic(clock, "a", 100.0, ticks.append, inline=True))
+        b = asyncio.create_task(run_periodic(clock, "b", 10.0, lambda t: None, inline=True))
+        await asyncio.sleep(0)
+        await asyncio.sleep(0)
+        b.cancel()
+        await _run_for(clock, 0.05, [a])
+
+    asyncio.run(scenario())
+    assert ticks[-1] == pytest.approx(0.05)
+    assert len(ticks) == 6
