@@ -33,6 +33,7 @@ from avapp.profiles import R2G
 from avapp.runtime import Inputs
 from avapp.safety.gate import SafetyConfig, SafetyGate
 from avapp.sim.drivers import SimMotorController, SimSteeringServo
+from avapp.sim.faults import FaultPlan, FaultWindow
 from avapp.sim.scenario import load_scenario
 from avapp.sim.vehicle_model import MotorMode, motor_current
 from avapp.sim.vesc_emulator import VescEmulator, connect_driver, open_emulated_vesc
@@ -366,5 +367,55 @@ def test_open_emulated_vesc_for_the_sim_platform() -> None:
         finally:
             close()
         close()  # twice is harmless
+
+    run(body)
+
+
+@pytest.mark.parametrize(
+    ("fault", "code"),
+    [("vesc_low_battery", 2), ("vesc_over_temperature", 5)],  # under-voltage; MOSFETs first (then the motor, 6)
+)
+def test_the_emulator_acts_out_low_battery_and_over_temperature_from_the_fault_plan(fault: str, code: int) -> None:
+    async def body() -> None:
+        world = make_world()
+        plan = FaultPlan([FaultWindow(fault, 0.5, 1.0)])
+        emulator = VescEmulator(world, R2G, faults=plan)
+        try:
+            motor, _, close = connect_driver(emulator, DriversConfig())
+            try:
+                before = await motor.read_telemetry()
+                assert (before.input_voltage_v, before.temp_fet_c, before.temp_motor_c) == (11.4, 30.0, 30.0)
+                assert before.fault_code == 0
+                world.step(0.6)
+                readings = [await motor.read_telemetry() for _ in range(LIMIT_READINGS)]
+                if fault == "vesc_low_battery":
+                    assert readings[0].input_voltage_v == pytest.approx(9.3) and readings[0].temp_fet_c == 30.0
+                else:
+                    assert (readings[0].temp_fet_c, readings[0].temp_motor_c) == (92.0, 95.0)
+                    assert readings[0].input_voltage_v == pytest.approx(11.4)
+                assert [r.fault_code for r in readings] == [0] * (LIMIT_READINGS - 1) + [code]
+                world.step(1.0)  # the window is over: the readings are back, the code clears after it
+                after = await motor.read_telemetry()
+                assert after.input_voltage_v == pytest.approx(11.4)
+                assert (after.temp_fet_c, after.fault_code) == (30.0, 0)
+            finally:
+                close()
+        finally:
+            emulator.close()
+
+    run(body)
+
+
+def test_a_failed_reading_forgets_the_last_values() -> None:
+    async def body() -> None:
+        world = make_world()
+        with emulated(world) as (emulator, motor, _):
+            await motor.read_telemetry()
+            assert motor.values is not None
+            emulator.unplug()
+            await until(lambda: motor.link.fault is not None, "the driver notices the unplugged port")
+            with pytest.raises(DriverOperationError):
+                await motor.read_telemetry()
+            assert motor.values is None  # no reading from before the loss passes for a fresh one
 
     run(body)
