@@ -35,6 +35,11 @@ import numpy as np
 import numpy.typing as npt
 import pymunk
 
+try:  # every body's position in one call (pymunk >= 7.1; "experimental", so with a fallback)
+    from pymunk import batch as _batch
+except ImportError:  # pragma: no cover - the pinned pymunk has it
+    _batch = None  # type: ignore[assignment]
+
 from avapp.sim.scenario import Scenario
 from avapp.sim.vehicle_model import GRAVITY_MPS2, MotorMode, VehicleModel, steer_step
 from avapp.vehicle import VehicleParams
@@ -232,6 +237,8 @@ class SimWorld:
         self._last_clearance_m = math.inf
         self._state_cache: CarState | None = None
         self._cone_boxes: dict[int, tuple[tuple[float, float, float, float, float], _BoxGeometry]] = {}
+        self._cone_ids = np.array([cone_body.id for cone_body in self._cone_bodies], dtype=np.uintp)
+        self._batch_buffer = _batch.Buffer() if _batch is not None else None
 
     def _add_static(self, shape: pymunk.Shape, collision_type: int, index: int) -> pymunk.Shape:
         shape.collision_type = collision_type
@@ -298,7 +305,19 @@ class SimWorld:
     @property
     def cone_positions_xy(self) -> npt.NDArray[np.float64]:
         """Where each cone is now, (M, 2) m in the map frame (its footprint's centre)."""
-        # One array from a list of (x, y) pairs: assigning row by row costs half as much again.
+        buffer = self._batch_buffer
+        if buffer is not None and self._cone_ids.size:
+            # One call for every body of the space, matched to the cones by body id:
+            # a hundred cones' positions one by one cost ten times as much.
+            buffer.clear()
+            _batch.get_space_bodies(self._space, _batch.BodyFields.BODY_ID | _batch.BodyFields.POSITION, buffer)
+            ids = np.frombuffer(buffer.int_buf(), dtype=np.uintp)
+            xy = np.frombuffer(buffer.float_buf(), dtype=np.float64).reshape(-1, 2)
+            if len(ids) == len(xy):
+                order = np.argsort(ids)
+                at = order[np.minimum(np.searchsorted(ids, self._cone_ids, sorter=order), len(ids) - 1)]
+                if np.array_equal(ids[at], self._cone_ids):
+                    return xy[at]
         return np.array([cone_body.position for cone_body in self._cone_bodies], dtype=np.float64).reshape(-1, 2)
 
     @property

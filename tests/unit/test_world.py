@@ -385,6 +385,21 @@ def test_pushed_cone_hits_the_next_and_every_contact_counts() -> None:
     assert world.cone_positions_xy[1][0] > 0.7
 
 
+def test_cone_positions_are_each_bodys_own_while_cones_are_hit_and_knocked() -> None:
+    """The positions read for all cones at once are those of each cone body, pushed or lying."""
+    rng = np.random.default_rng(11)
+    cones = [(float(x), float(y)) for x, y in rng.uniform(-2.0, 2.0, size=(40, 2)) if math.hypot(x, y) > 0.6]
+    world = SimWorld(make_scenario(cones=cones), R2G)
+    world.set_motor_command(MotorMode.DUTY, 0.3)
+    for k in range(300):
+        world.set_steer_command(0.6 * math.sin(0.03 * k))
+        world.step(0.01)
+        if k % 5 == 0:
+            each = np.array([tuple(body.position) for body in world._cone_bodies], dtype=np.float64)
+            np.testing.assert_array_equal(world.cone_positions_xy, each)
+    assert world.cone_contacts > 0 and world.knock_events
+
+
 def test_cones_at_rest_cost_nothing_and_report_their_layout() -> None:
     cones = [(float(x), 3.0) for x in range(100)]
     world = SimWorld(make_scenario(cones=cones), R2G)
