@@ -18,6 +18,8 @@ $(BIN)/.installed: requirements.txt requirements-dev.txt
 	$(BIN)/python -m pip install --quiet --no-deps pyvesc==1.0.5
 	# The optional train extra (pyproject), for the training test.
 	$(BIN)/python -m pip install --quiet torch==2.13.0 onnx==1.23.2
+	# The optional ray extra, for the sweep test on a local Ray cluster (about 10 s to install).
+	$(BIN)/python -m pip install --quiet ray==2.61.0
 	touch $@
 
 sim: $(BIN)/.installed

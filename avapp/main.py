@@ -163,6 +163,7 @@ SUBCOMMANDS: dict[str, str] = {
     "evaluate": "avapp.evaluate:main",
     "topview-calibrate": "avapp.view.calibrate:main",
     "replay": "avapp.replay:main",
+    "sweep": "avapp.sweep:main",
     "hil": "avapp.hil:main",
 }
 
