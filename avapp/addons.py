@@ -21,7 +21,9 @@ if TYPE_CHECKING:
 AddonFactory = Callable[["BuildContext", "Devices"], "list[Node]"]
 
 # name -> "module:function"; tick order among them is the producers-first order of the runner.
-ADDONS: dict[str, str] = {}
+ADDONS: dict[str, str] = {
+    "stereo": "avapp.pipeline.stereo:stereo_nodes",
+}
 
 
 def load_addon(path: str) -> AddonFactory:

@@ -21,6 +21,7 @@ from avapp.errors import ConfigError
 from avapp.pipeline.detector import DetectorConfig
 from avapp.pipeline.localization import LocalizationConfig
 from avapp.pipeline.prediction import PredictionConfig
+from avapp.pipeline.stereo import StereoConfig
 from avapp.profiles import CONTROL_PROFILES, PROFILES, SECTION_NOTES
 from avapp.profiles import ControlProfile as ControlProfile  # re-exported: the type of Config.control
 from avapp.safety.gate import SafetyConfig
@@ -293,6 +294,7 @@ class Config(Settings):
     gamepad: GamepadSettings = field(default_factory=GamepadSettings, metadata=section("the driver's pad and modes"))
     cameras: CamerasConfig = field(default_factory=CamerasConfig, metadata=section("the car's stereo cameras"))
     detector: DetectorConfig = field(default_factory=DetectorConfig, metadata=section("cone detection in the images"))
+    stereo: StereoConfig = field(default_factory=StereoConfig, metadata=section("stereo obstacles: what is not a cone"))
     logging: LoggingConfig = field(default_factory=LoggingConfig, metadata=section("logs and run outputs"))
     vehicle: dict[str, VehicleParams] = field(default_factory=lambda: dict(PROFILES), metadata=section(_VEHICLE_HELP))
     control: dict[str, ControlProfile] = field(

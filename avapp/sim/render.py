@@ -158,6 +158,10 @@ class SceneStyle:
     light_dir: tuple[float, float, float] = (0.35, 0.25, 1.0)
     ambient: float = 0.62
     diffuse: float = 0.42
+    # Boxes and walls carry a surface texture (printed cardboard, boards) with this relative
+    # brightness spread, so that stereo can match them; 0: flat faces. Cones stay flat.
+    solid_texture: float = 0.25
+    solid_texel_m: float = 0.004
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -952,6 +956,7 @@ class _Drawable:
     sphere: FloatArray
     color_ids: npt.NDArray[np.int64]  # (F,) index into palette
     palette: list[tuple[float, ...]]
+    textured: npt.NDArray[np.bool_]  # (N,) per solid: a box or a wall (textured), not a cone
 
     @staticmethod
     def of(solids: Solids) -> _Drawable:
@@ -965,7 +970,8 @@ class _Drawable:
         colors: list[tuple[float, ...]] = [
             (float(v >> 16), float((v >> 8) & 255), float(v & 255)) for v in packed.tolist()
         ]
-        return _Drawable(solids, centres, radius, sphere, color_ids.reshape(-1).astype(np.int64), colors)
+        textured = np.array([kind != "cone" for kind in solids.kinds], dtype=bool)
+        return _Drawable(solids, centres, radius, sphere, color_ids.reshape(-1).astype(np.int64), colors, textured)
 
 
 # --- the renderer ---------------------------------------------------------------------------
@@ -994,6 +1000,7 @@ class SceneRenderer:
             _join([cone_solids(self.style, ConeLayout.of(scenario.cones_xy)), self._static], self.style)
         )
         self.solids = self._standing.solids
+        self._surface = _surface_texture(self.seed) if self.style.solid_texture > 0.0 else None
         self.atlas = FloorAtlas.covering(self.texture, self.style.max_range_m)
         self._atlas_lock = threading.Lock()
         self._atlas_cache: dict[tuple[float, float, float], Image] = {}
@@ -1328,6 +1335,82 @@ class SceneRenderer:
             else:
                 for color, outlines in groups.get(index, []):
                     cv2.fillPoly(image, outlines, color, cv2.LINE_AA, _SHIFT)
+        if self.style.solid_texture > 0.0:
+            textured = scene.textured[np.searchsorted(solids.face_start, drawn_ids, side="right") - 1]
+            if textured.any():
+                self._texture_faces(view, image, solids, drawn_ids, textured, outline, face_lo[sort], face_hi[sort],
+                                    camera_from_map, position)  # fmt: skip
+
+    def _texture_faces(
+        self,
+        view: EyeView,
+        image: Image,
+        solids: Solids,
+        drawn_ids: npt.NDArray[np.int64],
+        textured: npt.NDArray[np.bool_],
+        outline: Any,
+        lo: FloatArray,
+        hi: FloatArray,
+        camera_from_map: FloatArray,
+        position: FloatArray,
+    ) -> None:
+        """Modulate the drawn box and wall faces by the surface texture at the point each pixel sees.
+
+        Every face drawn over the textured ones' box is filled again, without anti-aliasing and
+        in drawing order, into a label image (so what hides a face hides its texture); each
+        labelled pixel's ray (``CameraModel.pixel_rays``) meets its face's plane, and the texture
+        is looked up at that point in the face's own coordinates: it lies on the surface as the
+        lens sees it, the same for both eyes.
+        """
+        height, width = image.shape[:2]
+        x0 = max(0, math.floor(float(lo[textured, 0].min())) - 1)
+        y0 = max(0, math.floor(float(lo[textured, 1].min())) - 1)
+        x1 = min(width, math.ceil(float(hi[textured, 0].max())) + 2)
+        y1 = min(height, math.ceil(float(hi[textured, 1].max())) + 2)
+        if x1 <= x0 or y1 <= y0:
+            return
+        labels = np.full((y1 - y0, x1 - x0), -1, dtype=np.int32)
+        scale = float(1 << _SHIFT)
+        for p in range(len(drawn_ids)):
+            if hi[p, 0] < x0 or lo[p, 0] >= x1 or hi[p, 1] < y0 or lo[p, 1] >= y1:
+                continue
+            poly = np.rint((outline(p) - (x0, y0)) * scale).astype(np.int32)
+            cv2.fillPoly(labels, [poly], int(p) if textured[p] else -1, cv2.LINE_8, _SHIFT)
+        rows, cols = np.nonzero(labels >= 0)
+        if len(rows) == 0:
+            return
+        which = labels[rows, cols]
+        faces = solids.faces[drawn_ids]  # (P, 4, 3) map frame
+        origin = faces[:, 0]
+        e_u = faces[:, 1] - faces[:, 0]
+        e_u /= np.maximum(np.linalg.norm(e_u, axis=1, keepdims=True), 1e-12)
+        e_v = faces[:, 3] - faces[:, 0]
+        e_v -= (e_v * e_u).sum(axis=1, keepdims=True) * e_u
+        e_v /= np.maximum(np.linalg.norm(e_v, axis=1, keepdims=True), 1e-12)
+        normal = solids.normals[drawn_ids]
+        rays = view.model.pixel_rays()[rows + y0, cols + x0] @ camera_from_map  # map frame directions
+        n = normal[which]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = ((origin[which] - position) * n).sum(axis=1) / (rays * n).sum(axis=1)
+        point = position + rays * t[:, None] - origin[which]
+        texel = self.style.solid_texel_m
+        # Each face starts at its own place in the texture (faces do not repeat one another).
+        shift = (drawn_ids[which] * 7919 % 4093).astype(np.float64)
+        u = ((point * e_u[which]).sum(axis=1) / texel + shift).astype(np.float32)
+        v = ((point * e_v[which]).sum(axis=1) / texel + 3.0 * shift).astype(np.float32)
+        surface = self._surface
+        assert surface is not None
+        size = surface.shape[0]
+        # remap wants both sides under 32767: the pixels as rows of 4096.
+        count = len(u)
+        pad = -count % 4096
+        map_u = np.concatenate([np.mod(u, size), np.zeros(pad, np.float32)]).reshape(-1, 4096)
+        map_v = np.concatenate([np.mod(v, size), np.zeros(pad, np.float32)]).reshape(-1, 4096)
+        sampled = cv2.remap(surface, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP).reshape(-1)[:count]
+        gain = 1.0 + np.float32(self.style.solid_texture) * sampled
+        gain = np.where(np.isfinite(gain), gain, np.float32(1.0))
+        pixels = image[rows + y0, cols + x0].astype(np.float32) * gain[:, None]
+        image[rows + y0, cols + x0] = np.clip(np.rint(pixels), 0, 255).astype(np.uint8)
 
     def _sensor(self, view: EyeView, image: Image, sequence: int) -> Image:
         sensor = self.sensor
@@ -1352,6 +1435,21 @@ class SceneRenderer:
             cv2.add(out, up[dy : dy + h, dx : dx + w], dst=out)
             cv2.subtract(out, down[dy : dy + h, dx : dx + w], dst=out)
         return out
+
+
+def _surface_texture(seed: int, size: int = 512) -> npt.NDArray[np.float32]:
+    """A tileable surface pattern in about [-1, 1]: blotches of a few cm, print dots and grain."""
+    rng = np.random.default_rng([seed, 0x5CF7])
+    out = np.zeros((size, size), dtype=np.float32)
+    for cell_px, weight in ((24.0, 0.45), (8.0, 0.35), (3.0, 0.2)):
+        cells = round(size / cell_px)
+        grid = rng.random((cells, cells), dtype=np.float32) * 2.0 - 1.0
+        # Wrapped cubic upsampling keeps the tile seamless.
+        tiled = np.tile(grid, (3, 3))
+        big = cv2.resize(tiled, (3 * size, 3 * size), interpolation=cv2.INTER_CUBIC)
+        out += np.float32(weight) * big[size : 2 * size, size : 2 * size]
+    out /= np.float32(max(1e-6, float(np.abs(out).max())))
+    return np.ascontiguousarray(out)
 
 
 def _outlines(model: CameraModel, polygons: list[FloatArray]) -> list[FloatArray]:

@@ -226,7 +226,7 @@ def test_toml_syntax_error_and_missing_file(tmp_path: Path) -> None:
 # --- shipped scenarios ------------------------------------------------------------
 
 
-SHIPPED = ["cone-track", "slalom", "town02"]
+SHIPPED = ["boxes", "cone-track", "slalom", "town02"]
 
 
 def test_list_scenarios() -> None:
