@@ -24,8 +24,9 @@ Where a fault acts:
 - the process's wall clock (``FaultEvents``): ``wall_clock_jump``;
 - the VESC emulator (``avapp.sim.vesc_emulator``, with ``--vesc emulator`` and
   ``avapp hil --vesc emulator``): ``vesc_disconnect`` pulls its pty (the USB
-  cable) over the window, through ``FaultPlan.on_change``; ``vesc_low_battery``
-  and ``vesc_over_temperature`` change what it measures.
+  cable) over the window, through ``FaultPlan.on_change``; the limit faults
+  (``LIMIT_FAULTS``: ``vesc_low_battery``, ``vesc_over_temperature``) change
+  what it measures, and need it.
 
 ``avapp --list-faults`` prints the table.
 """
@@ -47,7 +48,7 @@ from avapp.drivers.base import Camera, CameraFrame
 from avapp.errors import ConfigError, DriverOperationError
 from avapp.messages import AppEvent, VehicleState
 from avapp.runtime import Inputs, Node, Outputs, Rate
-from avapp.topics import CONES, EVENTS, VEHICLE_STATE
+from avapp.topics import CONES, EVENTS, MOTOR_TELEMETRY, VEHICLE_STATE
 
 # What the VESC emulator reports under vesc_low_battery and vesc_over_temperature:
 # a 3-cell pack at 3.1 V a cell; a controller and a motor past the firmware's derating.
@@ -124,22 +125,30 @@ FAULTS: dict[str, FaultSpec] = {
             "buttons (the sim gamepad takes the windows as its dropouts)",
         ),
         FaultSpec(
+            "wall_clock_jump",
+            "wall clock",
+            f"the process's wall clock (time.time, time.time_ns) steps by {-3600:+d} s at the fault's start and "
+            "back at its end, as an NTP step would: the app times everything on its monotonic clock",
+        ),
+    )
+}
+
+# The VESC's limits, acted out by the VESC emulator (--vesc emulator, avapp hil --vesc emulator) in what it
+# measures: the car's driver flags them and the gate stops the car for good (a latched stop). They are not in
+# FAULTS, whose table grades the faults a lap drives through.
+LIMIT_FAULTS: dict[str, FaultSpec] = {
+    spec.name: spec
+    for spec in (
+        FaultSpec(
             "vesc_low_battery",
             "motor controller",
-            f"the VESC emulator (--vesc emulator, avapp hil --vesc emulator) reports a pack of {LOW_BATTERY_V:g} V, "
-            "below drivers.vesc_low_battery_v",
+            f"the VESC emulator reports a pack of {LOW_BATTERY_V:g} V, below drivers.vesc_low_battery_v",
         ),
         FaultSpec(
             "vesc_over_temperature",
             "motor controller",
             f"the VESC emulator reports its MOSFETs at {HOT_FET_C:g} degC and the motor at {HOT_MOTOR_C:g} degC, "
             "above drivers.vesc_max_fet_temp_c and vesc_max_motor_temp_c",
-        ),
-        FaultSpec(
-            "wall_clock_jump",
-            "wall clock",
-            f"the process's wall clock (time.time, time.time_ns) steps by {-3600:+d} s at the fault's start and "
-            "back at its end, as an NTP step would: the app times everything on its monotonic clock",
         ),
     )
 }
@@ -180,6 +189,8 @@ def fault_spec(name: str) -> FaultSpec | None:
     """The fault ``name`` names (a camera fault with a camera appended names the camera fault)."""
     if name in FAULTS:
         return FAULTS[name]
+    if name in LIMIT_FAULTS:
+        return LIMIT_FAULTS[name]
     base, _, camera = name.rpartition("_")
     if base in CAMERA_FAULTS and camera in CAMERA_NAMES:
         return FAULTS[base]
@@ -188,7 +199,7 @@ def fault_spec(name: str) -> FaultSpec | None:
 
 def check_window(window: FaultWindow, where: str) -> FaultWindow:
     if fault_spec(window.name) is None:
-        known = ", ".join(FAULTS)
+        known = ", ".join([*FAULTS, *LIMIT_FAULTS])
         cameras = "|".join(CAMERA_NAMES)
         raise ConfigError(
             f"{where}: unknown fault {window.name!r} (avapp --list-faults: {known}; "
@@ -279,7 +290,17 @@ class FaultPlan:
             node = CameraFault(node, self, camera)
         if "loop_stall" in names:
             node = StallFault(node, self)
+        if names & LIMIT_FAULTS.keys() and MOTOR_TELEMETRY in node.outputs:
+            check_limit_faults(node, sorted(names & LIMIT_FAULTS.keys()))
         return node
+
+
+def check_limit_faults(node: Node, names: Sequence[str]) -> None:
+    """The limit faults need the VESC emulator behind the car's driver: a ConfigError (one line) without it."""
+    from avapp.drivers.vesc.driver import VescMotorController
+
+    if not isinstance(getattr(node, "motor", None), VescMotorController):
+        raise ConfigError(f"--fault {', '.join(names)}: acted out by the VESC emulator only; add --vesc emulator")
 
 
 class FaultEvents(Node):

@@ -123,3 +123,10 @@ def test_a_low_battery_or_a_hot_vesc_stops_the_car_for_good(tmp_path: Path, faul
     truth = [m.message for m in read_messages(log, ["sim_truth"])]
     assert max(t.vx_mps for t in truth if 2.5 <= t.stamp_s < 3.0) > 1.2
     assert max(abs(t.vx_mps) for t in truth if t.stamp_s >= 4.5) < 0.05  # stopped, and it stays so
+
+
+def test_the_limit_faults_need_the_emulator(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["--sim", "--fast", "--fault", "vesc_low_battery@3", "--duration", "1", "--out", str(tmp_path)]
+    assert main(argv) == 2
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert line == "avapp: --fault vesc_low_battery: acted out by the VESC emulator only; add --vesc emulator"
