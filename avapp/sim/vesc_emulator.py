@@ -18,6 +18,11 @@ commands and COMM_ALIVE reset it, COMM_SET_SERVO_POS does not; on expiry the
 motor brakes with ``timeout_brake_current_a`` and status bit 0 is set), in
 world time. The world, if built with the same timeout, applies it between
 two packets as well.
+
+Faults of the run's plan (``avapp.sim.faults``) it acts out: ``vesc_disconnect``
+pulls the cable (``unplug`` at the window's start, ``plug`` at its end, on the
+fault events' tick), ``vesc_low_battery`` and ``vesc_over_temperature`` change
+the pack voltage and the temperatures it reports.
 """
 
 from __future__ import annotations

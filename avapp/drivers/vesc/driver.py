@@ -9,7 +9,8 @@ Low battery and over-temperature are reported in ``MotorTelemetry.fault_code``
 with the firmware's own codes (under-voltage 2, MOSFET 5, motor 6) once a
 reading passes the limits of ``[drivers]`` for ``LIMIT_READINGS`` polls in a
 row, before the firmware's own cut-off: the safety gate stops the car on any
-non-zero code.
+non-zero code. ``MotorTelemetry`` also carries the measured values behind
+them: input voltage and current, the hottest MOSFET's and the motor's temperature.
 """
 
 from __future__ import annotations
