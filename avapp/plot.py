@@ -525,6 +525,7 @@ class Panel:
     y_range: tuple[float, float] | None = None
     # Discrete rows instead of a y axis: row labels top to bottom; each series' y is its row index.
     rows: tuple[str, ...] = ()
+    x_label: str = ""  # its own x axis (range and label); "" = the chart's shared one
 
 
 def render_chart(title: str, panels: list[Panel], x_label: str = "time t [s]") -> Image:
@@ -532,16 +533,23 @@ def render_chart(title: str, panels: list[Panel], x_label: str = "time t [s]") -
     height = _CHART_TOP + len(panels) * (_PANEL_H + _PANEL_GAP) + 10
     canvas: Image = np.full((height, CHART_WIDTH, 3), _BG, dtype=np.uint8)
     _draw_chart_title(canvas, title)
+    shared = _x_range([p for p in panels if not p.x_label])
+    for i, panel in enumerate(panels):
+        top = _CHART_TOP + i * (_PANEL_H + _PANEL_GAP)
+        x_lo, x_hi = _x_range([panel]) if panel.x_label else shared
+        box = (_CHART_LEFT, top, _CHART_RIGHT, top + _PANEL_H)
+        _draw_panel(canvas, panel, box, x_lo, x_hi, panel.x_label or x_label)
+    return canvas
+
+
+def _x_range(panels: list[Panel]) -> tuple[float, float]:
     xs = [np.asarray(s.x, float) for p in panels for s in p.series]
     xs += [np.array([b.x0, b.x1]) for p in panels for b in p.bands]
     finite = np.concatenate([x[np.isfinite(x)] for x in xs]) if xs else np.zeros(0)
     x_lo, x_hi = (float(finite.min()), float(finite.max())) if len(finite) else (0.0, 1.0)
     if x_hi - x_lo < 1e-9:
         x_hi = x_lo + 1.0
-    for i, panel in enumerate(panels):
-        top = _CHART_TOP + i * (_PANEL_H + _PANEL_GAP)
-        _draw_panel(canvas, panel, (_CHART_LEFT, top, _CHART_RIGHT, top + _PANEL_H), x_lo, x_hi, x_label)
-    return canvas
+    return x_lo, x_hi
 
 
 def write_image(path: pathlib.Path, image: Image) -> None:
@@ -614,7 +622,8 @@ def _draw_panel(
         r = round(float(row(value)))
         if top <= r <= bottom:
             _dashed_hline(canvas, left, right, r, _LIMIT)
-            _text(canvas, label, (right + 8, r + 5), _TICK_SCALE, _LIMIT)
+            below = r + 20 if r < (top + bottom) / 2 else r - 8  # inside the panel: the legend is to the right
+            _text(canvas, label, (right - 8, below), _TICK_SCALE, _LIMIT, align="right")
     plot = canvas[top : bottom + 1, left : right + 1]
     for s in panel.series:
         x, y = np.asarray(s.x, float), np.asarray(s.y, float)

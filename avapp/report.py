@@ -643,6 +643,22 @@ def route_curvature(route_xy: np.ndarray[Any, np.dtype[np.float64]]) -> tuple[An
     return s, kappa
 
 
+def distance_bands(route_xy: np.ndarray[Any, np.dtype[np.float64]]) -> list[Any]:
+    """The curves of the route as stretches of its arc length (m), labelled R or L."""
+    from avapp.plot import Band
+
+    s, kappa = route_curvature(route_xy)
+    side = np.where(kappa > CURVE_KAPPA_PER_M, 1, np.where(kappa < -CURVE_KAPPA_PER_M, -1, 0))
+    bands = []
+    start = 0
+    for i in range(1, len(side) + 1):
+        if i == len(side) or side[i] != side[start]:
+            if side[start] != 0 and s[i - 1] - s[start] > 0.05:
+                bands.append(Band(float(s[start]), float(s[i - 1]), "L" if side[start] > 0 else "R"))
+            start = i
+    return bands
+
+
 def curve_bands(run: RunSeries) -> list[Any]:
     """The stretches of time during which the car was in a curve of the route, labelled R or L."""
     from avapp.plot import Band
@@ -709,16 +725,29 @@ def figure_panels(runs: list[RunSeries]) -> dict[str, Any]:
             )
         steer.append(Series(r.label if not one else "actual (wheel)", r.columns["t_s"], r.columns["steer_rad"], c))
     lim = abs(limit) * 1.1 if math.isfinite(limit) and limit > 0 else None
+    limits = ((limit, f"+{limit:.3f} rad"), (-limit, f"-{limit:.3f} rad")) if lim else ()
+    along = tuple(
+        Series(r.label if not one else "actual (wheel)", r.columns["progress_m"], r.columns["steer_rad"], c)
+        for r, c in zip(runs, colors, strict=True)
+    )
     out["report_steering.png"] = render_chart(
         f"steering delta(t), the route's curves shaded (R right, L left; REP 103: right is negative): {title}",
         [
             Panel(
-                "steering angle delta [rad], + = left",
+                "steering angle delta [rad], + = left" + ("" if one else f" (curves as {first.label} met them)"),
                 tuple(steer),
                 bands=tuple(curve_bands(first)),
-                hlines=((limit, f"+{limit:.3f} rad"), (-limit, f"-{limit:.3f} rad")) if lim else (),
+                hlines=limits,
                 y_range=(-lim, lim) if lim else None,
-            )
+            ),
+            Panel(
+                "the same along the route: delta over the distance driven",
+                along,
+                bands=tuple(distance_bands(first.route_xy)),
+                hlines=limits,
+                y_range=(-lim, lim) if lim else None,
+                x_label="distance along the route [m]",
+            ),
         ],
     )
     speed: list[Series] = []
