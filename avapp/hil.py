@@ -246,6 +246,8 @@ ROWS = (
     Row("lap time s", "lap_time_s", "{:.2f}"),
     Row("collisions", "collisions", "{}"),
     Row("control period p99 ms", "control_period_ms.p99", "{:.1f}"),
+    Row("control overruns", "control_overruns", "{}"),
+    Row("gate stops", "gate_stops", "{}"),
     Row("exit reason", "exit_reason", "{}"),
 )
 
