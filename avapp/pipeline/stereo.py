@@ -328,6 +328,7 @@ def cluster_points(
     point_labels = label_of_point[keep][order]
     point_heights = h[keep][order]
     point_cells = flat[keep][order]
+    point_xy = xy[inside][keep][order]
     bounds = np.searchsorted(point_labels, np.arange(1, n + 1))
     out: list[Cluster] = []
     piece_m = config.max_radius_m * math.sqrt(2.0)
@@ -347,31 +348,29 @@ def cluster_points(
         for g in groups:
             if len(g) < config.min_cell_points:
                 continue
-            x, y, radius = _footprint(cells[g], side, cell, reach)
+            x, y, radius = _footprint(point_xy[lo:hi][g])
             out.append(Cluster(x, y, radius, float(np.percentile(hs[g], 95)), len(g)))
     return out
 
 
-def _footprint(cells: npt.NDArray[np.int64], side: int, cell: float, reach: float) -> tuple[float, float, float]:
-    """The circle around what the cells show, seen from base_link's origin (the cameras are near it).
+def _footprint(points_xy: npt.NDArray[np.float32]) -> tuple[float, float, float]:
+    """The circle around what the points show, seen from base_link's origin (the cameras are near it).
 
-    Stereo sees an object's near faces only: across the line of sight its cells give the
-    width, along it the near edge; the object is taken as deep as it is wide (or as deep as
-    seen, if more), and the circle is the one around that rectangle.
+    Stereo sees an object's near faces only: across the line of sight the points give the
+    width, along it the near edge (2nd and 98th percentiles: a stray match does not widen
+    it); the object is taken as deep as it is wide (or as deep as seen, if more), and the
+    circle is the one around that rectangle.
     """
-    unique_cells = np.unique(cells)
-    ux = ((unique_cells % side) + 0.5) * cell - reach
-    uy = ((unique_cells // side) + 0.5) * cell - reach
-    cx, cy = float(ux.mean()), float(uy.mean())
+    xy = points_xy.astype(np.float64)
+    cx, cy = float(xy[:, 0].mean()), float(xy[:, 1].mean())
     norm = math.hypot(cx, cy)
     ax, ay = (cx / norm, cy / norm) if norm > 1e-6 else (1.0, 0.0)
-    along = ux * ax + uy * ay
-    across = -ux * ay + uy * ax
-    half = cell / 2.0
-    near = float(along.min()) - half
-    lo, hi = float(across.min()) - half, float(across.max()) + half
+    along = xy[:, 0] * ax + xy[:, 1] * ay
+    across = -xy[:, 0] * ay + xy[:, 1] * ax
+    near, far = (float(v) for v in np.percentile(along, [2.0, 98.0]))
+    lo, hi = (float(v) for v in np.percentile(across, [2.0, 98.0]))
     width = hi - lo
-    depth = max(float(along.max()) + half - near, width)
+    depth = max(far - near, width)
     mid_along, mid_across = near + depth / 2.0, (lo + hi) / 2.0
     x = mid_along * ax - mid_across * ay
     y = mid_along * ay + mid_across * ax
@@ -648,7 +647,7 @@ class StereoNode(Node):
     ) -> list[Obstacle]:
         if self.work is None:
             left, _ = decode_pair(next(iter(frames.values())))
-            self.reduce = decode_factor(2 * left.shape[1], self.match_width_px)
+            self.reduce = decode_factor(left.shape[1], self.match_width_px)
             self.work = self.build((left.shape[1] // self.reduce, left.shape[0] // self.reduce))
         images = {name: decode_pair(frame, self.reduce) for name, frame in frames.items()}
         cones_xy = np.array([[c.x_m, c.y_m] for c in cones.cones]).reshape(-1, 2) if cones is not None else None

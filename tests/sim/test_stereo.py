@@ -1,0 +1,48 @@
+"""Stereo obstacles in a run: the boxes scenario with the cameras and ``[stereo]`` on publishes
+obstacles where the boxes truly are (the sim's truth is only used to check, never given to it)."""
+
+from __future__ import annotations
+
+import asyncio
+import bisect
+import math
+from pathlib import Path
+
+from avapp.messages import ObstacleList
+from avapp.runlog import read_messages
+from avapp.sim.scenario import load_scenario
+from tests.sim.conftest import sim_app
+
+ON = ("sim.cameras.enabled=true", "stereo.enabled=true", "sim.cameras.render_workers=0")
+
+
+def test_the_boxes_on_the_path_appear_on_obstacles_where_they_are(tmp_path: Path) -> None:
+    app = sim_app(tmp_path, "boxes", overrides=ON, duration_s=1.5, seed=0)
+    assert "stereo" in [n.name for n in app.nodes]
+    assert asyncio.run(app.run()) == 0
+    truth: list[tuple[float, float, float, float]] = []
+    lists: list[ObstacleList] = []
+    for logged in read_messages(tmp_path / "log.mcap", {"sim_truth", "obstacles"}):
+        if logged.topic == "sim_truth":
+            t = logged.message
+            truth.append((t.stamp_s, t.x_m, t.y_m, t.yaw_rad))
+        else:
+            lists.append(logged.message)
+    assert len(lists) >= 12  # 10 Hz for 1.5 s, the first cycles confirming tracks
+    stamps = [s for s, *_ in truth]
+    box = load_scenario("boxes").obstacles[0]  # the cube on the path, 1.2 m ahead of the start
+    found = 0
+    ids = set()
+    for message in lists:
+        assert message.frame_id == "base_link" and message.source == "stereo"
+        # The car's true pose at the capture stamp puts the box in base_link.
+        _, x, y, yaw = truth[max(0, bisect.bisect_left(stamps, message.stamp_s) - 1)]
+        dx, dy = box.center_x_m - x, box.center_y_m - y
+        bx, by = math.cos(yaw) * dx + math.sin(yaw) * dy, -math.sin(yaw) * dx + math.cos(yaw) * dy
+        near = [o for o in message.obstacles if math.hypot(o.x_m - bx, o.y_m - by) <= 0.08]
+        if near:
+            found += 1
+            ids.add(near[0].track_id)
+            assert abs(near[0].height_m - 0.15) <= 0.04
+    assert found >= len(lists) - 1
+    assert len(ids) == 1  # one track all along

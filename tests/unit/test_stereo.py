@@ -1,0 +1,248 @@
+"""Stereo obstacles: the pair files, rectification of OpenCV's samples, the matcher's parameters,
+the floor fit, clustering, tracks, and depth and footprints measured on rendered pairs."""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from avapp.calibration import Board, find_board, main
+from avapp.camera import CameraModel, load_rig
+from avapp.errors import ConfigError
+from avapp.messages import CompressedImage, VehicleState
+from avapp.pipeline.stereo import (
+    Cluster,
+    FloorPlane,
+    ObstacleTracker,
+    StereoConfig,
+    StereoObstacles,
+    decode_factor,
+    decode_pair,
+    drop_cones,
+    fit_floor,
+    sgbm_parameters,
+)
+from avapp.pipeline.stereo_rectify import (
+    Rectifier,
+    load_pair_calibration,
+    pair_calibration_from_eyes,
+    pair_file_path,
+    read_pair_file,
+    write_pair_file,
+)
+from avapp.sim.cameras import RigRenderer
+from avapp.sim.render import SceneRenderer
+from avapp.sim.scenario import Box, Pose2D, Scenario
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "calib"
+LEFT = sorted(str(p) for p in DATA.glob("left[0-9]*.jpg"))
+RIGHT = sorted(str(p) for p in DATA.glob("right[0-9]*.jpg"))
+BOARD = Board(9, 6, 0.025)
+
+
+# --- files and rectification ---------------------------------------------------------------------
+
+
+def test_the_shipped_rig_names_a_stereo_file_per_pair_that_matches_its_eyes() -> None:
+    rig = load_rig("r2g")
+    for pair in rig.pairs:
+        assert pair_file_path("r2g", pair.name).name == f"{pair.name}_stereo.yaml"
+        calibration = load_pair_calibration("r2g", pair)
+        assert calibration.baseline_m == pytest.approx(pair.baseline_m, abs=1e-4)
+        assert np.allclose(calibration.M1, pair.left.camera_matrix)
+        assert np.allclose(calibration.D2, pair.right.dist_coeffs)
+
+
+def test_a_pair_file_round_trips_and_a_broken_one_is_one_line(tmp_path: Path) -> None:
+    pair = load_rig("r2g").pair("front")
+    written = pair_calibration_from_eyes(pair)
+    write_pair_file(written, tmp_path / "p.yaml")
+    read = read_pair_file(tmp_path / "p.yaml")
+    for name in ("M1", "D1", "M2", "D2", "R", "T", "R1", "R2", "P1", "P2", "Q"):
+        assert np.allclose(getattr(read, name), getattr(written, name)), name
+    text = (tmp_path / "p.yaml").read_text().replace("P2:", "P9:")
+    (tmp_path / "bad.yaml").write_text(text)
+    with pytest.raises(ConfigError, match=r"bad.yaml: key 'P2': missing"):
+        read_pair_file(tmp_path / "bad.yaml")
+    with pytest.raises(ConfigError, match="no such file"):
+        read_pair_file(tmp_path / "none.yaml")
+
+
+@pytest.mark.skipif(len(LEFT) != 13 or len(RIGHT) != 13, reason="OpenCV's stereo samples are not in tests/data/calib")
+def test_opencvs_samples_rectified_put_matched_corners_on_the_same_rows(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "pair.yaml"
+    assert main(["--pattern", "9x6", "--square", "0.025", "--out", str(out), "--stereo", *LEFT, "--right", *RIGHT]) == 0
+    capsys.readouterr()
+    calibration = read_pair_file(out)
+    eye = CameraModel("left", 640, 480, calibration.M1, calibration.D1, np.eye(4))
+    # The images themselves through the maps (at the samples' size and about their field).
+    rect = Rectifier.build(calibration, eye, (640, 480), (640, 480), 75.0, "sample")
+    gaps: list[float] = []
+    for left_path, right_path in zip(LEFT, RIGHT, strict=True):
+        left, right = (np.asarray(cv2.imread(p, cv2.IMREAD_GRAYSCALE), dtype=np.uint8) for p in (left_path, right_path))
+        lr, rr = rect.rectify(left, right)
+        a, b = find_board(lr, BOARD), find_board(rr, BOARD)
+        if a is None or b is None:
+            continue
+        if float((a[-1] - a[0]) @ (b[-1] - b[0])) < 0.0:
+            b = b[::-1]
+        gaps.extend(np.abs(a[:, 1] - b[:, 1]).tolist())
+    mean_dy = float(np.mean(gaps))
+    print(f"OpenCV stereo samples: mean |y_left - y_right| {mean_dy:.3f} px over {len(gaps) // 54} pairs")
+    assert len(gaps) >= 10 * 54
+    assert mean_dy < 0.5
+
+
+# --- the matcher's parameters, the floor, clusters, tracks ---------------------------------------
+
+
+def test_sgbm_parameters_follow_from_focal_length_baseline_and_depth_range() -> None:
+    config = StereoConfig()
+    p = sgbm_parameters(160.0, 0.06, config)
+    assert p.num_disparities == 64  # 16 ceil(160 x 0.06 / 0.15 / 16)
+    assert p.num_disparities % 16 == 0 and p.num_disparities * 0.15 >= 160.0 * 0.06
+    assert (p.block_size, p.p1, p.p2) == (5, 8 * 25, 32 * 25)
+    assert p.min_disparity_px == pytest.approx(160.0 * 0.06 / 2.5)
+    assert sgbm_parameters(160.0, 0.06, StereoConfig(min_depth_m=0.3)).num_disparities == 32
+
+
+def test_the_floor_is_fitted_with_the_cars_pitch_and_roll_despite_obstacles() -> None:
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-1.0, 1.0, size=(5000, 2))
+    pitch, roll = math.radians(2.0), math.radians(-1.0)
+    z = xy[:, 0] * math.tan(pitch) + xy[:, 1] * math.tan(roll) + 0.01 + rng.normal(0.0, 0.002, 5000)
+    box = np.column_stack([rng.uniform(0.5, 0.6, 800), rng.uniform(-0.1, 0.1, 800), rng.uniform(0.0, 0.05, 800)])
+    points = np.vstack([np.column_stack([xy, z]), box]).astype(np.float32)
+    plane = fit_floor(points, np.random.default_rng(0), StereoConfig())
+    assert plane is not None
+    expected = np.array([-math.tan(pitch), -math.tan(roll), 1.0])
+    expected /= np.linalg.norm(expected)
+    assert float(plane.normal @ expected) > math.cos(math.radians(0.3))
+    assert float(plane.height_m(np.array([[0.0, 0.0, 0.01]], np.float32))[0]) == pytest.approx(0.0, abs=0.002)
+    # Only a wall's foot in the near field: no floor plane (it would be tilted 90 degrees).
+    wall = np.column_stack([np.full(800, 0.5), rng.uniform(-0.5, 0.5, 800), rng.uniform(0.0, 0.05, 800)])
+    assert fit_floor(wall.astype(np.float32), np.random.default_rng(0), StereoConfig()) is None
+
+
+def test_cones_already_detected_are_dropped_and_boxes_kept() -> None:
+    config = StereoConfig()
+    cone = Cluster(1.02, 0.3, 0.08, 0.07, 50)
+    box = Cluster(1.2, 0.0, 0.15, 0.15, 400)
+    assert drop_cones([cone, box], np.array([[1.0, 0.3]]), config) == [box]
+    assert drop_cones([cone, box], np.zeros((0, 2)), config) == [cone, box]
+
+
+def test_tracks_keep_their_ids_as_the_car_drives_past() -> None:
+    tracker = ObstacleTracker(0.2, 0.5, confirm=2)
+    motion = VehicleState(0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
+    assert tracker.update([Cluster(1.0, 0.0, 0.1, 0.1, 50)], 0.0, motion) == []  # not confirmed yet
+    ids = []
+    for k in range(1, 6):
+        # A still box 1 m ahead, the car at 1 m/s: 0.1 m nearer each cycle (beyond a fixed gate's reach).
+        seen = tracker.update(
+            [Cluster(1.0 - 0.1 * k, 0.0, 0.1, 0.1, 50), Cluster(0.5, 0.8, 0.1, 0.1, 50)], 0.1 * k, motion
+        )
+        ids.append(seen[0].track_id)
+    assert len(set(ids)) == 1
+    assert tracker.update([], 2.0, motion) == [] and tracker.tracks == []
+
+
+def test_the_decoder_reduces_large_eyes_only() -> None:
+    assert decode_factor(640, 320) == 1
+    assert decode_factor(1280, 320) == 2
+    frame = np.zeros((8, 32, 3), np.uint8)
+    frame[:, 16:] = 200
+    _, data = cv2.imencode(".jpg", frame)
+    left, right = decode_pair(CompressedImage(0.0, "camera_front", "jpeg", bytes(data), 0))
+    assert left.shape == right.shape == (8, 16) and left.mean() < 20 < 180 < right.mean()
+    with pytest.raises(ValueError, match="does not decode"):
+        decode_pair(CompressedImage(0.0, "camera_front", "jpeg", b"not a jpeg", 7))
+
+
+# --- rendered pairs: depth and footprints --------------------------------------------------------
+
+FRONT_X_M = 0.2  # the front pair's x in base_link (avapp/rigs/r2g/README.md)
+
+
+def _scenario(boxes: tuple[Box, ...]) -> Scenario:
+    return Scenario(
+        name="stereo-test",
+        description="boxes ahead",
+        vehicle="r2g",
+        top_speed_mps=1.0,
+        start=Pose2D(0.0, 0.0, 0.0),
+        route_xy=np.array([[0.0, 0.0], [3.0, 0.0]]),
+        cones_xy=np.zeros((0, 2)),
+        obstacles=boxes,
+        walls=(),
+        max_duration_s=10.0,
+        goal_tolerance_m=0.1,
+        route_spacing_m=0.05,
+    )
+
+
+# A 0.15 m cube whose front face is 1 m ahead of the front cameras.
+CUBE = Box(center_x_m=FRONT_X_M + 1.0 + 0.075, center_y_m=0.02, length_m=0.15, width_m=0.15, yaw_rad=0.0)
+
+
+@cache
+def _front_frames(seed: int) -> tuple[StereoObstacles, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    rig = load_rig("r2g")
+    renderer = RigRenderer(SceneRenderer(_scenario((CUBE,)), seed=seed), rig, render_size=(640, 360))
+    # Through JPEG at the cameras' quality, as the node reads them.
+    image = renderer.render_pair("front", Pose2D(0.0, 0.0, 0.0), sequence=seed)
+    ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    assert ok
+    frames = {"front": decode_pair(CompressedImage(0.0, "camera_front", "jpeg", bytes(data), 0))}
+    work = StereoObstacles.for_rig(rig, "r2g", (640, 360), StereoConfig(), pairs=["front"])
+    return work, frames
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_textured_box_at_1_m_is_ranged_within_5_percent(seed: int) -> None:
+    work, frames = _front_frames(seed)
+    from avapp.pipeline.stereo import StageTimes
+
+    points = work.points(frames, StageTimes())
+    face_x = CUBE.center_x_m - CUBE.length_m / 2.0
+    on_face = (
+        (np.abs(points[:, 1] - CUBE.center_y_m) < 0.05)
+        & (points[:, 2] > 0.03)
+        & (points[:, 2] < 0.12)
+        & (np.abs(points[:, 0] - face_x) < 0.3)
+    )
+    assert np.count_nonzero(on_face) > 200
+    ranged = float(np.median(points[on_face, 0])) - FRONT_X_M
+    error = abs(ranged - (face_x - FRONT_X_M)) / (face_x - FRONT_X_M)
+    print(f"seed {seed}: box face at {face_x - FRONT_X_M:.3f} m ranged {ranged:.3f} m, error {100 * error:.2f} %")
+    assert error <= 0.05
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_boxs_footprint_at_1_m_is_within_5_cm(seed: int) -> None:
+    work, frames = _front_frames(seed)
+    work.tracker.confirm = 1
+    obstacles = work.process(frames, 0.0)
+    assert work.floor is not None and work.floor.tilt_deg < 0.5
+    near = [o for o in obstacles if math.hypot(o.x_m - CUBE.center_x_m, o.y_m - CUBE.center_y_m) < 0.3]
+    assert len(near) == 1
+    cube = near[0]
+    true_radius = math.hypot(CUBE.length_m, CUBE.width_m) / 2.0
+    centre_error = math.hypot(cube.x_m - CUBE.center_x_m, cube.y_m - CUBE.center_y_m)
+    print(
+        f"seed {seed}: cube centre off by {100 * centre_error:.1f} cm, radius {cube.radius_m:.3f} m "
+        f"(true {true_radius:.3f}), height {cube.height_m:.3f} m"
+    )
+    assert centre_error <= 0.05
+    assert abs(cube.radius_m - true_radius) <= 0.05
+    assert abs(cube.height_m - 0.15) <= 0.03
+    # Nothing else rises from an empty floor.
+    assert len(obstacles) == 1
+    assert isinstance(work.floor, FloorPlane)
