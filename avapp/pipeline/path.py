@@ -17,6 +17,8 @@ import numpy as np
 import numpy.typing as npt
 
 _TWO_PI = 2.0 * math.pi
+# A search over at most this many segments runs on Python floats (cheaper than numpy's per-call cost).
+_SCALAR_SEARCH_MAX = 96
 
 
 def wrap_angle(angle_rad: float) -> float:
@@ -105,6 +107,9 @@ class Path:
         self._x: list[float] = pts[:, 0].tolist()
         self._y: list[float] = pts[:, 1].tolist()
         self._seg_len: list[float] = seg_len.tolist()
+        self._dx_list: list[float] = d[:, 0].tolist()
+        self._dy_list: list[float] = d[:, 1].tolist()
+        self._seg_len2_list: list[float] = self._seg_len2.tolist()
         self._heading: list[float] = heading.tolist()
         # Unwrapped heading at segment midpoints: interpolating it linearly
         # gives a heading that is exact for a uniformly sampled arc, so the
@@ -153,16 +158,19 @@ class Path:
             s = self._s
             lo = max(bisect_right(s, s[h] - self._window_m) - 1, 0)
             hi = min(bisect_right(s, s[h + 1] + self._window_m), self._n_seg)
-        px = x_m - self._ax[lo:hi]
-        py = y_m - self._ay[lo:hi]
-        dx = self._dx[lo:hi]
-        dy = self._dy[lo:hi]
-        t = np.clip((px * dx + py * dy) / self._seg_len2[lo:hi], 0.0, 1.0)
-        ex = px - t * dx
-        ey = py - t * dy
-        k = int(np.argmin(ex * ex + ey * ey))
-        i = lo + k
-        tk = float(t[k])
+        if hi - lo <= _SCALAR_SEARCH_MAX:
+            i, tk = self._closest_scalar(x_m, y_m, lo, hi)
+        else:
+            px = x_m - self._ax[lo:hi]
+            py = y_m - self._ay[lo:hi]
+            dx = self._dx[lo:hi]
+            dy = self._dy[lo:hi]
+            t = np.clip((px * dx + py * dy) / self._seg_len2[lo:hi], 0.0, 1.0)
+            ex = px - t * dx
+            ey = py - t * dy
+            k = int(np.argmin(ex * ex + ey * ey))
+            i = lo + k
+            tk = float(t[k])
         dxk = self._x[i + 1] - self._x[i]
         dyk = self._y[i + 1] - self._y[i]
         cx = self._x[i] + tk * dxk
@@ -178,6 +186,30 @@ class Path:
             x_m=cx,
             y_m=cy,
         )
+
+    def _closest_scalar(self, x_m: float, y_m: float, lo: int, hi: int) -> tuple[int, float]:
+        """The segment in ``[lo, hi)`` closest to the point and its ``t``: the numpy search, one float at a time.
+
+        The same operations in the same order, so the same result to the bit
+        (the first segment on ties); a hinted window of a few dozen segments
+        is cheaper so than as a dozen numpy calls.
+        """
+        xs, ys, dxs, dys, len2s = self._x, self._y, self._dx_list, self._dy_list, self._seg_len2_list
+        best_i, best_t, best_d2 = lo, 0.0, math.inf
+        for i in range(lo, hi):
+            px = x_m - xs[i]
+            py = y_m - ys[i]
+            dx = dxs[i]
+            dy = dys[i]
+            t = (px * dx + py * dy) / len2s[i]
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            ex = px - t * dx
+            ey = py - t * dy
+            d2 = ex * ex + ey * ey
+            # argmin's rule: the first minimum, or the first NaN if there is one.
+            if d2 < best_d2 or i == lo or (d2 != d2 and best_d2 == best_d2):
+                best_i, best_t, best_d2 = i, t, d2
+        return best_i, best_t
 
     def _segment_at(self, s_m: float) -> int:
         return min(max(bisect_right(self._s, s_m) - 1, 0), self._n_seg - 1)

@@ -75,8 +75,11 @@ class TruthConeSource:
         # sequence does not depend on how many cones happen to be in view.
         misses = self.rng.random(len(distance)) < self.config.miss_probability
         noise = self.rng.standard_normal((len(distance), 2)) * (self.config.noise_per_m * distance)[:, None]
-        keep = np.flatnonzero(seen & ~misses)
-        cones = tuple(Cone(float(x_body[i] + noise[i, 0]), float(y_body[i] + noise[i, 1])) for i in keep)
+        keep = seen & ~misses
+        # The sums as whole arrays, then Python floats: the same values as element by element.
+        xs = (x_body[keep] + noise[keep, 0]).tolist()
+        ys = (y_body[keep] + noise[keep, 1]).tolist()
+        cones = tuple([Cone(x, y) for x, y in zip(xs, ys, strict=True)])
         return ConeDetections(now_s, cones, "truth")
 
 

@@ -284,8 +284,8 @@ class SimWorld:
 
         The servo takes it at its next PWM frame and acts on it ``servo_delay_s`` later.
         """
+        # The state stays as computed: it holds the wheels' angle, which only the servo moves.
         self._steer_cmd_rad = steer_angle_rad if math.isfinite(steer_angle_rad) else 0.0
-        self._state_cache = None
 
     def set_motor_command(self, mode: MotorMode, value: float) -> None:
         """Motor command (see ``motor_current``); non-finite means DUTY 0."""

@@ -113,3 +113,20 @@ def test_wrap_angle_half_open() -> None:
     assert wrap_angle(3.0 * math.pi) == pytest.approx(math.pi)
     assert wrap_angle(-0.5) == pytest.approx(-0.5)
     assert wrap_angle(2.0 * math.pi + 0.25) == pytest.approx(0.25)
+
+
+def test_scalar_window_search_is_the_numpy_search_to_the_bit(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A hinted window is searched on Python floats: the same projection as numpy's, ties and NaN included."""
+    import avapp.pipeline.path as path_module
+
+    rng = np.random.default_rng(5)
+    theta = np.linspace(0.0, 2.0 * np.pi, 300)
+    path = Path(np.column_stack([3.0 * np.cos(theta), 2.0 * np.sin(2.0 * theta)]))
+    queries = [
+        (float(x), float(y), int(h))
+        for x, y, h in zip(*rng.uniform(-4, 4, (2, 500)), rng.integers(0, 299, 500), strict=True)
+    ]
+    queries += [(0.0, 0.0, 10), (math.nan, 0.0, 5), (3.0, 0.0, 0)]
+    scalar = [repr(path.project(x, y, hint_index=h)) for x, y, h in queries]
+    monkeypatch.setattr(path_module, "_SCALAR_SEARCH_MAX", 0)
+    assert [repr(path.project(x, y, hint_index=h)) for x, y, h in queries] == scalar
