@@ -56,7 +56,7 @@ def _unplugged_run(out: Path, *overrides: str) -> tuple[dict[str, Any], list[tup
     """cone-track through the emulated VESC, its pty pulled at 3 s and put back at 4 s: summary, events, truth."""
     config = load_config(None, list(overrides))
     options = RunOptions(
-        scenario="cone-track", out_dir=out, fast=True, vesc="emulator", duration_s=10.0, faults=("vesc_disconnect@3+1",)
+        scenario="cone-track", out_dir=out, fast=True, vesc="emulator", duration_s=12.0, faults=("vesc_disconnect@3+1",)
     )
     app = App(config, options, SimPlatform(config, options))
     assert asyncio.run(app.run()) == 0
