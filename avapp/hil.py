@@ -291,6 +291,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="the car's VESC on its serial port (drivers.serial_port, or --port), or the VESC emulator (CI)",
     )
     parser.add_argument("--port", help="the VESC's serial port (default: drivers.serial_port)")
+    parser.add_argument(
+        "--wheels-up",
+        action="store_true",
+        help="the car stands with its wheels off the ground (needed with the car's VESC: the scripted driver arms it)",
+    )
     parser.add_argument("--scenario", default="cone-track", help="simulator scenario name or file (default cone-track)")
     parser.add_argument("--fast", action="store_true", help="lock-step virtual time (--vesc emulator only)")
     parser.add_argument("--seed", type=int, help="random seed (default: sim.seed)")
@@ -345,6 +350,11 @@ def main(argv: Sequence[str]) -> int:
         args = build_parser().parse_args(list(argv))
         if args.fast and args.vesc == "serial":
             raise ConfigError("--fast needs --vesc emulator: the car's VESC runs in real time")
+        if args.vesc == "serial" and not args.wheels_up:
+            raise ConfigError(
+                "the car's motor will drive (the scripted driver arms it): put the car on a stand, wheels off the "
+                "ground, and pass --wheels-up"
+            )
         if args.laps < 1 or (args.duration is not None and not args.duration > 0):
             raise ConfigError("--laps must be >= 1 and --duration > 0")
         config = load_config(args.config, args.set)

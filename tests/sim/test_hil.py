@@ -74,8 +74,10 @@ def test_the_emulated_motor_stands_with_its_wheels_off_the_ground() -> None:
 
 def test_hil_on_the_car_names_a_missing_port_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     port = tmp_path / "ttyACM9"
-    assert main(["hil", "--port", str(port), "--out", str(tmp_path / "run")]) == 1
+    assert main(["hil", "--port", str(port), "--out", str(tmp_path / "run")]) == 2  # not without the stand
+    assert "--wheels-up" in capsys.readouterr().err
+    assert main(["hil", "--wheels-up", "--port", str(port), "--out", str(tmp_path / "run")]) == 1
     line = capsys.readouterr().err.strip().splitlines()[-1]  # after the driver's log lines
     assert line.startswith("avapp hil: VESC on ") and "cannot open the port" in line and str(port) in line
-    assert main(["hil", "--fast", "--out", str(tmp_path / "run")]) == 2  # the car's VESC runs in real time
+    assert main(["hil", "--fast", "--wheels-up", "--out", str(tmp_path / "run")]) == 2  # the car's VESC: real time
     assert "--fast needs --vesc emulator" in capsys.readouterr().err
