@@ -220,12 +220,13 @@ class App:
         )
 
     def _open_log(self, bus: Bus) -> Any:
-        from avapp.runlog import RunLogWriter
+        from avapp.runlog import RecordingLimits, open_run_log
 
         self.out_dir.mkdir(parents=True, exist_ok=True)
         (self.out_dir / IN_PROGRESS_NAME).write_text("the run has not written its summary yet\n", encoding="utf-8")
-        writer = RunLogWriter(
+        writer = open_run_log(
             self.out_dir / LOG_NAME,
+            limits=RecordingLimits.of(self.config.logging),
             metadata={
                 "platform": self.platform.name,
                 "scenario": self.mission.name,

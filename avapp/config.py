@@ -261,6 +261,21 @@ class LoggingConfig(Settings):
     run_dir: str = setting(
         "runs", help="each run without --out writes RUN_DIR/<scenario>-<UTC time>/ (log.mcap, summary.json, ...)"
     )
+    max_file_mb: float = setting(
+        0.0, unit="MB", min=0.0, help="start a new log file (log.1.mcap, ...) once the current one is this big; 0 = no"
+    )
+    max_file_age_s: float = setting(
+        0.0, unit="s", min=0.0, help="start a new log file once the current one holds this long of the run; 0 = never"
+    )
+    max_total_mb: float = setting(
+        0.0,
+        unit="MB",
+        min=0.0,
+        help="cap on the run's log files together: past it the oldest after the first are deleted; 0 = none",
+    )
+    camera_log_hz: float = setting(
+        0.0, unit="Hz", min=0.0, help="each camera's frames (JPEG) into the log at most this often; 0 = every frame"
+    )
 
 
 _VEHICLE_HELP = """vehicle profiles

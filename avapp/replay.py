@@ -52,7 +52,7 @@ from avapp.pipeline.nodes import BuildContext, Mission
 from avapp.pipeline.odometry import Pose2D
 from avapp.platform import Parts, Platform, RunOptions
 from avapp.report import LOG_NAME
-from avapp.runlog import LoggedMessage, read_messages
+from avapp.runlog import LoggedMessage, read_run_messages
 from avapp.runtime import Inputs, Node, OnMessage, Outputs, Rate, StopRun, Trigger
 from avapp.topics import EVENTS, TopicSpec
 
@@ -85,7 +85,7 @@ class RecordedRun:
         if not path.is_file():
             raise ReplayError(f"{run}: no {LOG_NAME} there")
         by_topic: dict[str, list[LoggedMessage]] = {}
-        for item in read_messages(path):
+        for item in read_run_messages(path):
             by_topic.setdefault(item.topic, []).append(item)
         infos = by_topic.get("run_info", [])
         routes = by_topic.get("route", [])
@@ -647,7 +647,7 @@ def compare_logs(recorded: FsPath, replayed: FsPath, topics: Iterable[str] | Non
 
     def load(path: FsPath) -> dict[str, list[LoggedMessage]]:
         out: dict[str, list[LoggedMessage]] = {}
-        for item in read_messages(path):
+        for item in read_run_messages(path):
             out.setdefault(item.topic, []).append(item)
         return out
 

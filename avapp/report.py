@@ -386,7 +386,7 @@ class _EstimateErrors:
 
 def analyse(log_path: FsPath, *, course_margin_m: float | None = None, csv_path: FsPath | None = None) -> RunReport:
     """Read a run log and compute its summary and plot data; the trajectory rows go to ``csv_path``."""
-    from avapp.runlog import read_messages, topic_counts
+    from avapp.runlog import LATCHED_TOPICS, read_run_messages, run_log_segments, topic_counts
 
     info: RunInfo | None = None
     route_msg: Route | None = None
@@ -398,7 +398,12 @@ def analyse(log_path: FsPath, *, course_margin_m: float | None = None, csv_path:
     last_log_s = 0.0
     last_wall_s = 0.0
     control_period_s = 0.01
-    counts = {name: n for name, n in topic_counts(log_path).items() if n}
+    segments = run_log_segments(log_path) or [log_path]
+    counts: dict[str, int] = {}
+    for segment in segments:  # a rotated log: its files' counts, the repeated latched topics once
+        for name, n in topic_counts(segment).items():
+            if n:
+                counts[name] = 1 if name in LATCHED_TOPICS else counts.get(name, 0) + n
     # Only the topics the report needs: a node's own message types need not be importable here.
     needed = (
         "sim_truth",
@@ -413,7 +418,7 @@ def analyse(log_path: FsPath, *, course_margin_m: float | None = None, csv_path:
         "cones",
     )
     estimates = _EstimateErrors()
-    for item in read_messages(log_path, topics=needed):
+    for item in read_run_messages(log_path, topics=needed):
         last_log_s = max(last_log_s, item.log_time_s)
         last_wall_s = max(last_wall_s, item.publish_time_s)
         message = item.message
@@ -592,7 +597,7 @@ class RunSeries:
         """A run's series from its trajectory.csv and log (the report is redone first if it is missing)."""
         import csv
 
-        from avapp.runlog import read_messages
+        from avapp.runlog import read_run_messages
 
         if not (run_dir / "trajectory.csv").is_file() or not (run_dir / "summary.json").is_file():
             report_run(run_dir)
@@ -604,7 +609,9 @@ class RunSeries:
         cones = np.zeros((0, 2))
         max_steer = math.nan
         vetoes: dict[str, list[float]] = {}
-        for item in read_messages(run_dir / LOG_NAME, topics={"route", "sim_scene", "run_info", "actuator_command"}):
+        for item in read_run_messages(
+            run_dir / LOG_NAME, topics={"route", "sim_scene", "run_info", "actuator_command"}
+        ):
             m = item.message
             if item.topic == "route":
                 route = np.column_stack([m.x_m, m.y_m]).astype(float)

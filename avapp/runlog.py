@@ -613,6 +613,11 @@ class RunLogWriter:
         """Messages written so far."""
         return sum(entry.count for entry in self._topics.values())
 
+    @property
+    def size_bytes(self) -> int:
+        """The file's size so far, with the open chunk counted uncompressed (an upper bound)."""
+        return self._position + len(self._chunk)
+
     def add_topic(self, topic: str, msg_type: type) -> None:
         """Register ``topic`` carrying ``msg_type``; again with the same type is a no-op."""
         self._check_open()
@@ -1180,3 +1185,188 @@ __all__ = [
     "read_metadata",
     "topic_counts",
 ]
+
+
+# --- bounded recording: rotation, a cap, camera frames at a chosen rate -------------------------
+
+# Topics published once at the start (what the run is): each new file of a rotated log repeats
+# their messages, so that every file explains itself.
+LATCHED_TOPICS = frozenset({"run_info", "route", "sim_scene"})
+CAMERA_TOPIC_PREFIX = "camera_"
+
+
+@dataclasses.dataclass(frozen=True)
+class RecordingLimits:
+    """How much a run records (``[logging]``); 0 for any limit is none.
+
+    - ``max_file_mb``, ``max_file_age_s``: a new file (``log.1.mcap``, ``log.2.mcap``, ...) once
+      the current one reaches this size or this age (of the app's clock);
+    - ``max_total_mb``: the run's files together; past it the oldest files after the first (the
+      run's start) are deleted;
+    - ``camera_log_hz``: each camera's frames go into the log at most at this rate (they are
+      JPEG, at ``drivers.camera_jpeg_quality``); the app still sees every frame.
+    """
+
+    max_file_mb: float = 0.0
+    max_file_age_s: float = 0.0
+    max_total_mb: float = 0.0
+    camera_log_hz: float = 0.0
+
+    @property
+    def active(self) -> bool:
+        return any(v > 0 for v in (self.max_file_mb, self.max_file_age_s, self.max_total_mb, self.camera_log_hz))
+
+    @classmethod
+    def of(cls, section: Any) -> RecordingLimits:
+        """The limits of a config section that has these four keys (``Config.logging``)."""
+        return cls(section.max_file_mb, section.max_file_age_s, section.max_total_mb, section.camera_log_hz)
+
+
+def segment_path(path: Path, index: int) -> Path:
+    """File ``index`` of a rotated log: ``log.mcap``, then ``log.1.mcap``, ``log.2.mcap``, ..."""
+    path = Path(path)
+    return path if index == 0 else path.with_name(f"{path.stem}.{index}{path.suffix}")
+
+
+def run_log_segments(path: Path) -> list[Path]:
+    """The files of the run log ``path`` (``RUN/log.mcap``) that exist, in order."""
+    path = Path(path)
+    found: list[tuple[int, Path]] = [(0, path)] if path.is_file() else []
+    prefix = f"{path.stem}."
+    for candidate in path.parent.glob(f"{path.stem}.*{path.suffix}"):
+        middle = candidate.name[len(prefix) : len(candidate.name) - len(path.suffix)]
+        if middle.isdigit():
+            found.append((int(middle), candidate))
+    return [p for _, p in sorted(found)]
+
+
+class SegmentedRunLog:
+    """A run log within ``RecordingLimits``: the ``RunLogWriter`` interface over rotated files."""
+
+    def __init__(
+        self,
+        path: Path,
+        limits: RecordingLimits,
+        *,
+        flush_interval_s: float = 1.0,
+        metadata: Mapping[str, str] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.limits = limits
+        self._flush_interval_s = flush_interval_s
+        self._metadata = dict(metadata or {})
+        self._types: dict[str, type] = {}
+        self._latched: dict[str, tuple[object, float]] = {}
+        self._last_frame_s: dict[str, float] = {}
+        self.index = 0
+        self.frames_skipped = 0  # camera frames left out by camera_log_hz
+        self.deleted: list[Path] = []  # files removed to hold max_total_mb
+        self._written_before = 0
+        self._writer = self._open(0)
+        self._segment_start_s: float | None = None
+
+    def _open(self, index: int) -> RunLogWriter:
+        metadata = {**self._metadata, "segment": str(index)}
+        writer = RunLogWriter(
+            segment_path(self.path, index), flush_interval_s=self._flush_interval_s, metadata=metadata
+        )
+        for topic, msg_type in self._types.items():
+            writer.add_topic(topic, msg_type)
+        return writer
+
+    @property
+    def message_count(self) -> int:
+        return self._written_before + self._writer.message_count
+
+    def add_topic(self, topic: str, msg_type: type) -> None:
+        self._writer.add_topic(topic, msg_type)
+        self._types[topic] = msg_type
+
+    def write(self, topic: str, message: object, *, log_time_s: float, publish_time_s: float | None = None) -> None:
+        limits = self.limits
+        if limits.camera_log_hz > 0 and topic.startswith(CAMERA_TOPIC_PREFIX):
+            last = self._last_frame_s.get(topic)
+            # A frame is kept when a period has passed since the last kept one (1 % early still counts).
+            if last is not None and log_time_s - last < 0.99 / limits.camera_log_hz:
+                self.frames_skipped += 1
+                return
+            self._last_frame_s[topic] = log_time_s
+        if self._segment_start_s is None:
+            self._segment_start_s = log_time_s
+        if self._due(log_time_s):
+            self._rotate(log_time_s, publish_time_s)
+        self._writer.write(topic, message, log_time_s=log_time_s, publish_time_s=publish_time_s)
+        if topic in LATCHED_TOPICS:
+            self._latched[topic] = (message, log_time_s)
+
+    def _due(self, log_time_s: float) -> bool:
+        limits = self.limits
+        if limits.max_file_mb > 0 and self._writer.size_bytes >= limits.max_file_mb * 1e6:
+            return True
+        start = self._segment_start_s
+        return limits.max_file_age_s > 0 and start is not None and log_time_s - start >= limits.max_file_age_s
+
+    def _rotate(self, log_time_s: float, publish_time_s: float | None) -> None:
+        self._written_before += self._writer.message_count
+        self._writer.close()
+        self.index += 1
+        self._writer = self._open(self.index)
+        self._segment_start_s = log_time_s
+        for topic, (message, _) in self._latched.items():
+            self._writer.write(topic, message, log_time_s=log_time_s, publish_time_s=publish_time_s)
+        self._written_before -= len(self._latched)  # the repeats are not new messages
+        self._hold_cap()
+
+    def _hold_cap(self) -> None:
+        cap = self.limits.max_total_mb * 1e6
+        if cap <= 0:
+            return
+        closed = [p for p in run_log_segments(self.path) if p != segment_path(self.path, self.index)]
+        total = sum(p.stat().st_size for p in closed) + self._writer.size_bytes
+        # The first file (the run's start) stays; the oldest after it go first.
+        for old in closed[1:]:
+            if total <= cap:
+                break
+            total -= old.stat().st_size
+            old.unlink()
+            self.deleted.append(old)
+
+    def flush(self) -> None:
+        self._writer.flush()
+
+    def close(self) -> None:
+        self._writer.close()
+
+    def __enter__(self) -> SegmentedRunLog:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+
+def open_run_log(
+    path: Path, *, limits: RecordingLimits | None = None, metadata: Mapping[str, str] | None = None
+) -> RunLogWriter | SegmentedRunLog:
+    """The run's log writer: one file, or rotated files within ``limits`` when any is set."""
+    if limits is not None and limits.active:
+        return SegmentedRunLog(path, limits, metadata=metadata)
+    return RunLogWriter(path, metadata=metadata)
+
+
+def read_run_messages(path: Path, topics: Collection[str] | None = None) -> Iterator[LoggedMessage]:
+    """The messages of every file of the run log ``path`` in order (``read_messages`` over a rotated log).
+
+    A later file's repeats of the latched topics are left out, unless the file before it is gone.
+    """
+    segments = run_log_segments(path)
+    if not segments:
+        yield from read_messages(path, topics)  # raises the missing file's one line
+        return
+    latest: dict[str, object] = {}
+    for i, segment in enumerate(segments):
+        for item in read_messages(segment, topics):
+            if item.topic in LATCHED_TOPICS:
+                if i > 0 and latest.get(item.topic) == item.message:
+                    continue
+                latest[item.topic] = item.message
+            yield item

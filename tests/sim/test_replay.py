@@ -14,7 +14,7 @@ import pytest
 
 from avapp.main import main
 from avapp.replay import RecordedRun, TopicDiff, compare_logs, replay_run
-from avapp.runlog import read_messages
+from avapp.runlog import read_messages, run_log_segments
 from tests.sim.conftest import RunSim
 
 REFERENCE = Path(__file__).resolve().parent.parent / "data" / "replay" / "cone-track-ekf"
@@ -102,3 +102,19 @@ def test_replay_command_line(run_sim: RunSim, tmp_path: Path, capsys: pytest.Cap
     assert "--from 'plant'" in err and len(err.strip().splitlines()) == 1
     assert main(["replay", str(tmp_path / "nothing")]) == 2
     assert "no log.mcap" in capsys.readouterr().err
+
+
+def test_a_rotated_run_reports_and_replays_as_one(run_sim: RunSim, tmp_path: Path) -> None:
+    plain, a = run_sim("cone-track", duration_s=3.0, name="plain")
+    rotated, b = run_sim(
+        "cone-track", duration_s=3.0, overrides=("logging.max_file_age_s=1", "logging.max_file_mb=0.05"), name="rot"
+    )
+    assert len(run_log_segments(b / "log.mcap")) >= 3
+    assert (a / "trajectory.csv").read_bytes() == (b / "trajectory.csv").read_bytes()
+    for summary in (plain, rotated):
+        summary.pop("realtime_factor")
+    assert plain == rotated and rotated["messages"]["run_info"] == 1
+    result = replay_run(b, tmp_path / "replay", overrides=("logging.max_file_age_s=0", "logging.max_file_mb=0"))
+    assert len(run_log_segments(result.out_dir / "log.mcap")) == 1
+    diffs = _by_topic(compare_logs(b / "log.mcap", result.out_dir / "log.mcap"))
+    assert all(diffs[t].identical for t in COMMANDS)

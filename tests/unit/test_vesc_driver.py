@@ -25,8 +25,8 @@ from avapp.drivers.base import MotorController
 from avapp.drivers.car import CarResources
 from avapp.drivers.nodes import ActuationNode, MotorTelemetryNode
 from avapp.drivers.registry import driver_factory
-from avapp.drivers.vesc.driver import LIMIT_READINGS, VescMotorController, VescSteeringServo
-from avapp.drivers.vesc.protocol import CommandId, FirmwareVersion
+from avapp.drivers.vesc.driver import LIMIT_READINGS, LimitWatch, VescLimits, VescMotorController, VescSteeringServo
+from avapp.drivers.vesc.protocol import CommandId, FirmwareVersion, Values
 from avapp.errors import DriverInitError, DriverOperationError
 from avapp.messages import ActuatorCommand, ControlCommand, GateState, MotorTelemetry
 from avapp.profiles import R2G
@@ -419,3 +419,19 @@ def test_a_failed_reading_forgets_the_last_values() -> None:
             assert motor.values is None  # no reading from before the loss passes for a fresh one
 
     run(body)
+
+
+def test_a_flagged_limit_clears_only_well_inside_it() -> None:
+    watch = LimitWatch(VescLimits(low_battery_v=9.9, max_fet_temp_c=80.0, max_motor_temp_c=80.0), readings=3)
+
+    def codes(count: int, *, input_voltage_v: float = 11.4, temp_fet_c: float = 30.0) -> list[int]:
+        reading = Values(input_voltage_v=input_voltage_v, temp_fet_c=temp_fet_c, temp_motor_c=30.0)
+        return [watch.fault_code(reading) for _ in range(count)]
+
+    assert codes(3, temp_fet_c=85.0) == [0, 0, 5]
+    assert codes(2, temp_fet_c=75.0) == [5, 5]  # cooler, but not by the margin: still hot
+    assert codes(1, temp_fet_c=70.0) == [0]
+    assert codes(3, input_voltage_v=9.5) == [0, 0, 2]
+    assert codes(1, input_voltage_v=10.2) == [2]  # a pack resting back above the limit is still low
+    assert codes(1, input_voltage_v=10.4) == [0]
+    assert codes(2, input_voltage_v=9.5) == [0, 0]  # a sag shorter than the count is not a low pack

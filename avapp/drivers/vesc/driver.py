@@ -54,28 +54,50 @@ class VescLimits:
         return cls(section.vesc_low_battery_v, section.vesc_max_fet_temp_c, section.vesc_max_motor_temp_c)
 
 
+# A flagged limit clears only this far back inside it: a pack resting at the limit, or a
+# controller cooling by a degree, must not flap the code (the car could be armed on it).
+RELEASE_MARGIN_V = 0.5
+RELEASE_MARGIN_C = 10.0
+
+
 class LimitWatch:
-    """Pure step: a firmware fault code, or the code of a limit held for ``readings`` polls."""
+    """Pure step: a firmware fault code, or the code of a limit held for ``readings`` polls.
+
+    A limit's code stands, once flagged, until a reading is back inside the
+    limit by ``RELEASE_MARGIN_V`` (the pack) or ``RELEASE_MARGIN_C`` (the temperatures).
+    """
 
     def __init__(self, limits: VescLimits, *, readings: int = LIMIT_READINGS) -> None:
         self.limits = limits
         self.readings = readings
         self._counts: dict[FaultCode, int] = {}
+        self._flagged: set[FaultCode] = set()
 
     def fault_code(self, values: Values) -> int:
         if values.fault_code != FaultCode.NONE:
             return values.fault_code
         lim = self.limits
-        breached = {
-            FaultCode.UNDER_VOLTAGE: values.input_voltage_v < lim.low_battery_v,
-            FaultCode.OVER_TEMP_FET: max(values.temp_fet_c, values.temp_fet1_c, values.temp_fet2_c, values.temp_fet3_c)
-            > lim.max_fet_temp_c,
-            FaultCode.OVER_TEMP_MOTOR: values.temp_motor_c > lim.max_motor_temp_c,
+        fet_c = max(values.temp_fet_c, values.temp_fet1_c, values.temp_fet2_c, values.temp_fet3_c)
+        # (past the limit, back inside it by the margin) per limit
+        readings = {
+            FaultCode.UNDER_VOLTAGE: (
+                values.input_voltage_v < lim.low_battery_v,
+                values.input_voltage_v >= lim.low_battery_v + RELEASE_MARGIN_V,
+            ),
+            FaultCode.OVER_TEMP_FET: (fet_c > lim.max_fet_temp_c, fet_c <= lim.max_fet_temp_c - RELEASE_MARGIN_C),
+            FaultCode.OVER_TEMP_MOTOR: (
+                values.temp_motor_c > lim.max_motor_temp_c,
+                values.temp_motor_c <= lim.max_motor_temp_c - RELEASE_MARGIN_C,
+            ),
         }
         code = FaultCode.NONE
-        for fault, now_breached in breached.items():
-            self._counts[fault] = self._counts.get(fault, 0) + 1 if now_breached else 0
-            if code == FaultCode.NONE and self._counts[fault] >= self.readings:
+        for fault, (breached, released) in readings.items():
+            self._counts[fault] = self._counts.get(fault, 0) + 1 if breached else 0
+            if self._counts[fault] >= self.readings:
+                self._flagged.add(fault)
+            elif released:
+                self._flagged.discard(fault)
+            if code == FaultCode.NONE and fault in self._flagged:
                 code = fault
         return int(code)
 
