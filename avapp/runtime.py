@@ -25,6 +25,7 @@ logged, the exit code is 1.
 from __future__ import annotations
 
 import asyncio
+import gc
 import inspect
 import math
 from abc import ABC, abstractmethod
@@ -311,7 +312,19 @@ class Supervisor:
         still running are cancelled again until they end. A task that still
         will not end is named in ``stuck`` and left behind: the app stops the
         car and writes its outputs regardless.
+
+        While the tasks run, what existed before them (modules, the route, the
+        world) is kept out of the garbage collector's scans (``gc.freeze``):
+        the run makes hundreds of short-lived objects per tick, and full
+        collections over everything else cost a lock-step run several per cent.
         """
+        gc.freeze()
+        try:
+            await self._wait()
+        finally:
+            gc.unfreeze()
+
+    async def _wait(self) -> None:
         await self._done.wait()
         loop = asyncio.get_running_loop()
         deadline_s = loop.time() + SHUTDOWN_GRACE_S
