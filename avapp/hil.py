@@ -24,7 +24,7 @@ import math
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path as FsPath
 from typing import Any, NoReturn
 
@@ -322,6 +322,12 @@ def _run_app(config: Config, options: RunOptions, platform: SimPlatform) -> int:
     return _run_loop(App(config, options, platform).run())
 
 
+def _is_limit_fault(text: str) -> bool:
+    from avapp.sim.faults import LIMIT_FAULTS
+
+    return text.partition("@")[0].strip() in LIMIT_FAULTS
+
+
 def run_comparison(
     config: Config, options: RunOptions, *, port: str | None
 ) -> tuple[int, dict[str, Any], dict[str, Any]]:
@@ -332,7 +338,10 @@ def run_comparison(
     summaries: list[dict[str, Any]] = []
     codes: list[int] = []
     for name in ("hil", "sim"):
-        run_options = RunOptions(**{**options.__dict__, "out_dir": options.out_dir / name})
+        run_options = replace(options, out_dir=options.out_dir / name)
+        if name == "sim":
+            # The VESC's limits are acted out by the VESC (emulator) only: pure sim drives without them.
+            run_options = replace(run_options, faults=tuple(f for f in options.faults if not _is_limit_fault(f)))
         platform = HilPlatform(config, run_options, port=port) if name == "hil" else SimPlatform(config, run_options)
         codes.append(_run_app(config, run_options, platform))
         summary_path = run_options.out_dir / "summary.json" if run_options.out_dir else None
@@ -377,6 +386,11 @@ def main(argv: Sequence[str]) -> int:
             faults=tuple(args.fault),
         )
         port = None if args.vesc == "emulator" else (args.port or config.drivers.serial_port)
+        vesc_faults = [f for f in args.fault if f.strip().startswith("vesc_")]
+        if port is not None and vesc_faults:
+            raise ConfigError(
+                f"--fault {', '.join(vesc_faults)}: the car's VESC is real (pull its cable, or use --vesc emulator)"
+            )
         code, hil, sim = run_comparison(config, options, port=port)
     except ConfigError as error:
         print(f"avapp hil: {error}", file=sys.stderr)

@@ -81,3 +81,5 @@ def test_hil_on_the_car_names_a_missing_port_in_one_line(tmp_path: Path, capsys:
     assert line.startswith("avapp hil: VESC on ") and "cannot open the port" in line and str(port) in line
     assert main(["hil", "--fast", "--wheels-up", "--out", str(tmp_path / "run")]) == 2  # the car's VESC: real time
     assert "--fast needs --vesc emulator" in capsys.readouterr().err
+    assert main(["hil", "--wheels-up", "--fault", "vesc_disconnect@3", "--out", str(tmp_path / "run")]) == 2
+    assert "the car's VESC is real" in capsys.readouterr().err
