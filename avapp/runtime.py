@@ -28,6 +28,7 @@ import asyncio
 import gc
 import inspect
 import math
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Awaitable, Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -273,6 +274,8 @@ class Supervisor:
         self.stuck: list[str] = []
         self._tasks: list[asyncio.Task[None]] = []
         self._done = asyncio.Event()
+        # Process CPU seconds while the tasks ran (``wait``): the benchmarks' measure beside the wall time.
+        self.cpu_s = math.nan
 
     def start(self, name: str, coro: Awaitable[None]) -> None:
         task = asyncio.ensure_future(coro)
@@ -319,9 +322,11 @@ class Supervisor:
         collections over everything else cost a lock-step run several per cent.
         """
         gc.freeze()
+        cpu_start_s = time.process_time()
         try:
             await self._wait()
         finally:
+            self.cpu_s = time.process_time() - cpu_start_s
             gc.unfreeze()
 
     async def _wait(self) -> None:

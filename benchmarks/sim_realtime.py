@@ -2,25 +2,31 @@
 
 Runs the whole app (plant, perception, estimator, controller, safety gate,
 actuation, referee, every message into the run log) in lock-step time on
-each scenario and prints how many simulated seconds one wall-clock second of
-the run loop buys; the goal is >= 30x. Writing the outputs from the log
-(summary, CSV, plot) is timed separately. Also prints the cost of the two
-hottest steps.
+each scenario, on the event loop ``avapp --sim --fast`` runs on (uvloop), and
+prints how many simulated seconds one second of the run loop buys; the goal
+is >= 30x. Two measures: wall-clock (what a user waits; it suffers from
+whatever else the machine runs) and the process's CPU time (what the run
+itself costs, the steadier figure on a shared machine). Writing the outputs
+from the log (summary, CSV, plot) is timed separately. Also prints the cost
+of the two hottest steps.
 
-    python -m benchmarks.sim_realtime [--repeat N]
+    python -m benchmarks.sim_realtime [--repeat N] [--scenario NAME ...]
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import statistics
 import tempfile
 import timeit
+from collections.abc import Coroutine
 from pathlib import Path
+from typing import Any
 
 from avapp import log
-from avapp.app import build_app
+from avapp.app import App, build_app
 from avapp.config import load_config
 from avapp.messages import VehicleState
 from avapp.pipeline.nodes import ControllerNode
@@ -30,14 +36,23 @@ from avapp.sim.platform import SimPlatform
 GOAL_REALTIME_FACTOR = 30.0
 
 
-def run_once(scenario: str) -> tuple[float, float, float]:
-    """Simulated seconds, run-loop wall seconds and output wall seconds of one run."""
+def _run_loop(coro: Coroutine[Any, Any, int]) -> int:
+    """As ``avapp.main`` runs the app: on uvloop when it is installed."""
+    try:
+        import uvloop
+    except ImportError:  # pragma: no cover - uvloop is a dependency
+        return asyncio.run(coro)
+    return int(uvloop.run(coro))
+
+
+def run_once(scenario: str) -> tuple[float, float, float, float]:
+    """Simulated seconds, run-loop wall and CPU seconds, output wall seconds of one run."""
     with tempfile.TemporaryDirectory() as out:
-        app = build_app(load_config(), RunOptions(scenario=scenario, fast=True, out_dir=Path(out)))
-        code = asyncio.run(app.run())
-        if code != 0 or app.summary is None:
+        app: App = build_app(load_config(), RunOptions(scenario=scenario, fast=True, out_dir=Path(out)))
+        code = _run_loop(app.run())
+        if code != 0 or app.summary is None or app._supervisor is None:
             raise SystemExit(f"{scenario}: run failed with exit code {code}")
-        return float(app.summary["duration_s"]), app.loop_wall_s, app.outputs_wall_s
+        return float(app.summary["duration_s"]), app.loop_wall_s, app._supervisor.cpu_s, app.outputs_wall_s
 
 
 def step_costs_us(scenario: str) -> tuple[float, float]:
@@ -64,18 +79,26 @@ def step_costs_us(scenario: str) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--scenario", action="append", help="only this scenario (repeatable; default: all)")
     args = parser.parse_args()
     log.configure("warning")
+    scenarios = args.scenario or [name for name, _ in SimPlatform.list_scenarios()]
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"load average {load:.2f} on {os.cpu_count()} CPUs; median of {args.repeat} runs each")
     print(
-        f"{'scenario':12s} {'sim s':>8s} {'loop s':>8s} {'realtime x':>11s} {'outputs s':>10s}"
-        f"   (goal >= {GOAL_REALTIME_FACTOR:.0f}x)"
+        f"{'scenario':12s} {'sim s':>8s} {'loop s':>8s} {'cpu s':>8s} {'realtime x':>11s} {'cpu x':>8s}"
+        f" {'outputs s':>10s}   (goal >= {GOAL_REALTIME_FACTOR:.0f}x)"
     )
-    for name, _ in SimPlatform.list_scenarios():
+    for name in scenarios:
         runs = [run_once(name) for _ in range(args.repeat)]
         sim_s = runs[0][0]
         loop_s = statistics.median(r[1] for r in runs)
-        outputs_s = statistics.median(r[2] for r in runs)
-        print(f"{name:12s} {sim_s:8.2f} {loop_s:8.3f} {sim_s / loop_s:10.1f}x {outputs_s:10.3f}")
+        cpu_s = statistics.median(r[2] for r in runs)
+        outputs_s = statistics.median(r[3] for r in runs)
+        print(
+            f"{name:12s} {sim_s:8.2f} {loop_s:8.3f} {cpu_s:8.3f} {sim_s / loop_s:10.1f}x"
+            f" {sim_s / cpu_s:7.1f}x {outputs_s:10.3f}"
+        )
     world_us, follower_us = step_costs_us("cone-track")
     print(f"SimWorld.step(0.01 s, 4 substeps): {world_us:.1f} us; PathFollower.step: {follower_us:.1f} us")
 
