@@ -19,6 +19,10 @@ import numpy.typing as npt
 _TWO_PI = 2.0 * math.pi
 # A search over at most this many segments runs on Python floats (cheaper than numpy's per-call cost).
 _SCALAR_SEARCH_MAX = 96
+# The scalar search skips whole blocks of this many segments that cannot hold the closest point:
+# each has a bounding circle, ``_BLOCK_SLACK_M`` wider than its vertices need (rounding).
+_BLOCK = 8
+_BLOCK_SLACK_M = 1e-9
 
 
 def wrap_angle(angle_rad: float) -> float:
@@ -110,6 +114,16 @@ class Path:
         self._dx_list: list[float] = d[:, 0].tolist()
         self._dy_list: list[float] = d[:, 1].tolist()
         self._seg_len2_list: list[float] = self._seg_len2.tolist()
+        # Each block's bounding circle: the box of its vertices (end point included), centre and half diagonal.
+        starts = np.arange(0, self._n_seg, _BLOCK)
+        low = np.minimum.reduceat(pts[:-1], starts)
+        high = np.maximum.reduceat(pts[:-1], starts)
+        ends = pts[np.minimum(starts + _BLOCK, self._n_seg)]
+        low, high = np.minimum(low, ends), np.maximum(high, ends)
+        centre = 0.5 * (low + high)
+        self._block_x: list[float] = centre[:, 0].tolist()
+        self._block_y: list[float] = centre[:, 1].tolist()
+        self._block_r: list[float] = (0.5 * np.hypot(*(high - low).T) + _BLOCK_SLACK_M).tolist()
         self._heading: list[float] = heading.tolist()
         # Unwrapped heading at segment midpoints: interpolating it linearly
         # gives a heading that is exact for a uniformly sampled arc, so the
@@ -159,7 +173,7 @@ class Path:
             lo = max(bisect_right(s, s[h] - self._window_m) - 1, 0)
             hi = min(bisect_right(s, s[h + 1] + self._window_m), self._n_seg)
         if hi - lo <= _SCALAR_SEARCH_MAX:
-            i, tk = self._closest_scalar(x_m, y_m, lo, hi)
+            i, tk = self._closest_scalar(x_m, y_m, lo, hi, lo if hint_index is None else h)
         else:
             px = x_m - self._ax[lo:hi]
             py = y_m - self._ay[lo:hi]
@@ -187,13 +201,60 @@ class Path:
             y_m=cy,
         )
 
-    def _closest_scalar(self, x_m: float, y_m: float, lo: int, hi: int) -> tuple[int, float]:
+    def _closest_scalar(self, x_m: float, y_m: float, lo: int, hi: int, near: int) -> tuple[int, float]:
         """The segment in ``[lo, hi)`` closest to the point and its ``t``: the numpy search, one float at a time.
 
         The same operations in the same order, so the same result to the bit
-        (the first segment on ties); a hinted window of a few dozen segments
-        is cheaper so than as a dozen numpy calls.
+        (the first segment on ties). The block of ``near`` (the hint) goes
+        first; a block whose bounding circle is farther than the best so far
+        cannot hold the closest segment, nor one as close, and is skipped.
         """
+        if not (math.isfinite(x_m) and math.isfinite(y_m)):
+            return self._closest_in_order(x_m, y_m, lo, hi)
+        first = near // _BLOCK
+        best_i, best_t, best_d2 = self._scan(
+            x_m, y_m, max(lo, first * _BLOCK), min(hi, (first + 1) * _BLOCK), -1, 0.0, math.inf
+        )
+        block_x, block_y, block_r, hypot, slack = (
+            self._block_x,
+            self._block_y,
+            self._block_r,
+            math.hypot,
+            _BLOCK_SLACK_M,
+        )
+        for block in range(lo // _BLOCK, (hi - 1) // _BLOCK + 1):
+            if block == first:
+                continue
+            gap = hypot(x_m - block_x[block], y_m - block_y[block]) - block_r[block] - slack
+            if gap > 0.0 and gap * gap > best_d2:
+                continue
+            best_i, best_t, best_d2 = self._scan(
+                x_m, y_m, max(lo, block * _BLOCK), min(hi, (block + 1) * _BLOCK), best_i, best_t, best_d2
+            )
+        return best_i, best_t
+
+    def _scan(
+        self, x_m: float, y_m: float, lo: int, hi: int, best_i: int, best_t: float, best_d2: float
+    ) -> tuple[int, float, float]:
+        """Segments ``[lo, hi)`` against the best so far (index -1: none): the least squared distance,
+        the lower index on ties. A finite query gives no NaN."""
+        xs, ys, dxs, dys, len2s = self._x, self._y, self._dx_list, self._dy_list, self._seg_len2_list
+        for i in range(lo, hi):
+            px = x_m - xs[i]
+            py = y_m - ys[i]
+            dx = dxs[i]
+            dy = dys[i]
+            t = (px * dx + py * dy) / len2s[i]
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            ex = px - t * dx
+            ey = py - t * dy
+            d2 = ex * ex + ey * ey
+            if d2 < best_d2 or best_i < 0 or (d2 == best_d2 and i < best_i):
+                best_i, best_t, best_d2 = i, t, d2
+        return best_i, best_t, best_d2
+
+    def _closest_in_order(self, x_m: float, y_m: float, lo: int, hi: int) -> tuple[int, float]:
+        """Every segment in order, with argmin's rules: the first minimum, or the first NaN if any."""
         xs, ys, dxs, dys, len2s = self._x, self._y, self._dx_list, self._dy_list, self._seg_len2_list
         best_i, best_t, best_d2 = lo, 0.0, math.inf
         for i in range(lo, hi):
@@ -206,7 +267,6 @@ class Path:
             ex = px - t * dx
             ey = py - t * dy
             d2 = ex * ex + ey * ey
-            # argmin's rule: the first minimum, or the first NaN if there is one.
             if d2 < best_d2 or i == lo or (d2 != d2 and best_d2 == best_d2):
                 best_i, best_t, best_d2 = i, t, d2
         return best_i, best_t

@@ -127,6 +127,16 @@ def test_scalar_window_search_is_the_numpy_search_to_the_bit(monkeypatch: pytest
         for x, y, h in zip(*rng.uniform(-4, 4, (2, 500)), rng.integers(0, 299, 500), strict=True)
     ]
     queries += [(0.0, 0.0, 10), (math.nan, 0.0, 5), (3.0, 0.0, 0)]
-    scalar = [repr(path.project(x, y, hint_index=h)) for x, y, h in queries]
+    # A closed square of 40 segments searched whole: ties between its first and last segment.
+    square = Path([[0.0, 0.0], *([x, 0.0] for x in np.linspace(0.1, 1.0, 10)), [1.0, 1.0], [0.0, 1.0], [0.0, 0.0]])
+    corners = [(0.0, 0.0, None), (-0.5, -0.5, None), (0.5, 0.5, None), (1.0, 1.0, None), (0.05, 0.0, 0)]
+
+    def answers() -> list[str]:
+        return [repr(path.project(x, y, hint_index=h)) for x, y, h in queries] + [
+            repr(square.project(x, y, hint_index=h)) for x, y, h in corners
+        ]
+
+    scalar = answers()
+    assert square.project(0.0, 0.0).index == 0
     monkeypatch.setattr(path_module, "_SCALAR_SEARCH_MAX", 0)
-    assert [repr(path.project(x, y, hint_index=h)) for x, y, h in queries] == scalar
+    assert answers() == scalar
