@@ -107,7 +107,9 @@ class StatePredictor:
         max_steer = p.max_steer_rad
         lf, lr, wheelbase = p.cg_to_front_m, p.cg_to_rear_m, p.wheelbase_m
         cf, cr = p.cornering_stiffness_front_n_per_rad, p.cornering_stiffness_rear_n_per_rad
+        neg_cf, neg_cr = -cf, -cr
         inv_m, inv_iz = 1.0 / p.mass_kg, 1.0 / p.yaw_inertia_kgm2
+        half_h_s = 0.5 * h_s
         fy_f_max, fy_r_max = self._max_fy_front_n, self._max_fy_rear_n
         abs_vx = abs(vx)
         kinematic = abs_vx < _KINEMATIC_BELOW_MPS
@@ -154,32 +156,39 @@ class StatePredictor:
                 # d(vy)/dt, d(r)/dt at the start of the step, then at its Euler end.
                 # Slip angles in each wheel's frame (the front axle's velocity
                 # rotated by the steering angle); linear tyres, clipped at mu Fz.
-                vx_cos_d, vx_sin_d = vx * cos_d, vx * sin_d
+                vx_cos_d = vx * cos_d
+                vx_sin_d = vx * sin_d
                 vyf = vy + lf * r
-                fy_f = -cf * atan2(-vx_sin_d + vyf * cos_d, abs(vx_cos_d + vyf * sin_d))
-                fy_r = -cr * atan2(vy - lr * r, abs_vx)
+                fy_f = neg_cf * atan2(-vx_sin_d + vyf * cos_d, abs(vx_cos_d + vyf * sin_d))
+                fy_r = neg_cr * atan2(vy - lr * r, abs_vx)
                 fy_f = fy_f if fy_f < fy_f_max else fy_f_max
                 fy_f = (fy_f if fy_f > -fy_f_max else -fy_f_max) * cos_d
                 fy_r = fy_r if fy_r < fy_r_max else fy_r_max
                 fy_r = fy_r if fy_r > -fy_r_max else -fy_r_max
                 vy_dot1 = (fy_f + fy_r) * inv_m - vx * r
                 r_dot1 = (lf * fy_f - lr * fy_r) * inv_iz
-                vy2, r2, yaw2 = vy + vy_dot1 * h_s, r + r_dot1 * h_s, yaw + r * h_s
+                vy2 = vy + vy_dot1 * h_s
+                r2 = r + r_dot1 * h_s
+                yaw2 = yaw + r * h_s
                 vyf = vy2 + lf * r2
-                fy_f = -cf * atan2(-vx_sin_d + vyf * cos_d, abs(vx_cos_d + vyf * sin_d))
-                fy_r = -cr * atan2(vy2 - lr * r2, abs_vx)
+                fy_f = neg_cf * atan2(-vx_sin_d + vyf * cos_d, abs(vx_cos_d + vyf * sin_d))
+                fy_r = neg_cr * atan2(vy2 - lr * r2, abs_vx)
                 fy_f = fy_f if fy_f < fy_f_max else fy_f_max
                 fy_f = (fy_f if fy_f > -fy_f_max else -fy_f_max) * cos_d
                 fy_r = fy_r if fy_r < fy_r_max else fy_r_max
                 fy_r = fy_r if fy_r > -fy_r_max else -fy_r_max
                 vy_dot2 = (fy_f + fy_r) * inv_m - vx * r2
                 r_dot2 = (lf * fy_f - lr * fy_r) * inv_iz
-                cos1, sin1, cos2, sin2 = cos(yaw), sin(yaw), cos(yaw2), sin(yaw2)
-                x += 0.5 * ((vx * cos1 - vy * sin1) + (vx * cos2 - vy2 * sin2)) * h_s
-                y += 0.5 * ((vx * sin1 + vy * cos1) + (vx * sin2 + vy2 * cos2)) * h_s
-                yaw += 0.5 * (r + r2) * h_s
-                vy += 0.5 * (vy_dot1 + vy_dot2) * h_s
-                r += 0.5 * (r_dot1 + r_dot2) * h_s
+                cos1 = cos(yaw)
+                sin1 = sin(yaw)
+                cos2 = cos(yaw2)
+                sin2 = sin(yaw2)
+                # 0.5 * a * h rounds as a * (h / 2): halving is exact.
+                x += ((vx * cos1 - vy * sin1) + (vx * cos2 - vy2 * sin2)) * half_h_s
+                y += ((vx * sin1 + vy * cos1) + (vx * sin2 + vy2 * cos2)) * half_h_s
+                yaw += (r + r2) * half_h_s
+                vy += (vy_dot1 + vy_dot2) * half_h_s
+                r += (r_dot1 + r_dot2) * half_h_s
             t_s += h_s
         stamp_s = state.stamp_s + horizon_s
         if state.__class__ is not VehicleState:
