@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import time
 
 import cv2
@@ -70,7 +71,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--cycles", type=int, default=30)
     parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument(
+        "--opencv-threads", type=int, default=None, help="cv2.setNumThreads (default: the node's, the cores less one)"
+    )
     args = parser.parse_args()
+    cv2.setNumThreads(max(1, (os.cpu_count() or 2) - 1) if args.opencv_threads is None else args.opencv_threads)
+    print(f"{os.cpu_count()} cores, load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}; "
+          f"OpenCV threads {cv2.getNumThreads()}")  # fmt: skip
     jpegs = frames()
     config = StereoConfig()
     rig = load_rig("r2g")

@@ -47,6 +47,10 @@ Per pair and frame (``StereoObstacles.process``):
    A track is published once seen in ``confirm_cycles`` cycles (a one-frame mismatch at an
    occluding edge is not an obstacle).
 
+SGBM spreads over every core OpenCV has; beside the 100 Hz loop that lengthened the control
+period (``benchmarks/stereo.py``: p99 lateness 1.2 -> 11 ms on 2 cores), so the node
+leaves a core free (``opencv_threads``, process-wide while it runs).
+
 The node (``StereoNode``) reads the cameras' latest frames (the side-by-side JPEG
 ``camera_<name>`` topics, decoded grey, at half size when the eyes are at least twice the
 matching size), works in an executor at ``rate_hz``, and publishes one ``ObstacleList``
@@ -57,6 +61,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -120,6 +125,14 @@ class StereoConfig(Settings):
     )
     track_gate_m: float = setting(0.20, unit="m", above=0.0, help="an obstacle within this of a track continues it")
     track_timeout_s: float = setting(0.5, unit="s", above=0.0, help="a track unseen this long ends")
+    opencv_threads: int = setting(
+        -1,
+        unit="1",
+        min=-1,
+        max=64,
+        help="OpenCV's threads in the process while stereo runs (process-wide): -1 = the cores less one, left to"
+        " the control loop (with all cores SGBM lengthened its p99 period 10x on 2 cores); 0 = OpenCV's default",
+    )
     confirm_cycles: int = setting(2, unit="1", min=1, max=10, help="cycles a track is seen in before it is published")
 
     def validate(self) -> None:
@@ -637,10 +650,23 @@ class StereoNode(Node):
         self.trigger = Rate(rate_hz)
         self.match_width_px = match_width_px
         self.reduce = 1
+        self._opencv_threads: int | None = None
         self.health = DeviceHealth(self.name)
         self._seen: dict[str, int] = {}
         self.times = StageTimes()
         self.cycles = 0
+
+    def limit_threads(self, threads: int) -> None:
+        """OpenCV's thread count while the node runs (-1: the cores less one; 0: unchanged); ``close`` restores it."""
+        if threads == 0:
+            return
+        self._opencv_threads = cv2.getNumThreads()
+        cv2.setNumThreads(max(1, (os.cpu_count() or 2) - 1) if threads < 0 else threads)
+
+    def close(self) -> None:
+        if self._opencv_threads is not None:
+            cv2.setNumThreads(self._opencv_threads)
+            self._opencv_threads = None
 
     def _cycle(
         self, frames: dict[str, CompressedImage], stamp_s: float, cones: ConeDetections | None, motion: Any
@@ -702,4 +728,6 @@ def stereo_nodes(ctx: BuildContext, devices: Devices) -> list[Node]:
         return work
 
     topics = {name: camera_topic(name, ctx.config.drivers.camera_rate_hz) for name in names}
-    return [StereoNode(build, topics, rate_hz=config.rate_hz, match_width_px=config.width_px)]
+    node = StereoNode(build, topics, rate_hz=config.rate_hz, match_width_px=config.width_px)
+    node.limit_threads(config.opencv_threads)
+    return [node]

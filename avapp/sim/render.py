@@ -103,6 +103,10 @@ _ATLAS_CACHE = 8
 _LAYOUT_CACHE = 4
 # Most solids in one view ordered pair by pair (n^2 work and memory).
 _MAX_ORDERED_SOLIDS = 1500
+# Boxes' and walls' texture coordinates are computed every this many pixels and warped between.
+_TEXTURE_STEP_PX = 4
+# The texture's gain 1.0 as a uint8 (its steps of 1/128 are 0.8 % of a face's brightness).
+_GAIN_ONE = 128.0
 # Noise bank margin (px): each frame reads the bank at a random offset.
 _NOISE_PAD_PX = 32
 _BLACK_LEVEL_DN = 4.0
@@ -1000,7 +1004,12 @@ class SceneRenderer:
             _join([cone_solids(self.style, ConeLayout.of(scenario.cones_xy)), self._static], self.style)
         )
         self.solids = self._standing.solids
-        self._surface = _surface_texture(self.seed) if self.style.solid_texture > 0.0 else None
+        self._surface: Image | None = None
+        if self.style.solid_texture > 0.0:
+            # The pattern as a gain per channel, 1 + amplitude x pattern, in 1/_GAIN_ONE steps.
+            pattern = _GAIN_ONE * (1.0 + self.style.solid_texture * _surface_texture(self.seed))
+            gain = np.clip(np.rint(pattern), 0, 255).astype(np.uint8)
+            self._surface = np.ascontiguousarray(cv2.merge([gain] * 3))
         self.atlas = FloorAtlas.covering(self.texture, self.style.max_range_m)
         self._atlas_lock = threading.Lock()
         self._atlas_cache: dict[tuple[float, float, float], Image] = {}
@@ -1376,41 +1385,50 @@ class SceneRenderer:
                 continue
             poly = np.rint((outline(p) - (x0, y0)) * scale).astype(np.int32)
             cv2.fillPoly(labels, [poly], int(p) if textured[p] else -1, cv2.LINE_8, _SHIFT)
-        rows, cols = np.nonzero(labels >= 0)
-        if len(rows) == 0:
-            return
-        which = labels[rows, cols]
-        faces = solids.faces[drawn_ids]  # (P, 4, 3) map frame
-        origin = faces[:, 0]
-        e_u = faces[:, 1] - faces[:, 0]
-        e_u /= np.maximum(np.linalg.norm(e_u, axis=1, keepdims=True), 1e-12)
-        e_v = faces[:, 3] - faces[:, 0]
-        e_v -= (e_v * e_u).sum(axis=1, keepdims=True) * e_u
-        e_v /= np.maximum(np.linalg.norm(e_v, axis=1, keepdims=True), 1e-12)
-        normal = solids.normals[drawn_ids]
-        rays = view.model.pixel_rays()[rows + y0, cols + x0] @ camera_from_map  # map frame directions
-        n = normal[which]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = ((origin[which] - position) * n).sum(axis=1) / (rays * n).sum(axis=1)
-        point = position + rays * t[:, None] - origin[which]
-        texel = self.style.solid_texel_m
-        # Each face starts at its own place in the texture (faces do not repeat one another).
-        shift = (drawn_ids[which] * 7919 % 4093).astype(np.float64)
-        u = ((point * e_u[which]).sum(axis=1) / texel + shift).astype(np.float32)
-        v = ((point * e_v[which]).sum(axis=1) / texel + 3.0 * shift).astype(np.float32)
         surface = self._surface
         assert surface is not None
-        size = surface.shape[0]
-        # remap wants both sides under 32767: the pixels as rows of 4096.
-        count = len(u)
-        pad = -count % 4096
-        map_u = np.concatenate([np.mod(u, size), np.zeros(pad, np.float32)]).reshape(-1, 4096)
-        map_v = np.concatenate([np.mod(v, size), np.zeros(pad, np.float32)]).reshape(-1, 4096)
-        sampled = cv2.remap(surface, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP).reshape(-1)[:count]
-        gain = 1.0 + np.float32(self.style.solid_texture) * sampled
-        gain = np.where(np.isfinite(gain), gain, np.float32(1.0))
-        pixels = image[rows + y0, cols + x0].astype(np.float32) * gain[:, None]
-        image[rows + y0, cols + x0] = np.clip(np.rint(pixels), 0, 255).astype(np.uint8)
+        rays_all = view.model.pixel_rays()
+        texel = self.style.solid_texel_m
+        step = _TEXTURE_STEP_PX
+        for p in np.flatnonzero(textured).tolist():
+            # The face's pixels in the label image's frame.
+            fx0 = max(x0, math.floor(float(lo[p, 0])) - 1)
+            fy0 = max(y0, math.floor(float(lo[p, 1])) - 1)
+            fx1 = min(x1, math.ceil(float(hi[p, 0])) + 2)
+            fy1 = min(y1, math.ceil(float(hi[p, 1])) + 2)
+            if fx1 <= fx0 or fy1 <= fy0:
+                continue
+            mask = cv2.compare(labels[fy0 - y0 : fy1 - y0, fx0 - x0 : fx1 - x0], p, cv2.CMP_EQ)
+            if not cv2.countNonZero(mask):
+                continue
+            face = solids.faces[drawn_ids[p]]  # (4, 3) map frame
+            origin = face[0]
+            e_u = face[1] - face[0]
+            e_u /= max(float(np.linalg.norm(e_u)), 1e-12)
+            e_v = face[3] - face[0]
+            e_v -= float(e_v @ e_u) * e_u
+            e_v /= max(float(np.linalg.norm(e_v)), 1e-12)
+            normal = solids.normals[drawn_ids[p]]
+            # Face coordinates (texels) on a grid of every step-th pixel, where each ray meets the
+            # face's plane; they vary smoothly over a planar face, so a bilinear warp fills in the rest.
+            grid = rays_all[fy0 : fy1 + step : step, fx0 : fx1 + step : step] @ camera_from_map  # map frame
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = float((origin - position) @ normal) / (grid @ normal)
+            point = position + grid * t[..., None] - origin
+            shift = float(int(drawn_ids[p]) * 7919 % 4093)
+            uv = np.stack([point @ e_u / texel + shift, point @ e_v / texel + 3.0 * shift], axis=-1)
+            uv = np.nan_to_num(uv, nan=0.0, posinf=0.0, neginf=0.0)
+            # Whole tiles off (the pattern repeats): texel coordinates within remap's fixed-point range.
+            uv -= np.floor(uv.reshape(-1, 2).min(axis=0) / surface.shape[0]) * surface.shape[0]
+            uv = uv.astype(np.float32)
+            size = (fx1 - fx0, fy1 - fy0)
+            inverse = np.array([[1.0 / step, 0.0, 0.0], [0.0, 1.0 / step, 0.0]])
+            full = cv2.warpAffine(
+                uv, inverse, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE
+            )
+            gain = cv2.remap(surface, full, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+            roi = image[fy0:fy1, fx0:fx1]
+            cv2.copyTo(cv2.multiply(roi, gain, scale=1.0 / _GAIN_ONE), mask, roi)
 
     def _sensor(self, view: EyeView, image: Image, sequence: int) -> Image:
         sensor = self.sensor
