@@ -503,9 +503,10 @@ class SimWorld:
             return math.inf
         car_bb = self._car_shape.cache_bb()
         body = self._body
+        x_m, y_m = body.position
         car = _BoxGeometry.make(
-            float(body.position.x),
-            float(body.position.y),
+            float(x_m),
+            float(y_m),
             self._params.body_length_m / 2.0,
             self._params.body_width_m / 2.0,
             float(body.angle),
@@ -582,9 +583,14 @@ class _BoxGeometry:
     @staticmethod
     def make(cx: float, cy: float, half_l: float, half_w: float, yaw_rad: float) -> _BoxGeometry:
         c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-        corners = tuple(
-            (cx + c * lx - s * ly, cy + s * lx + c * ly)
-            for lx, ly in ((half_l, half_w), (-half_l, half_w), (-half_l, -half_w), (half_l, -half_w))
+        # The corners (half_l, half_w), (-half_l, half_w), (-half_l, -half_w), (half_l, -half_w), written out.
+        cl, sl, cw, sw = c * half_l, s * half_l, c * half_w, s * half_w
+        ncl, nsl, ncw, nsw = c * -half_l, s * -half_l, c * -half_w, s * -half_w
+        corners = (
+            (cx + cl - sw, cy + sl + cw),
+            (cx + ncl - sw, cy + nsl + cw),
+            (cx + ncl - nsw, cy + nsl + ncw),
+            (cx + cl - nsw, cy + sl + ncw),
         )
         return _BoxGeometry(cx, cy, half_l, half_w, c, s, corners)
 
