@@ -33,7 +33,8 @@ Per pair and frame (``StereoObstacles.process``):
    fails (too few inliers, tilted beyond ``floor_max_tilt_deg``) keeps the last good plane.
 5. **Obstacles**: points between ``min_height_m`` and ``max_height_m`` above the plane, within
    ``max_range_m``, binned on a ``cell_m`` grid; occupied cells (``min_cell_points``) joined
-   8-connected; each group of at least ``min_cluster_points`` points is an obstacle with the
+   8-connected; each group of at least ``min_cluster_points`` points (that many times
+   (1 m / range)^2 nearer than 1 m: the same solid angle) is an obstacle with the
    95th percentile of its heights and a circle: stereo sees near faces only, so across the
    line of sight the cells give the width, along it the near edge, the object is taken as
    deep as it is wide (or as seen, if deeper), and the circle is the one around that
@@ -117,7 +118,9 @@ class StereoConfig(Settings):
     max_range_m: float = setting(2.5, unit="m", above=0.0, help="obstacles up to this far from base_link")
     cell_m: float = setting(0.03, unit="m", above=0.0, help="grid cell of the clustering")
     min_cell_points: int = setting(3, unit="1", min=1, help="points that make a cell occupied")
-    min_cluster_points: int = setting(25, unit="1", min=1, help="points that make an obstacle")
+    min_cluster_points: int = setting(
+        25, unit="1", min=1, help="points that make an obstacle at 1 m and beyond; x (1 m / range)^2 nearer"
+    )
     max_radius_m: float = setting(0.25, unit="m", above=0.0, help="larger groups (walls) are cut into pieces")
     cone_radius_m: float = setting(0.12, unit="m", above=0.0, help="obstacles this small may be cones")
     cone_match_m: float = setting(
@@ -348,6 +351,10 @@ def cluster_points(
     for lab in range(1, n):
         lo, hi = int(bounds[lab - 1]), int(bounds[lab])
         if hi - lo < config.min_cluster_points:
+            continue
+        # An object of a given size shows ~1/range^2 as many points: nearer, it needs more.
+        range_m = float(np.hypot(*point_xy[lo:hi].mean(axis=0)))
+        if hi - lo < config.min_cluster_points / max(range_m, 0.05) ** 2:
             continue
         cells = point_cells[lo:hi]
         cx = ((cells % side) + 0.5) * cell - reach

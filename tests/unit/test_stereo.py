@@ -246,3 +246,47 @@ def test_a_boxs_footprint_at_1_m_is_within_5_cm(seed: int) -> None:
     # Nothing else rises from an empty floor.
     assert len(obstacles) == 1
     assert isinstance(work.floor, FloorPlane)
+
+
+# --- the node ------------------------------------------------------------------------------------
+
+
+def test_the_node_turns_a_bad_frame_into_one_fault_and_recovers_on_good_frames() -> None:
+    import asyncio
+
+    from avapp.drivers.nodes import camera_topic
+    from avapp.messages import AppEvent, ObstacleList
+    from avapp.pipeline.stereo import StereoNode
+    from avapp.runtime import Inputs, check_wiring
+    from avapp.topics import ALL_TOPICS, EVENTS, OBSTACLES, Bus
+
+    work, frames = _front_frames(0)
+    left, right = frames["front"]
+    _, data = cv2.imencode(".jpg", np.concatenate([left, right], axis=1), [cv2.IMWRITE_JPEG_QUALITY, 95])
+    topic = camera_topic("front", 10.0)
+    node = StereoNode(lambda size: work, {"front": topic}, rate_hz=10.0, match_width_px=320)
+    bus = Bus((*ALL_TOPICS, topic, OBSTACLES))
+    check_wiring([node], bus)
+    inputs = Inputs(bus, node)
+    work.tracker.confirm = 1
+
+    def step(image: CompressedImage | None, now_s: float) -> dict[str, object]:
+        if image is not None:
+            bus.publish(topic, image, now_s)
+        inputs.now_s = now_s
+        out = asyncio.run(node.step(inputs, now_s))
+        return {spec.name: message for spec, message in out.items()}
+
+    assert step(None, 0.0) == {}  # no frame yet: nothing to do
+    broken = step(CompressedImage(0.1, "camera_front", "jpeg", b"\xff\xd8 cut off", 1), 0.1)
+    event = broken[EVENTS.name]
+    assert isinstance(event, AppEvent) and event.kind == "device_fault" and "does not decode" in event.detail
+    assert OBSTACLES.name not in broken
+    assert step(None, 0.2) == {}  # the same frame is not worked twice
+    good = step(CompressedImage(0.25, "camera_front", "jpeg", bytes(data), 2), 0.3)
+    listed = good[OBSTACLES.name]
+    assert isinstance(listed, ObstacleList) and listed.stamp_s == 0.25 and listed.frame_id == "base_link"
+    assert any(math.hypot(o.x_m - CUBE.center_x_m, o.y_m - CUBE.center_y_m) < 0.08 for o in listed.obstacles)
+    recovered = good[EVENTS.name]
+    assert isinstance(recovered, AppEvent) and recovered.kind == "device_recovered"
+    node.close()
