@@ -644,18 +644,46 @@ def _box_box_distance(a: _BoxGeometry, b: _BoxGeometry) -> float:
 
 
 def _corners_to_box(box: _BoxGeometry, corners: tuple[tuple[float, float], ...]) -> float:
-    """``min(box.point_distance(x, y) for x, y in corners)``, inlined (the clearance's inner loop)."""
+    """``min(box.point_distance(x, y) for x, y in corners)`` for four corners, written out (the clearance's
+    inner loop): the same arithmetic, no calls but ``hypot``."""
     cx, cy, c, s, half_l, half_w = box.cx, box.cy, box.cos_yaw, box.sin_yaw, box.half_l, box.half_w
+    ns = -s
     hypot = math.hypot
-    distances = []
-    for x, y in corners:
-        dx, dy = x - cx, y - cy
-        gap_l = abs(c * dx + s * dy) - half_l
-        gap_w = abs(-s * dx + c * dy) - half_w
-        distances.append(hypot(0.0 if gap_l < 0.0 else gap_l, 0.0 if gap_w < 0.0 else gap_w))
-    return min(distances)
+    (x0, y0), (x1, y1), (x2, y2), (x3, y3) = corners
+    dx, dy = x0 - cx, y0 - cy
+    gap_l, gap_w = abs(c * dx + s * dy) - half_l, abs(ns * dx + c * dy) - half_w
+    d0 = hypot(0.0 if gap_l < 0.0 else gap_l, 0.0 if gap_w < 0.0 else gap_w)
+    dx, dy = x1 - cx, y1 - cy
+    gap_l, gap_w = abs(c * dx + s * dy) - half_l, abs(ns * dx + c * dy) - half_w
+    d1 = hypot(0.0 if gap_l < 0.0 else gap_l, 0.0 if gap_w < 0.0 else gap_w)
+    dx, dy = x2 - cx, y2 - cy
+    gap_l, gap_w = abs(c * dx + s * dy) - half_l, abs(ns * dx + c * dy) - half_w
+    d2 = hypot(0.0 if gap_l < 0.0 else gap_l, 0.0 if gap_w < 0.0 else gap_w)
+    dx, dy = x3 - cx, y3 - cy
+    gap_l, gap_w = abs(c * dx + s * dy) - half_l, abs(ns * dx + c * dy) - half_w
+    d3 = hypot(0.0 if gap_l < 0.0 else gap_l, 0.0 if gap_w < 0.0 else gap_w)
+    return min(d0, d1, d2, d3)
 
 
 def _box_segment_distance(box: _BoxGeometry, seg: _SegmentGeometry) -> float:
-    to_ends = min(box.point_distance(seg.ax, seg.ay), box.point_distance(seg.bx, seg.by)) - seg.radius_m
-    return max(0.0, min(to_ends, min(seg.point_distance(x, y) for x, y in box.corners)))
+    """The capsule's end points to the box, the box's corners to the capsule: the point distances
+    of ``_BoxGeometry`` and ``_SegmentGeometry`` written out (the same arithmetic)."""
+    cx, cy, c, s, half_l, half_w = box.cx, box.cy, box.cos_yaw, box.sin_yaw, box.half_l, box.half_w
+    ax, ay, bx, by, radius_m = seg.ax, seg.ay, seg.bx, seg.by, seg.radius_m
+    hypot = math.hypot
+    dx, dy = ax - cx, ay - cy
+    gap_l, gap_w = abs(c * dx + s * dy) - half_l, abs(-s * dx + c * dy) - half_w
+    to_a = hypot(0.0 if gap_l < 0.0 else gap_l, 0.0 if gap_w < 0.0 else gap_w)
+    dx, dy = bx - cx, by - cy
+    gap_l, gap_w = abs(c * dx + s * dy) - half_l, abs(-s * dx + c * dy) - half_w
+    to_b = hypot(0.0 if gap_l < 0.0 else gap_l, 0.0 if gap_w < 0.0 else gap_w)
+    to_ends = min(to_a, to_b) - radius_m
+    ex, ey = bx - ax, by - ay
+    length2 = ex * ex + ey * ey
+    corner_distances = []
+    for x, y in box.corners:
+        t = ((x - ax) * ex + (y - ay) * ey) / length2
+        t = t if t < 1.0 else 1.0  # max(0, min(1, t)), NaN included
+        t = t if t > 0.0 else 0.0
+        corner_distances.append(hypot(x - ax - t * ex, y - ay - t * ey) - radius_m)
+    return max(0.0, min(to_ends, min(corner_distances)))
