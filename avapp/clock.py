@@ -32,6 +32,7 @@ import inspect
 import math
 import time
 from abc import ABC, abstractmethod
+from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 
@@ -167,6 +168,8 @@ class LockstepClock(Clock):
         self._started = False
         # A step the clock ran itself raised: the run is over, nothing steps any more.
         self._halted = False
+        # Message-triggered steps the clock runs itself, due now, in the order of their messages.
+        self._ready: deque[_Inline] = deque()
 
     @property
     def lockstep(self) -> bool:
@@ -227,10 +230,33 @@ class LockstepClock(Clock):
             self._waiting = [w for w in self._waiting if w[2] is not entry]
             heapq.heapify(self._waiting)
 
+    def on_demand(self, step: Callable[[], object]) -> tuple[Callable[[], None], Awaitable[None]]:
+        """A step the clock runs itself whenever asked: ``(request, until)``.
+
+        ``request()`` (from a publish) has ``step()`` run as soon as the step
+        in progress (the publisher's) has finished, before anyone later in the
+        instant, once per request, as a parked task woken by the message
+        would. ``until`` is what the task awaits: cancelled with it, or failed
+        with what a step raised (then the clock stops stepping anyone).
+        """
+
+        def tick() -> float:
+            step()
+            return 0.0  # no deadline: it runs again on the next request
+
+        entry = _Inline(tick, asyncio.get_running_loop().create_future())
+
+        def request() -> None:
+            if not entry.done.done():
+                self._ready.append(entry)
+                self._advance_if_all_wait()
+
+        return request, entry.done
+
     def _advance_if_all_wait(self) -> None:
         if self._advance_scheduled or len(self._waiting) < len(self._participants):
             return
-        if not self._waiting and not self._instant_end:
+        if not self._waiting and not self._instant_end and not self._ready:
             return
         if self._started:
             # Every task has registered: wake the next one now (its task still
@@ -253,7 +279,20 @@ class LockstepClock(Clock):
         waiting = self._waiting
         # Steps the clock runs itself follow one another here until a task
         # must wake, or a new instant begins (the loop gets its turn first).
+        ready = self._ready
         while not self._halted and len(waiting) >= len(self._participants):
+            if ready:
+                # A message's step: before anything else, as soon as its publisher is done.
+                entry = ready.popleft()
+                if entry.done.done():
+                    continue
+                try:
+                    entry.tick()
+                except Exception as error:
+                    self._halted = True
+                    entry.done.set_exception(error)
+                    return
+                continue
             if self._instant_end and (not waiting or waiting[0][0] > self._now_s):
                 # Everyone due now has stepped: the instant is over.
                 callbacks, self._instant_end = self._instant_end, []

@@ -34,7 +34,7 @@ from collections.abc import Awaitable, Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from avapp.clock import Clock, PeriodStats, run_periodic
+from avapp.clock import Clock, LockstepClock, PeriodStats, run_periodic
 from avapp.topics import Bus, TopicSpec
 
 T = TypeVar("T")
@@ -221,6 +221,25 @@ async def run_node(
     if not isinstance(trigger, OnMessage):
         # A plain step may be run by a lock-step clock itself, without a loop trip per tick.
         await run_periodic(clock, node.name, trigger.hz, step_at, stats=stats, inline=not is_async)
+        return
+    if not is_async and isinstance(clock, LockstepClock):
+        # A plain step on a lock-step clock: the clock runs it after each
+        # publish, as soon as the publisher is done, without waking a task.
+        handle = clock.participant(node.name)
+        handle.park()  # it never holds time by itself
+
+        def on_message() -> None:
+            now_s = clock.now()
+            if stats is not None:
+                stats.record(now_s)
+            step_at(now_s)
+
+        request, until = clock.on_demand(on_message)
+        bus[trigger.topic].on_publish(request)
+        try:
+            await until
+        finally:
+            handle.close()
         return
     handle = clock.participant(node.name)
     try:

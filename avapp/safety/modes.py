@@ -311,10 +311,11 @@ class DriverModes:
 
         # No arming or mode change in a tick with a stop, nor in the tick of a reset:
         # leaving a stop takes a press of its own.
-        stopped_now = any(MODE_SEVERITY[e] >= Severity.SOFT_STOP for e in events)
         applied: list[ModeEvent] = []
         before = self.mode
-        for event in EVENT_ORDER:
+        # Most ticks have no event: nothing to order or apply.
+        stopped_now = bool(events) and any(MODE_SEVERITY[e] >= Severity.SOFT_STOP for e in events)
+        for event in EVENT_ORDER if events else ():
             if event not in events:
                 continue
             if event is ModeEvent.ARM and (stopped_now or ModeEvent.RESET in events):

@@ -92,15 +92,15 @@ class TruthStateEstimator:
 
     def step(self, car: SimTruth, now_s: float) -> VehicleState:
         c = self.config
-        n = self.rng.standard_normal(6)
+        n0, n1, n2, n3, n4, n5 = self.rng.standard_normal(6).tolist()
         return VehicleState(
             stamp_s=now_s,
-            x_m=car.x_m + c.position_noise_m * float(n[0]),
-            y_m=car.y_m + c.position_noise_m * float(n[1]),
-            yaw_rad=car.yaw_rad + c.yaw_noise_rad * float(n[2]),
-            vx_mps=car.vx_mps + c.velocity_noise_mps * float(n[3]),
-            vy_mps=car.vy_mps + c.velocity_noise_mps * float(n[4]),
-            yaw_rate_radps=car.yaw_rate_radps + c.yaw_rate_noise_radps * float(n[5]),
+            x_m=car.x_m + c.position_noise_m * n0,
+            y_m=car.y_m + c.position_noise_m * n1,
+            yaw_rad=car.yaw_rad + c.yaw_noise_rad * n2,
+            vx_mps=car.vx_mps + c.velocity_noise_mps * n3,
+            vy_mps=car.vy_mps + c.velocity_noise_mps * n4,
+            yaw_rate_radps=car.yaw_rate_radps + c.yaw_rate_noise_radps * n5,
             steer_angle_rad=car.steer_angle_rad,
             frame_id=FRAME_MAP,
         )

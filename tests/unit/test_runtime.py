@@ -182,3 +182,90 @@ def test_a_task_that_ends_on_its_own_is_a_crash(ending: str) -> None:
     assert crash.task == "ends"
     expected = {"return": "returned", "raise": "RuntimeError: boom", "cancel": "cancelled"}[ending]
     assert expected in crash.cause
+
+
+@pytest.mark.parametrize("plain", [True, False])
+def test_a_message_step_runs_right_after_its_publisher(plain: bool) -> None:
+    """A plain message-triggered step (run by the lock-step clock itself) keeps a woken task's order."""
+    log: list[tuple[str, float]] = []
+
+    class Publisher(Node):
+        name = "publisher"
+        outputs = (A,)
+        trigger = Rate(100.0)
+
+        def step(self, inputs: Inputs, now_s: float) -> Outputs:
+            log.append(("publisher", now_s))
+            return {A: Tick(now_s, 1)}
+
+    class Later(Node):
+        name = "later"
+        trigger = Rate(100.0)
+
+        def step(self, inputs: Inputs, now_s: float) -> Outputs | None:
+            log.append(("later", now_s))
+            if now_s >= 0.03:
+                raise StopRun("enough")
+            return None
+
+    class OnA(Node):
+        name = "on_a"
+        inputs = (A,)
+        trigger = OnMessage(A)
+
+        def step(self, inputs: Inputs, now_s: float) -> Outputs | None:
+            log.append(("on_a", now_s))
+            return None
+
+    class AsyncOnA(OnA):
+        async def step(self, inputs: Inputs, now_s: float) -> Outputs | None:  # type: ignore[override]
+            log.append(("on_a", now_s))
+            return None
+
+    async def scenario() -> Supervisor:
+        clock = LockstepClock()
+        bus = Bus((A,))
+        supervisor = Supervisor()
+        for node in (Publisher(), Later(), OnA() if plain else AsyncOnA()):
+            supervisor.start(node.name, run_node(node, bus, clock, on_stop=supervisor.request_stop))
+        await asyncio.wait_for(supervisor.wait(), 5)
+        return supervisor
+
+    supervisor = asyncio.run(scenario())
+    assert not supervisor.crashes and supervisor.stop_reason == "enough"
+    instants = [0.0, 0.01, 0.02, 0.03]
+    assert log == [(name, t) for t in instants for name in ("publisher", "on_a", "later")]
+
+
+def test_a_plain_message_step_that_raises_is_a_crash() -> None:
+    class Publisher(Node):
+        name = "publisher"
+        outputs = (A,)
+        trigger = Rate(100.0)
+
+        def step(self, inputs: Inputs, now_s: float) -> Outputs:
+            return {A: Tick(now_s, 1)}
+
+    class Fails(Node):
+        name = "fails"
+        inputs = (A,)
+        trigger = OnMessage(A)
+
+        def step(self, inputs: Inputs, now_s: float) -> Outputs | None:
+            if now_s >= 0.02:
+                raise RuntimeError("boom")
+            return None
+
+    async def scenario() -> Supervisor:
+        clock = LockstepClock()
+        bus = Bus((A,))
+        supervisor = Supervisor()
+        for node in (Publisher(), Fails()):
+            supervisor.start(node.name, run_node(node, bus, clock, on_stop=supervisor.request_stop))
+        await asyncio.wait_for(supervisor.wait(), 5)
+        return supervisor
+
+    supervisor = asyncio.run(scenario())
+    assert supervisor.stop_reason == "error"
+    (crash,) = supervisor.crashes
+    assert crash.task == "fails" and crash.cause == "RuntimeError: boom"
