@@ -26,6 +26,7 @@ from avapp.profiles import CONTROL_PROFILES, PROFILES, SECTION_NOTES
 from avapp.profiles import ControlProfile as ControlProfile  # re-exported: the type of Config.control
 from avapp.safety.gate import SafetyConfig
 from avapp.vehicle import VehicleParams
+from avapp.view.config import ViewConfig
 
 CONTROLLERS = ("sliding", "pursuit")
 
@@ -311,6 +312,7 @@ class Config(Settings):
     detector: DetectorConfig = field(default_factory=DetectorConfig, metadata=section("cone detection in the images"))
     stereo: StereoConfig = field(default_factory=StereoConfig, metadata=section("stereo obstacles: what is not a cone"))
     logging: LoggingConfig = field(default_factory=LoggingConfig, metadata=section("logs and run outputs"))
+    view: ViewConfig = field(default_factory=ViewConfig, metadata=section("the top view and the live view in a browser"))
     vehicle: dict[str, VehicleParams] = field(default_factory=lambda: dict(PROFILES), metadata=section(_VEHICLE_HELP))
     control: dict[str, ControlProfile] = field(
         default_factory=lambda: dict(CONTROL_PROFILES), metadata=section(_CONTROL_HELP)

@@ -51,6 +51,14 @@ class ViewConfig(Settings):
     status_rate_hz: float = setting(
         10.0, unit="Hz", above=0.0, max=50.0, help="status updates and camera frames sent to the page per second"
     )
+    rig: str = setting(
+        "vehicle", help='camera rig of the top view: "vehicle" = the rig named after the vehicle profile, or a rig'
+    )
+    homography_dir: str = setting(
+        "none",
+        help="folder of avapp topview-calibrate files (<pair>.yaml): each replaces that pair's pose in the top view"
+        ' ("none": the rig\'s poses)',
+    )
     max_clients: int = setting(8, unit="1", min=1, max=64, help="connections served at once (more get 503)")
 
     def resolved_token(self) -> str | None:

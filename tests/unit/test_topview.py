@@ -360,3 +360,27 @@ def test_calibration_refuses_bad_input_with_one_line(
 
 def test_topview_calibrate_is_a_subcommand() -> None:
     assert SUBCOMMANDS["topview-calibrate"] == "avapp.view.calibrate:main"
+
+
+def test_the_renderer_decodes_wide_frames_at_half_size_and_encodes_the_view() -> None:
+    """From side-by-side JPEG frames (as the camera topics carry them) to the top view's JPEG."""
+    from avapp.messages import CompressedImage
+    from avapp.view.nodes import TopViewRenderer
+
+    renderer = SceneRenderer(scenario([(0.7, 0.0)]), seed=0, style=MEASURE_STYLE, sensor=IDEAL_SENSOR)
+    frames: dict[str, CompressedImage | None] = {}
+    for pair in rig().pairs:
+        eyes = [renderer.render(renderer.eye(eye), Pose2D(0.0, 0.0, 0.0)) for eye in pair.eyes]
+        _, data = cv2.imencode(".jpg", np.hstack(eyes), [cv2.IMWRITE_JPEG_QUALITY, 95])
+        frames[pair.name] = CompressedImage(0.0, f"camera_{pair.name}", "jpeg", data.tobytes(), 1)
+    frames["rear"] = None  # a camera gone: its part of the floor stays dark
+    top = TopViewRenderer(rig(), FRAME, VEHICLE, path_length_m=1.0, jpeg_quality=90)
+    image = cv2.imdecode(np.frombuffer(top.render(frames, Overlays()), np.uint8), cv2.IMREAD_COLOR)
+    assert image.shape == (FRAME.size_px, FRAME.size_px, 3)
+    assert list(top._views) == [(640, 360)]  # 1280 x 720 eyes, decoded at half size
+    c, r = np.rint(FRAME.pixels([(0.7, 0.0)])[0]).astype(int)
+    assert image[r, c].mean() > 200  # the cone, white on the black floor
+    c, r = np.rint(FRAME.pixels([(-1.0, 0.0)])[0]).astype(int)
+    assert image[r, c].mean() < 60
+    second = top.render(frames, Overlays())
+    assert len(second) > 1000 and list(top._views) == [(640, 360)]  # the tables are made once
