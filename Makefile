@@ -7,7 +7,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 SCENARIO ?= cone-track
 
-.PHONY: sim sim-fast test lint bench test-jetson-pins clean
+.PHONY: sim sim-fast test lint browser bench test-jetson-pins clean
 
 $(BIN)/.installed: requirements.txt requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -32,8 +32,18 @@ lint: $(BIN)/.installed
 	$(BIN)/ruff check
 	$(BIN)/mypy
 
-test: lint
+test: lint browser
 	$(BIN)/python -m pytest
+
+# The live-view test drives Debian's Chromium (playwright's own browser download is not reachable).
+# On CI, as root, install it where it is missing; never fail the build over it (the test then skips).
+browser:
+	@if [ -n "$$CI" ] && [ "$$(id -u)" = 0 ] && ! command -v chromium >/dev/null 2>&1; then \
+		if command -v apt-get >/dev/null 2>&1 && apt-get update -qq >/dev/null 2>&1 && \
+			DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null 2>&1; then \
+			echo "chromium installed for the live-view test"; \
+		else echo "chromium not installed: the live-view browser test will skip"; fi; \
+	fi
 
 bench: $(BIN)/.installed
 	$(BIN)/python -m benchmarks.sim_realtime
