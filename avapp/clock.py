@@ -185,7 +185,14 @@ class LockstepClock(Clock):
         self._participants.discard(handle.order)
         self._waiting = [w for w in self._waiting if w[1] != handle.order]
         heapq.heapify(self._waiting)
-        self._advance_if_all_wait()
+        # Through the loop, not at once: a task that ends by crashing removes
+        # itself before the supervisor hears of it, and must not let the clock
+        # run on meanwhile (a new instant waits for the loop's next turn).
+        if not self._started:
+            self._advance_if_all_wait()
+        elif not self._advance_scheduled:
+            self._advance_scheduled = True
+            asyncio.get_running_loop().call_soon(self._advance)
 
     def _park(self, handle: Participant) -> None:
         self._participants.discard(handle.order)
@@ -286,11 +293,7 @@ class LockstepClock(Clock):
                 entry = ready.popleft()
                 if entry.done.done():
                     continue
-                try:
-                    entry.tick()
-                except Exception as error:
-                    self._halted = True
-                    entry.done.set_exception(error)
+                if self._tick(entry) is None:
                     return
                 continue
             if self._instant_end and (not waiting or waiting[0][0] > self._now_s):
@@ -318,11 +321,8 @@ class LockstepClock(Clock):
                     turned = False
                 heapq.heappop(waiting)
                 self._now_s = deadline_s
-                try:
-                    next_s = item.tick()
-                except Exception as error:
-                    self._halted = True
-                    item.done.set_exception(error)
+                next_s = self._tick(item)
+                if next_s is None:
                     return
                 heapq.heappush(waiting, (max(next_s, self._now_s), order, item))
                 continue
@@ -332,6 +332,25 @@ class LockstepClock(Clock):
             self._now_s = deadline_s
             item.set_result(None)
             return
+
+    def _tick(self, entry: _Inline) -> float | None:
+        """Run one step the clock steps itself; None if it raised (its task then ends as it would have).
+
+        An error fails the task with it, a cancellation cancels it; either way
+        the run is over and the clock steps no one any more. ``KeyboardInterrupt``
+        and ``SystemExit`` go on up, as out of a task.
+        """
+        try:
+            return entry.tick()
+        except BaseException as error:
+            self._halted = True
+            if isinstance(error, asyncio.CancelledError):
+                entry.done.cancel()
+            elif isinstance(error, Exception):
+                entry.done.set_exception(error)
+            else:
+                raise
+            return None
 
 
 @dataclass
