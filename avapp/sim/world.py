@@ -154,6 +154,9 @@ class SimWorld:
         self._ax_mps2 = 0.0
         self._ay_mps2 = 0.0
         self._lag_share = -math.expm1(-substep_s / params.load_transfer_time_constant_s)
+        # The servo's lag share and slew limit over one substep (``steer_step``'s, worked out once).
+        self._steer_share = -math.expm1(-substep_s / params.steer_time_constant_s)
+        self._steer_step_limit_rad = params.max_steer_rate_radps * substep_s
         self._frame_eps_s = _SUBSTEP_EPS * substep_s
         self._model = VehicleModel(params)
         self._cos_sin_of = (0.0, 1.0, 0.0)
@@ -359,7 +362,29 @@ class SimWorld:
         while queue and queue[0][0] <= now_s + self._frame_eps_s:
             self._servo_target_rad = queue.popleft()[1]
         if self._steer_angle_rad != self._servo_target_rad:
-            self._steer_angle_rad = steer_step(self._steer_angle_rad, self._servo_target_rad, h_s, self._params)
+            if h_s == self._substep_s:
+                self._steer_angle_rad = self._steer_substep(self._steer_angle_rad, self._servo_target_rad)
+            else:
+                self._steer_angle_rad = steer_step(self._steer_angle_rad, self._servo_target_rad, h_s, self._params)
+
+    def _steer_substep(self, steer_angle_rad: float, target_rad: float) -> float:
+        """``steer_step`` over one full substep, its constants worked out once (the same arithmetic).
+
+        ``target_rad`` is finite: the world keeps only finite commands.
+        """
+        max_steer = self._params.max_steer_rad
+        target_rad = target_rad if target_rad < max_steer else max_steer  # _clip, as max(-a, min(a, v))
+        target_rad = target_rad if target_rad > -max_steer else -max_steer
+        error_rad = target_rad - steer_angle_rad
+        if abs(error_rad) <= self._params.servo_deadband_rad:
+            return steer_angle_rad
+        change_rad = error_rad * self._steer_share
+        limit = self._steer_step_limit_rad
+        change_rad = change_rad if change_rad < limit else limit
+        change_rad = change_rad if change_rad > -limit else -limit
+        steer_rad = steer_angle_rad + change_rad
+        steer_rad = steer_rad if steer_rad < max_steer else max_steer
+        return steer_rad if steer_rad > -max_steer else -max_steer
 
     def _substep(self, h_s: float) -> None:
         if (
@@ -468,10 +493,11 @@ class SimWorld:
         cos_a, sin_a = math.cos(angle), math.sin(angle)
         vel_x, vel_y = body.velocity
         current_a, _, duty, battery_v = self._model.motor(self._motor_mode, self._motor_value, self._wheel_speed_mps)
+        x_m, y_m = body.position
         return CarState(
             time_s=self.time_s,
-            x_m=float(body.position.x),
-            y_m=float(body.position.y),
+            x_m=float(x_m),
+            y_m=float(y_m),
             yaw_rad=math.atan2(sin_a, cos_a),
             vx_mps=cos_a * vel_x + sin_a * vel_y,
             vy_mps=-sin_a * vel_x + cos_a * vel_y,

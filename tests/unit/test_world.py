@@ -314,6 +314,19 @@ def test_clearance_matches_brute_force_along_a_wandering_drive() -> None:
 # --- actuator timing ------------------------------------------------------------
 
 
+@pytest.mark.parametrize("params", [R2G, MODEL3])
+def test_the_servos_substep_is_steer_step_to_the_bit(params: VehicleParams) -> None:
+    """The world's servo over one substep, its constants worked out once, is ``steer_step`` exactly."""
+    from avapp.sim.vehicle_model import steer_step
+
+    world = SimWorld(make_scenario(), params)
+    rng = np.random.default_rng(9)
+    for angle, target in rng.uniform(-1.0, 1.0, size=(5000, 2)).tolist():
+        for goal in (target, angle, angle + 1e-4, params.max_steer_rad, -5.0):
+            expected = steer_step(angle, goal, world._substep_s, params)
+            assert world._steer_substep(angle, goal) == expected
+
+
 def test_servo_takes_commands_only_at_its_pwm_frames_after_its_delay() -> None:
     params = dataclasses.replace(R2G, servo_update_hz=50.0, servo_delay_s=0.005)
     world = SimWorld(make_scenario(), params, substep_s=0.001)
