@@ -31,7 +31,9 @@ import asyncio
 import contextlib
 import hmac
 import json
+import math
 import socket
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -46,6 +48,8 @@ REQUEST_TIMEOUT_S = 10.0
 MAX_REQUEST_BYTES = 8 * 1024
 # Server-sent events: a comment this often keeps proxies and phones from closing an idle stream.
 KEEPALIVE_S = 15.0
+# A stream made on demand (the top view) is wanted this long after a still was asked for.
+WANTED_S = 2.0
 
 
 def access_allowed(peer_host: str, given_token: str | None, token: str | None) -> bool:
@@ -68,11 +72,19 @@ class FrameSlot:
     def __init__(self) -> None:
         self.data = b""
         self.sequence = 0
+        self.put_s = -math.inf  # monotonic time of the latest frame
+        self.watchers = 0  # streams open on it
+        self.asked_s = -math.inf  # monotonic time of the latest request for a still
         self._changed = asyncio.Event()
+
+    def wanted(self) -> bool:
+        """Whether anyone looks: a stream is open, or a still was asked for in the last WANTED_S."""
+        return self.watchers > 0 or time.monotonic() - self.asked_s < WANTED_S
 
     def put(self, data: bytes) -> None:
         self.data = data
         self.sequence += 1
+        self.put_s = time.monotonic()
         changed, self._changed = self._changed, asyncio.Event()
         changed.set()
 
@@ -267,7 +279,10 @@ class LiveViewServer:
         await asyncio.wait_for(writer.drain(), CLIENT_TIMEOUT_S)
 
     async def _still(self, writer: asyncio.StreamWriter, slot: FrameSlot, *, head_only: bool) -> None:
-        if not slot.data and not await slot.newer_than(0, CLIENT_TIMEOUT_S):
+        slot.asked_s = time.monotonic()
+        # A frame made while no one looked is old: wait for the next (the top view starts on demand).
+        stale = time.monotonic() - slot.put_s > WANTED_S
+        if (stale or not slot.data) and not await slot.newer_than(slot.sequence, CLIENT_TIMEOUT_S):
             raise _Refused(503, "no frame yet")
         await self._respond(writer, 200, "image/jpeg", slot.data, {"Cache-Control": "no-store"}, head_only=head_only)
 
@@ -285,17 +300,22 @@ class LiveViewServer:
         await asyncio.wait_for(writer.drain(), CLIENT_TIMEOUT_S)
         if head_only:
             return
-        sent = 0
-        while True:
-            if not await slot.newer_than(sent, KEEPALIVE_S):
-                continue
-            sent = slot.sequence
-            data = slot.data
-            part = f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(data)}\r\n\r\n".encode()
-            writer.write(part + data + b"\r\n")
-            # The frames published while this one drains are skipped: the next is the latest.
-            await asyncio.wait_for(writer.drain(), CLIENT_TIMEOUT_S)
-            self.counters.frames[path] = self.counters.frames.get(path, 0) + 1
+        # An old frame (made before anyone looked) is not sent: the stream starts with a new one.
+        sent = slot.sequence if time.monotonic() - slot.put_s > WANTED_S else slot.sequence - 1
+        slot.watchers += 1
+        try:
+            while True:
+                if not await slot.newer_than(sent, KEEPALIVE_S):
+                    continue
+                sent = slot.sequence
+                data = slot.data
+                part = f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(data)}\r\n\r\n"
+                writer.write(part.encode() + data + b"\r\n")
+                # The frames published while this one drains are skipped: the next is the latest.
+                await asyncio.wait_for(writer.drain(), CLIENT_TIMEOUT_S)
+                self.counters.frames[path] = self.counters.frames.get(path, 0) + 1
+        finally:
+            slot.watchers -= 1
 
     async def _events(self, writer: asyncio.StreamWriter, *, head_only: bool) -> None:
         writer.write(

@@ -5,7 +5,8 @@ hands the JPEG to the live view's stream; ``LiveViewNode`` starts the server
 and feeds it the status and the camera frames. Neither publishes a topic the
 car reads, and neither waits on its work: the top view is decoded, warped,
 drawn and encoded in the view's own executor thread, at most one frame in
-flight (a frame that is not done by the next tick makes the tick skip), so
+flight (a frame that is not done by the next tick makes the tick skip), and
+only while someone looks at it (a stream open, or a still asked for), so
 the control loop never waits for the view and a lock-step run stays as it
 would be without it. Both read their topics as feedback (last published).
 """
@@ -13,10 +14,13 @@ would be without it. Both read their topics as feedback (last published).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
+import os
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -52,6 +56,8 @@ Image = npt.NDArray[np.uint8]
 # pixel needs no more, and decoding is most of its cost.
 _FULL_DECODE_MAX_WIDTH_PX = 640
 MAX_FRAME_AGE_S = 1.0
+# Nice value of the view's thread: on a busy car computer the control loop's thread goes first.
+VIEW_NICE = 10
 
 
 def decode_left_eye(image: CompressedImage) -> Image:
@@ -146,6 +152,7 @@ class TopViewNode(Node):
         executor: ThreadPoolExecutor,
         *,
         rate_hz: float,
+        wanted: Callable[[], bool] = lambda: True,
     ) -> None:
         self.renderer = renderer
         self.camera_topics = tuple(camera_topics)
@@ -154,11 +161,13 @@ class TopViewNode(Node):
         self.declares = (COLLISION_VERDICT,)
         self.trigger = Rate(rate_hz)
         self.sink = sink
+        self.wanted = wanted
         self.executor = executor
         self._in_flight: Future[bytes] | None = None
         self._direction = 1
         self.frames = 0
         self.skipped = 0
+        self.unwatched = 0  # ticks with no one looking: nothing composed
         self.failed = 0
         self.render_s: list[float] = []
         self._failure_told = False
@@ -169,6 +178,9 @@ class TopViewNode(Node):
         if self._pending_event is not None:
             out[EVENTS] = self._pending_event
             self._pending_event = None
+        if not self.wanted():
+            self.unwatched += 1
+            return out
         if self._in_flight is not None and not self._in_flight.done():
             self.skipped += 1
             return out
@@ -324,6 +336,12 @@ class LiveViewNode(Node):
         self.executor.shutdown(wait=False, cancel_futures=True)
 
 
+def lower_priority() -> None:
+    """Make the calling thread yield the CPU to the control loop (Linux: a thread has its own nice value)."""
+    with contextlib.suppress(OSError, AttributeError):
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), VIEW_NICE)
+
+
 def _homographies(config: ViewConfig, rig: Rig) -> dict[str, npt.NDArray[np.float64]]:
     """The ground homographies of ``[view] homography_dir`` (``<pair>.yaml`` from topview-calibrate)."""
     from avapp.view.calibrate import read_homography
@@ -351,7 +369,7 @@ def view_nodes(ctx: BuildContext, devices: Devices) -> list[Node]:
     rate = ctx.config.drivers.camera_rate_hz
     topics = [camera_topic(name, rate) for name in devices.cameras]
     rig = load_rig(ctx.vehicle.name if config.rig == "vehicle" else config.rig)
-    executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="view")
+    executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="view", initializer=lower_priority)
     server = LiveViewServer(
         bind=config.bind,
         port=config.port,
@@ -367,7 +385,9 @@ def view_nodes(ctx: BuildContext, devices: Devices) -> list[Node]:
         jpeg_quality=config.jpeg_quality,
         homographies=_homographies(config, rig),
     )
-    top = TopViewNode(renderer, topics, server.topview.put, executor, rate_hz=config.topview_rate_hz)
+    top = TopViewNode(
+        renderer, topics, server.topview.put, executor, rate_hz=config.topview_rate_hz, wanted=server.topview.wanted
+    )
     live = LiveViewNode(
         server,
         topics,

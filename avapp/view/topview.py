@@ -23,9 +23,11 @@ left to the image's left, the car's centre (base_link's origin) in the
 middle. For each camera the homography from top-view pixels to the
 undistorted image and the lens's distortion are fused into one ``cv2.remap``
 table (fixed point), computed once per camera and image size
-(``CameraWarp``). Where cameras overlap (the corners of the car), their
-pixels are blended with weights that fall to zero towards each camera's
-border (a feather of ``feather_m``), so the seams do not show as edges.
+(``CameraWarp``). Where cameras overlap (the corners of the car), each
+pixel is the camera's that sees it nearest its heading, and across the seam
+between two cameras (and towards the border of what one sees) they are
+blended over ``feather_m`` of floor (``blend_weights``), so the seams do not
+show as edges and a cone in an overlap is drawn once.
 
 What stands on the floor is drawn where the floor behind it is: a cone's
 foot is where the cone stands, its tip is smeared away from the camera.
@@ -58,6 +60,10 @@ Image = npt.NDArray[np.uint8]
 _MIN_DEPTH_M = 0.02
 # Default feather of the seams, m on the floor.
 FEATHER_M = 0.15
+# A share this close to 1 is a camera's alone (float32 rounding of w / sum w).
+_SOLO_WEIGHT = 1.0 - 1e-6
+# Where a remap table points for a pixel the camera does not give (outside any image).
+_OUTSIDE_PX = -10.0
 # BGR colours of the overlays.
 _CAR_BGR = (60, 60, 60)
 _CAR_EDGE_BGR = (230, 230, 230)
@@ -199,8 +205,13 @@ class CameraWarp:
     ``roi`` = (row0, row1, col0, col1) of the top view where the eye has
     weight; ``map1``/``map2`` the ``cv2.convertMaps`` table over it;
     ``weight`` (rows, cols, 1) float32 its share of each pixel (the shares
-    of all cameras add up to 1 where any sees the floor). ``source_px`` the
-    image pixels (float, top-view size; NaN where unseen) for tests.
+    of all cameras add up to 1 where any sees the floor). The table comes
+    in two parts: ``map1``/``map2`` over ``roi`` for the pixels that are the
+    camera's alone (remapped straight into the top view; the others point
+    outside the image and are left as they are), and ``seam_map1``/
+    ``seam_map2`` (K, 1) for the K seam pixels (``seam_index``: flat indices
+    within ``roi``) blended with ``seam_weight``. ``source_px`` the image
+    pixels (float, top-view size; NaN where unseen) for tests.
     """
 
     name: str
@@ -211,6 +222,10 @@ class CameraWarp:
     map2: npt.NDArray[np.uint16]
     weight: npt.NDArray[np.float32]
     source_px: npt.NDArray[np.float32]
+    seam_map1: npt.NDArray[np.int16]
+    seam_map2: npt.NDArray[np.uint16]
+    seam_index: npt.NDArray[np.intp]
+    seam_weight: npt.NDArray[np.float32]
 
 
 def source_pixels(
@@ -249,15 +264,43 @@ def source_pixels(
     return result
 
 
-def blend_weights(masks: Sequence[npt.NDArray[np.bool_]], feather_px: float) -> list[npt.NDArray[np.float32]]:
-    """Each camera's share of each pixel: its distance (px) to the border of what it sees, up to
-    ``feather_px``, normalized over the cameras (0 where none sees the floor)."""
-    raw: list[npt.NDArray[np.float32]] = []
-    for mask in masks:
+def blend_weights(
+    masks: Sequence[npt.NDArray[np.bool_]],
+    cameras: Sequence[CameraModel],
+    frame: TopViewFrame,
+    feather_m: float,
+) -> list[npt.NDArray[np.float32]]:
+    """Each camera's share of each pixel (0 where none sees the floor; the shares add up to 1).
+
+    A pixel belongs to the camera that sees it nearest its heading (the
+    smallest bearing off its optical axis, on the floor), so where two
+    cameras overlap each shows its own side and a cone is not drawn twice.
+    Across the line where two cameras' bearings are equal, and towards the
+    border of what a camera sees, the shares fade over ``feather_m`` of floor.
+    """
+    n = frame.size_px
+    cols, rows = np.meshgrid(np.arange(n, dtype=np.float64), np.arange(n, dtype=np.float64))
+    floor = frame.floor(np.column_stack([cols.ravel(), rows.ravel()])).reshape(n, n, 2)
+    feather_px = max(feather_m * frame.px_per_m, 1.0)
+    off_axis: list[FloatArray] = []
+    ranges: list[FloatArray] = []
+    for mask, camera in zip(masks, cameras, strict=True):
+        heading = math.atan2(camera.optical_axis[1], camera.optical_axis[0])
+        away = floor - camera.position_m[:2]
+        bearing = np.abs(
+            np.remainder(np.arctan2(away[..., 1], away[..., 0]) - heading + math.pi, 2 * math.pi) - math.pi
+        )
+        off_axis.append(np.where(mask, bearing, np.inf))
+        ranges.append(np.hypot(away[..., 0], away[..., 1]))
+    best = np.min(off_axis, axis=0) if off_axis else np.zeros((n, n))
+    raw: list[FloatArray] = []
+    for mask, angle, distance in zip(masks, off_axis, ranges, strict=True):
         padded = np.pad(mask.astype(np.uint8), 1, constant_values=0)
-        distance = cv2.distanceTransform(padded, cv2.DIST_L2, 3)[1:-1, 1:-1]
-        raw.append(np.minimum(distance, np.float32(max(feather_px, 1.0))).astype(np.float32))
-    total = np.sum(raw, axis=0) if raw else np.zeros((0, 0), np.float32)
+        edge = np.minimum(cv2.distanceTransform(padded, cv2.DIST_L2, 3)[1:-1, 1:-1] / feather_px, 1.0)
+        with np.errstate(invalid="ignore"):
+            side = np.clip(1.0 - (angle - best) * distance / feather_m, 0.0, 1.0)
+        raw.append(np.where(mask, edge * side, 0.0))
+    total = np.sum(raw, axis=0) if raw else np.zeros((n, n))
     with np.errstate(divide="ignore", invalid="ignore"):
         return [np.where(total > 0.0, w / total, 0.0).astype(np.float32) for w in raw]
 
@@ -270,22 +313,37 @@ def make_warp(
     cols = np.flatnonzero(weight.any(axis=0))
     roi = (0, 0, 0, 0) if len(rows) == 0 else (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
     r0, r1, c0, c1 = roi
-    table = np.nan_to_num(pixels[r0:r1, c0:c1], nan=-10.0)  # unseen: outside the image (black, weight 0)
-    no_map2 = np.empty((0, 0), dtype=np.float32)
-    if table.size:
-        map1, map2 = cv2.convertMaps(np.ascontiguousarray(table), no_map2, cv2.CV_16SC2)
-    else:
-        map1, map2 = np.zeros((0, 0, 2), np.int16), np.zeros((0, 0), np.uint16)
+    share = np.ascontiguousarray(weight[r0:r1, c0:c1, None])
+    solo = share[:, :, 0] >= _SOLO_WEIGHT
+    seam_index = np.flatnonzero((share[:, :, 0] > 0.0) & ~solo)
+    table = np.nan_to_num(pixels[r0:r1, c0:c1], nan=_OUTSIDE_PX)  # unseen: outside the image
+    seam_table = np.ascontiguousarray(table.reshape(-1, 2)[seam_index].reshape(-1, 1, 2))
+    table[~solo] = _OUTSIDE_PX  # the seams are blended apart, the rest is another camera's
+    map1, map2 = _fixed_point(table)
+    seam_map1, seam_map2 = _fixed_point(seam_table)
     return CameraWarp(
         name=name,
         width_px=camera.width_px,
         height_px=camera.height_px,
         roi=roi,
-        map1=np.asarray(map1, dtype=np.int16),
-        map2=np.asarray(map2, dtype=np.uint16),
-        weight=np.ascontiguousarray(weight[r0:r1, c0:c1, None]),
+        map1=map1,
+        map2=map2,
+        weight=share,
         source_px=pixels,
+        seam_map1=seam_map1,
+        seam_map2=seam_map2,
+        seam_index=seam_index,
+        seam_weight=share.reshape(-1, 1)[seam_index],
     )
+
+
+def _fixed_point(table: npt.NDArray[np.float32]) -> tuple[npt.NDArray[np.int16], npt.NDArray[np.uint16]]:
+    """``cv2.convertMaps`` of a (rows, cols, 2) float table to OpenCV's fixed point (1/32 px; faster)."""
+    if table.size == 0:
+        return np.zeros((*table.shape[:2], 2), np.int16), np.zeros(table.shape[:2], np.uint16)
+    no_map2 = np.empty((0, 0), dtype=np.float32)
+    map1, map2 = cv2.convertMaps(np.ascontiguousarray(table, dtype=np.float32), no_map2, cv2.CV_16SC2)
+    return np.asarray(map1, dtype=np.int16), np.asarray(map2, dtype=np.uint16)
 
 
 class TopView:
@@ -324,13 +382,22 @@ class TopView:
         self.image_from_top = image_from_top
         pixels = {name: source_pixels(cameras[name], image_from_top[name], frame) for name in cameras}
         masks = [np.all(np.isfinite(p), axis=2) for p in pixels.values()]
-        weights = blend_weights(masks, feather_m * frame.px_per_m)
+        weights = blend_weights(masks, [cameras[name] for name in pixels], frame, feather_m)
         self.warps = [
             make_warp(name, cameras[name], pixels[name], weight) for name, weight in zip(pixels, weights, strict=True)
         ]
         coverage = np.sum([np.asarray(w) for w in weights], axis=0)
         self.unseen: npt.NDArray[np.bool_] = coverage <= 0.0
-        self._acc = np.zeros((frame.size_px, frame.size_px, 3), dtype=np.float32)
+        # The seams' pixels (flat top-view indices) and, per camera, where its seam pixels are among them.
+        n = frame.size_px
+        per_camera = []
+        for warp in self.warps:
+            r0, _, c0, c1 = warp.roi
+            rows, cols = np.divmod(warp.seam_index, max(c1 - c0, 1))
+            per_camera.append((rows + r0) * n + cols + c0)
+        self._seam_pixels = np.unique(np.concatenate(per_camera)) if per_camera else np.zeros(0, np.intp)
+        self._seam_slots = [np.searchsorted(self._seam_pixels, p) for p in per_camera]
+        self._seam_acc = np.zeros((len(self._seam_pixels), 3), dtype=np.float32)
 
     def weight(self, name: str) -> npt.NDArray[np.float32]:
         """The camera's share (top-view size) of each pixel."""
@@ -342,9 +409,12 @@ class TopView:
 
     def compose(self, images: Mapping[str, Image | None]) -> Image:
         """The blended top view (BGR uint8) of the left-eye images by pair name (missing: left dark)."""
-        acc = self._acc
-        acc[:] = 0.0
-        for warp in self.warps:
+        n = self.frame.size_px
+        out: Image = np.empty((n, n, 3), dtype=np.uint8)
+        out[:] = _UNSEEN_BGR
+        seam = self._seam_acc
+        seam[:] = 0.5  # rounds the blend to the nearest value
+        for warp, slots in zip(self.warps, self._seam_slots, strict=True):
             image = images.get(warp.name)
             r0, r1, c0, c1 = warp.roi
             if image is None or r1 <= r0:
@@ -354,12 +424,14 @@ class TopView:
                     f"camera {warp.name!r}: image {image.shape[1]}x{image.shape[0]} px, the top view was "
                     f"made for {warp.width_px}x{warp.height_px}"
                 )
-            patch = cv2.remap(image, warp.map1, warp.map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-            region = acc[r0:r1, c0:c1]
-            region += patch * warp.weight
-        out: Image = np.empty(acc.shape, dtype=np.uint8)
-        np.copyto(out, acc, casting="unsafe")
-        out[self.unseen] = _UNSEEN_BGR
+            # In place: the camera's own pixels are written, the rest point outside and stay.
+            cv2.remap(
+                image, warp.map1, warp.map2, cv2.INTER_LINEAR, dst=out[r0:r1, c0:c1], borderMode=cv2.BORDER_TRANSPARENT
+            )
+            if len(slots):
+                values = cv2.remap(image, warp.seam_map1, warp.seam_map2, cv2.INTER_LINEAR)
+                seam[slots] += values.reshape(-1, 3) * warp.seam_weight
+        out.reshape(-1, 3)[self._seam_pixels] = seam.astype(np.uint8)
         return out
 
 

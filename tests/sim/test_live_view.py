@@ -126,12 +126,40 @@ def commands(path: Path) -> list[ActuatorCommand]:
     return [m.message for m in read_messages(path / "log.mcap", ["actuator_command"])]
 
 
+async def run_watched(app: Any) -> tuple[int, int]:
+    """Run ``app`` with one viewer on the top-view stream; the exit code and the frames it got."""
+    task = asyncio.create_task(app.run())
+    live = app.node("live_view")
+    while live.server._server is None and not task.done():
+        await asyncio.sleep(0.001)
+    reader, writer = await asyncio.open_connection("127.0.0.1", live.server.port)
+    writer.write(b"GET /topview.mjpg HTTP/1.1\r\n\r\n")
+    frames = 0
+    while not task.done():
+        try:
+            await asyncio.wait_for(reader.readuntil(b"Content-Type: image/jpeg"), 0.5)
+            frames += 1
+        except (asyncio.TimeoutError, asyncio.IncompleteReadError):
+            continue
+    writer.close()
+    return await task, frames
+
+
 def test_a_lockstep_run_commands_the_same_with_the_view_on(tmp_path: Path) -> None:
-    """The view publishes nothing the car reads and never holds a tick: the commands are the same."""
+    """The view publishes nothing the car reads and never holds a tick: the commands are the same,
+    with someone watching the top view."""
     plain = sim_app(tmp_path / "plain", duration_s=3.0)
     assert asyncio.run(plain.run()) == 0
     viewed = sim_app(tmp_path / "viewed", duration_s=3.0, overrides=("view.enabled=true", "view.port=0"))
-    assert asyncio.run(viewed.run()) == 0
+    code, frames = asyncio.run(run_watched(viewed))
+    assert code == 0
     top = viewed.node("top_view")
-    assert isinstance(top, TopViewNode) and top.frames + top.skipped > 0
+    assert isinstance(top, TopViewNode) and top.frames >= 1 and frames >= 1
     assert commands(tmp_path / "plain") == commands(tmp_path / "viewed")
+
+
+def test_no_one_looking_composes_nothing(tmp_path: Path) -> None:
+    app = sim_app(tmp_path, duration_s=1.0, overrides=("view.enabled=true", "view.port=0"))
+    assert asyncio.run(app.run()) == 0
+    top = app.node("top_view")
+    assert isinstance(top, TopViewNode) and top.frames == 0 and top.unwatched >= 9

@@ -376,6 +376,7 @@ def test_the_renderer_decodes_wide_frames_at_half_size_and_encodes_the_view() ->
     frames["rear"] = None  # a camera gone: its part of the floor stays dark
     top = TopViewRenderer(rig(), FRAME, VEHICLE, path_length_m=1.0, jpeg_quality=90)
     image = cv2.imdecode(np.frombuffer(top.render(frames, Overlays()), np.uint8), cv2.IMREAD_COLOR)
+    assert image is not None
     assert image.shape == (FRAME.size_px, FRAME.size_px, 3)
     assert list(top._views) == [(640, 360)]  # 1280 x 720 eyes, decoded at half size
     c, r = np.rint(FRAME.pixels([(0.7, 0.0)])[0]).astype(int)
@@ -384,3 +385,21 @@ def test_the_renderer_decodes_wide_frames_at_half_size_and_encodes_the_view() ->
     assert image[r, c].mean() < 60
     second = top.render(frames, Overlays())
     assert len(second) > 1000 and list(top._views) == [(640, 360)]  # the tables are made once
+
+
+def test_compose_is_the_weighted_sum_of_the_warped_eyes() -> None:
+    """Solo pixels copied and seams blended give sum_i w_i remap(eye_i), to the nearest level."""
+    view = TopView(rig(), FRAME, image_size_px=(320, 180))
+    rng = np.random.default_rng(3)
+    images = {p.name: rng.integers(0, 256, (180, 320, 3), dtype=np.uint8) for p in rig().pairs}
+    reference = np.zeros((FRAME.size_px, FRAME.size_px, 3))
+    for warp in view.warps:
+        r0, r1, c0, c1 = warp.roi
+        table = np.nan_to_num(warp.source_px[r0:r1, c0:c1], nan=-10.0)
+        map1, map2 = cv2.convertMaps(table, np.empty((0, 0), np.float32), cv2.CV_16SC2)  # the same fixed point
+        patch = cv2.remap(images[warp.name], map1, map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        reference[r0:r1, c0:c1] += patch * warp.weight
+    out = view.compose(images)
+    seen = ~view.unseen
+    assert np.max(np.abs(out[seen].astype(float) - reference[seen])) <= 1.0
+    assert view.unseen.any() and np.all(out[view.unseen] == 40)  # unseen: dark grey
