@@ -78,18 +78,23 @@ class StopRun(Exception):
 class Inputs:
     """What a node may read in one step: its declared topics, as of ``now_s``."""
 
-    __slots__ = ("_allowed", "_bus", "_node", "now_s")
+    __slots__ = ("_allowed", "_bus", "_node", "_topics", "now_s")
 
     def __init__(self, bus: Bus, node: Node) -> None:
         self._bus = bus
         self._node = node.name
         self._allowed = frozenset(spec.name for spec in (*node.inputs, *node.feedback))
+        # The bus's topic of each name read so far (a bus keeps its topics for good).
+        self._topics: dict[str, Any] = {}
         self.now_s = 0.0
 
     def _topic(self, spec: TopicSpec[T]) -> Any:
-        if spec.name not in self._allowed:
-            raise KeyError(f"node {self._node!r} reads {spec.name!r} without declaring it")
-        return self._bus[spec]
+        topic = self._topics.get(spec.name)
+        if topic is None:
+            if spec.name not in self._allowed:
+                raise KeyError(f"node {self._node!r} reads {spec.name!r} without declaring it")
+            topic = self._topics[spec.name] = self._bus[spec]
+        return topic
 
     def fresh(self, spec: TopicSpec[T]) -> T | None:
         """The latest message if it is not stale (see ``topics.STALE_AFTER_PERIODS``), else None."""

@@ -231,7 +231,10 @@ class Bus:
 
     def publish(self, spec: TopicSpec[T], message: T, now_s: float) -> None:
         """Publish on ``spec`` and hand the message to every hook (the run log)."""
-        self[spec].publish(message, now_s)
+        topic = self._topics.get(spec.name)
+        if topic is None:
+            raise KeyError(f"topic {spec.name!r} is not declared on this bus")
+        topic.publish(message, now_s)
         for hook in self._hooks:
             hook(spec, message, now_s)
 
