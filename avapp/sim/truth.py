@@ -66,11 +66,16 @@ class TruthConeSource:
         y_body = -sin_yaw * dx + cos_yaw * dy
         distance = np.hypot(x_body, y_body)
         bearing = np.arctan2(y_body, x_body)
-        seen = np.zeros(len(distance), dtype=bool)
+        # The cameras' fields of view, for the cones in range only (an element's
+        # value does not depend on which others are in the array).
+        near = np.flatnonzero(distance <= self.config.max_range_m)
+        bearing_near = bearing[near]
+        seen_near = np.zeros(len(near), dtype=bool)
         for camera_yaw in CAMERA_YAWS_RAD.values():
-            off_axis = np.abs(np.angle(np.exp(1j * (bearing - camera_yaw))))
-            seen |= off_axis <= self._half_fov_rad
-        seen &= distance <= self.config.max_range_m
+            off_axis = np.abs(np.angle(np.exp(1j * (bearing_near - camera_yaw))))
+            seen_near |= off_axis <= self._half_fov_rad
+        seen = np.zeros(len(distance), dtype=bool)
+        seen[near] = seen_near
         # Draw the same number of random values every cycle so that the noise
         # sequence does not depend on how many cones happen to be in view.
         misses = self.rng.random(len(distance)) < self.config.miss_probability
