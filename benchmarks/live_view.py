@@ -106,7 +106,7 @@ def run(seconds: float, overrides: tuple[str, ...], clients: int) -> tuple[App, 
             if clients:
                 live = app.node("live_view")
                 assert isinstance(live, LiveViewNode)
-                while live.server._server is None and not task.done():
+                while not live.server.listening and not task.done():
                     await asyncio.sleep(0.05)
                 for _ in range(clients):
                     process = context.Process(target=viewer, args=(live.server.port, seconds, results))

@@ -161,6 +161,10 @@ class LiveViewServer:
         if sockets:
             self.port = int(sockets[0].getsockname()[1])
 
+    @property
+    def listening(self) -> bool:
+        return self._server is not None
+
     def close(self) -> None:
         if self._server is not None:
             self._server.close()

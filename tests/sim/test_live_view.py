@@ -71,7 +71,7 @@ def test_headless_chromium_sees_the_stream_and_the_status_update(tmp_path: Path)
 
     async def browse() -> None:
         for _ in range(600):  # the server starts with the run's first ticks
-            if live.server._server is not None:
+            if live.server.listening:
                 break
             await asyncio.sleep(0.05)
         base = f"http://127.0.0.1:{live.server.port}"
@@ -130,7 +130,7 @@ async def run_watched(app: Any) -> tuple[int, int]:
     """Run ``app`` with one viewer on the top-view stream; the exit code and the frames it got."""
     task = asyncio.create_task(app.run())
     live = app.node("live_view")
-    while live.server._server is None and not task.done():
+    while not live.server.listening and not task.done():
         await asyncio.sleep(0.001)
     reader, writer = await asyncio.open_connection("127.0.0.1", live.server.port)
     writer.write(b"GET /topview.mjpg HTTP/1.1\r\n\r\n")
