@@ -293,7 +293,7 @@ def camera_image_of_floor(camera: CameraModel) -> Image:
     rows = ((y1 - points[:, 1]) / TEXEL_M - 0.5).reshape(u.shape).astype(np.float32)
     cols = np.nan_to_num(cols, nan=-1.0)
     rows = np.nan_to_num(rows, nan=-1.0)
-    gray = cv2.remap(floor, cols, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=200)
+    gray = cv2.remap(floor, cols, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(200, 200, 200))
     return np.asarray(cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR), dtype=np.uint8)
 
 
