@@ -259,6 +259,7 @@ class LiveViewNode(Node):
         self.top_view = top_view
         self._started = False
         self._sent: dict[str, int] = {}
+        self._boxes: dict[str, Any] = {}
 
     async def step(self, inputs: Inputs, now_s: float) -> Outputs:
         out: dict[TopicSpec[Any], Any] = {}
@@ -291,7 +292,11 @@ class LiveViewNode(Node):
         cones = inputs.latest(CONES)
         boxes = inputs.latest(self.cone_boxes) if self.cone_boxes is not None else None
         cameras: dict[str, Any] = {}
-        by_frame = {image.frame_id: image for image in boxes.images} if boxes is not None else {}
+        # A detection cycle carries the cameras whose frames were new: keep each camera's latest boxes.
+        if boxes is not None:
+            for image in boxes.images:
+                self._boxes[image.frame_id] = image
+        by_frame = self._boxes
         for spec in self.camera_topics:
             name = spec.name.removeprefix("camera_")
             frame = inputs.latest(spec)

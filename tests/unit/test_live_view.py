@@ -202,3 +202,52 @@ def test_a_connection_beyond_the_limit_gets_503() -> None:
             live.close()
 
     assert asyncio.run(run()) == 503
+
+
+def test_the_status_says_mode_speed_armed_vetoes_and_each_cameras_boxes() -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    from avapp.drivers.nodes import camera_topic
+    from avapp.messages import ActuatorCommand, CollisionVerdict, CompressedImage, GateState, MotorTelemetry
+    from avapp.pipeline.detector import ConeBoxes, ImageBox, ImageBoxes, cone_boxes_topic
+    from avapp.runtime import Inputs
+    from avapp.safety.modes import DriveMode, ModeOutput, Source
+    from avapp.safety.modes_node import DRIVE_MODE
+    from avapp.topics import ACTUATOR_COMMAND, COLLISION_VERDICT, MOTOR_TELEMETRY, Bus
+    from avapp.view.nodes import LiveViewNode
+
+    cameras = [camera_topic("front", 10.0), camera_topic("rear", 10.0)]
+    boxes_topic = cone_boxes_topic(15.0)
+    node = LiveViewNode(
+        server(),
+        cameras,
+        rate_hz=10.0,
+        erpm_per_mps=1000.0,
+        drive_mode=DRIVE_MODE,
+        cone_boxes=boxes_topic,
+        executor=ThreadPoolExecutor(1),
+    )
+    bus = Bus((*node.feedback,))
+    inputs = Inputs(bus, node)
+    bus.publish(MOTOR_TELEMETRY, MotorTelemetry(1.0, 1500.0, 0.1, 2.0, 12.0, 0), 1.0)
+    bus.publish(ACTUATOR_COMMAND, ActuatorCommand(1.0, 0.1, 0.0, 3.0, GateState.STOPPING, ("disarmed",)), 1.0)
+    mode = ModeOutput(1.0, DriveMode.ASSIST, True, Source.DRIVER, Source.SYSTEM, 0.1, 0.0, 0.0)
+    bus.publish(DRIVE_MODE, mode, 1.0)
+    verdict = CollisionVerdict(1.0, 1.5, 0.0, 1, 0.4, float("inf"), 1.5, False, False)
+    bus.publish(COLLISION_VERDICT, verdict, 1.0)
+    for spec in cameras:
+        bus.publish(spec, CompressedImage(0.9, spec.name, "jpeg", b"\xff\xd8", 7), 1.0)
+    front = ImageBoxes("camera_front", 0.9, 7, 640, 360, (ImageBox(10.0, 20.0, 30.0, 60.0, 0.9, 0),))
+    bus.publish(boxes_topic, ConeBoxes(0.95, (front,), "onnx", 0.02), 1.0)
+    inputs.now_s = 1.0
+    first = node.status(inputs, 1.0)
+    rear = ImageBoxes("camera_rear", 1.0, 8, 640, 360, ())
+    bus.publish(boxes_topic, ConeBoxes(1.05, (rear,), "onnx", 0.02), 1.1)  # a cycle with the rear camera only
+    status = json.loads(status_json(node.status(inputs, 1.1)))
+    assert first["mode"] == "assist" and first["armed"] is True
+    assert status["speed_mps"] == pytest.approx(1.5) and status["gate"] == "stopping"
+    assert status["vetoes"] == ["disarmed"]
+    assert status["watchdog"]["contact_m"] is None and status["watchdog"]["stopping_m"] == pytest.approx(0.4)
+    assert status["cameras"]["front"]["boxes"] == [[10.0, 20.0, 30.0, 60.0, 0.9]]  # kept from its last cycle
+    assert status["cameras"]["rear"]["boxes"] == [] and status["cameras"]["rear"]["width"] == 640
+    assert status["cameras"]["front"]["sequence"] == 7
