@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import TypeAlias
 
 import numpy as np
 import numpy.typing as npt
@@ -72,6 +73,8 @@ _KIND_BY_TYPE = {_CAR: "car", _CONE: "cone", _OBSTACLE: "obstacle", _WALL: "wall
 _KIND_CODE = {kind: code for code, kind in _KIND_BY_TYPE.items()}
 # Fraction of a substep below which a remainder is rounding noise.
 _SUBSTEP_EPS = 1e-9
+# The clearance's shapes near the car are looked for this much wider than asked, for the calls after.
+_NEAR_MARGIN_M = 0.3
 
 
 @dataclass(frozen=True, slots=True)
@@ -240,6 +243,10 @@ class SimWorld:
         self._last_clearance_m = math.inf
         self._state_cache: CarState | None = None
         self._cone_boxes: dict[int, tuple[tuple[float, float, float, float, float], _BoxGeometry]] = {}
+        # The shapes near the car as last found, the box they were looked for in, the cones among them.
+        self._near: list[_NearShape] | None = None
+        self._near_bb = pymunk.BB(0.0, 0.0, 0.0, 0.0)
+        self._near_cones: list[pymunk.Body] = []
         self._cone_ids = np.array([cone_body.id for cone_body in self._cone_bodies], dtype=np.uintp)
         self._batch_buffer = _batch.Buffer() if _batch is not None else None
 
@@ -259,6 +266,7 @@ class SimWorld:
         return a, b, key
 
     def _on_begin(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+        self._near = None  # something moves something
         a, b, key = self._pair(arbiter)
         ended_s = self._contact_end_s.get(key)
         self._contact_end_s[key] = math.inf
@@ -446,6 +454,7 @@ class SimWorld:
     def _check_cones(self) -> None:
         """Knock over the cones a hit sent faster than the tip speed; forget those at rest."""
         self._bb_dirty = True
+        self._near = None
         for i in sorted(self._moving_cones):
             cone_body = self._cone_bodies[i]
             if cone_body.is_sleeping:
@@ -478,6 +487,7 @@ class SimWorld:
         cone_body.moment = pymunk.moment_for_box(CONE_MASS_KG, (CONE_HEIGHT_M, CONE_BASE_M))
         self._knocked[index] = True
         self.knock_events.append((self.time_s, index))
+        self._near = None
 
     @property
     def state(self) -> CarState:
@@ -559,6 +569,50 @@ class SimWorld:
         self._cone_boxes[index] = (key, box)
         return box
 
+    def _shapes_in(self, search_bb: pymunk.BB) -> list[_NearShape]:
+        """The shapes whose bounding box meets ``search_bb`` (as ``Space.bb_query`` finds them), with their geometry.
+
+        Answered from the shapes near the car found last time, while nothing
+        could have moved them: no cone moving (or awake among those near) and
+        the search inside the box they were found in. Else the space is asked
+        again, ``_NEAR_MARGIN_M`` wider, so that the next calls, the car a few
+        centimetres on, are answered from that.
+        """
+        left, bottom, right, top = search_bb
+        near = self._near
+        if near is not None:
+            near_left, near_bottom, near_right, near_top = self._near_bb
+            if (
+                near_left <= left
+                and near_bottom <= bottom
+                and right <= near_right
+                and top <= near_top
+                and not self._moving_cones
+                and all(body.is_sleeping for body in self._near_cones)
+            ):
+                return [c for c in near if c[0] <= right and left <= c[2] and c[1] <= top and bottom <= c[3]]
+        margin = _NEAR_MARGIN_M
+        query_bb = pymunk.BB(left - margin, bottom - margin, right + margin, top + margin)
+        near = []
+        cones: list[pymunk.Body] = []
+        for shape in self._space.bb_query(query_bb, self._query_filter):
+            ident = self._shape_ids.get(shape)
+            if ident is None:
+                continue  # the car
+            geometry: _BoxGeometry | _SegmentGeometry
+            if ident[0] == "cone":
+                geometry = self._cone_box(ident[1])
+                cones.append(self._cone_bodies[ident[1]])
+            else:
+                geometry = self._boxes.get(shape) or self._segments[shape]
+            shape_left, shape_bottom, shape_right, shape_top = shape.bb
+            near.append((shape_left, shape_bottom, shape_right, shape_top, geometry))
+        # Only while the cones lie still does the list stay true.
+        self._near = None if self._moving_cones else near
+        self._near_bb = query_bb
+        self._near_cones = cones
+        return [c for c in near if c[0] <= right and left <= c[2] and c[1] <= top and bottom <= c[3]]
+
     def _clearance_search(self, car_bb: pymunk.BB, car: _BoxGeometry, reach_m: float, static_bb: pymunk.BB) -> float:
         while True:
             search_bb = pymunk.BB(
@@ -567,27 +621,21 @@ class SimWorld:
             # Branch and bound: the gap between bounding boxes is a lower
             # bound of the true distance, so shapes are examined nearest box
             # first and the search stops once no box can beat the best.
-            bounded: list[tuple[float, pymunk.Shape]] = []
+            bounded: list[tuple[float, _BoxGeometry | _SegmentGeometry]] = []
             car_left, car_bottom, car_right, car_top = car_bb
-            shape_ids = self._shape_ids
-            for shape in self._space.bb_query(search_bb, self._query_filter):
-                if shape in shape_ids:
-                    left, bottom, right, top = shape.bb
-                    gap_x = max(left - car_right, car_left - right, 0.0)
-                    gap_y = max(bottom - car_top, car_bottom - top, 0.0)
-                    bounded.append((math.hypot(gap_x, gap_y), shape))
+            for left, bottom, right, top, geometry in self._shapes_in(search_bb):
+                gap_x = max(left - car_right, car_left - right, 0.0)
+                gap_y = max(bottom - car_top, car_bottom - top, 0.0)
+                bounded.append((math.hypot(gap_x, gap_y), geometry))
             bounded.sort(key=lambda item: item[0])
             best_m = math.inf
-            for bound_m, shape in bounded:
+            for bound_m, geometry in bounded:
                 if bound_m >= best_m:
                     break
-                box = self._boxes.get(shape)
-                if box is None and shape.collision_type == _CONE:
-                    box = self._cone_box(self._shape_ids[shape][1])
-                if box is not None:
-                    best_m = min(best_m, _box_box_distance(car, box))
+                if isinstance(geometry, _BoxGeometry):
+                    best_m = min(best_m, _box_box_distance(car, geometry))
                 else:
-                    best_m = min(best_m, _box_segment_distance(car, self._segments[shape]))
+                    best_m = min(best_m, _box_segment_distance(car, geometry))
             # Anything outside the search box is farther than reach_m.
             if best_m <= reach_m or search_bb.contains(static_bb):
                 return best_m
@@ -644,6 +692,10 @@ class _SegmentGeometry:
         t = ((x - self.ax) * ex + (y - self.ay) * ey) / (ex * ex + ey * ey)
         t = max(0.0, min(1.0, t))
         return math.hypot(x - self.ax - t * ex, y - self.ay - t * ey) - self.radius_m
+
+
+# A shape near the car: its bounding box (left, bottom, right, top) and its geometry.
+_NearShape: TypeAlias = "tuple[float, float, float, float, _BoxGeometry | _SegmentGeometry]"
 
 
 def _floor_friction(static: pymunk.Body, body: pymunk.Body, lever_m: float) -> tuple[pymunk.Constraint, ...]:

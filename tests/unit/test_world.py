@@ -311,6 +311,27 @@ def test_clearance_matches_brute_force_along_a_wandering_drive() -> None:
     assert np.any(np.hypot(*(world.cone_positions_xy - np.array(cones)).T) > 0.01)
 
 
+def test_clearance_from_the_shapes_found_near_is_the_fresh_search_to_the_bit() -> None:
+    """The shapes near the car, found once and reused while nothing moves, give the fresh query's answer."""
+    rng = np.random.default_rng(13)
+    cones = [(float(x), float(y)) for x, y in rng.uniform(-3.0, 3.0, size=(80, 2)) if math.hypot(x, y) > 0.6]
+    scenario = make_scenario(
+        cones=cones,
+        obstacles=(Box(2.0, 1.5, 0.4, 0.3, 0.3),),
+        walls=(Wall(-3.5, -3.5, 3.5, -3.5, 0.05),),
+    )
+    reused, fresh = SimWorld(scenario, R2G), SimWorld(scenario, R2G)
+    for world in (reused, fresh):
+        world.set_motor_command(MotorMode.DUTY, 0.12)
+    for k in range(500):
+        for world in (reused, fresh):
+            world.set_steer_command(0.5 * math.sin(0.02 * k))
+            world.step(0.01)
+        fresh._near = None  # every call asks the space again
+        assert reused.clearance_m() == fresh.clearance_m()
+    assert reused.cone_contacts > 0  # cones were hit, pushed and came to rest meanwhile
+
+
 # --- actuator timing ------------------------------------------------------------
 
 
