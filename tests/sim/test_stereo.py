@@ -46,3 +46,13 @@ def test_the_boxes_on_the_path_appear_on_obstacles_where_they_are(tmp_path: Path
             assert abs(near[0].height_m - 0.15) <= 0.04
     assert found >= len(lists) - 1
     assert len(ids) == 1  # one track all along
+
+
+def test_stereo_obstacles_are_the_same_in_two_runs_of_one_seed(tmp_path: Path) -> None:
+    lists = []
+    for name in ("a", "b"):
+        app = sim_app(tmp_path / name, "boxes", overrides=ON, duration_s=0.5, seed=3)
+        assert asyncio.run(app.run()) == 0
+        lists.append([item.message for item in read_messages(tmp_path / name / "log.mcap", {"obstacles"})])
+    assert len(lists[0]) >= 4
+    assert lists[0] == lists[1]
