@@ -72,7 +72,8 @@ class TruthConeSource:
         bearing_near = bearing[near]
         seen_near = np.zeros(len(near), dtype=bool)
         for camera_yaw in CAMERA_YAWS_RAD.values():
-            off_axis = np.abs(np.angle(np.exp(1j * (bearing_near - camera_yaw))))
+            turned = np.exp(1j * (bearing_near - camera_yaw))
+            off_axis = np.abs(np.arctan2(turned.imag, turned.real))  # np.angle, without its wrapper
             seen_near |= off_axis <= self._half_fov_rad
         seen = np.zeros(len(distance), dtype=bool)
         seen[near] = seen_near

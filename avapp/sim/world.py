@@ -327,7 +327,7 @@ class SimWorld:
             if len(ids) == len(xy):
                 order = np.argsort(ids)
                 at = order[np.minimum(np.searchsorted(ids, self._cone_ids, sorter=order), len(ids) - 1)]
-                if np.array_equal(ids[at], self._cone_ids):
+                if (ids[at] == self._cone_ids).all():
                     return xy[at]
         return np.array([cone_body.position for cone_body in self._cone_bodies], dtype=np.float64).reshape(-1, 2)
 
