@@ -281,24 +281,23 @@ def fit_floor(
         return None
     if len(near) > sample:
         near = near[rng.choice(len(near), sample, replace=False)]
-    best: tuple[int, FloatArray, float] | None = None
+    # Every candidate plane at once (one matrix product: the worker holds the GIL briefly).
     triples = rng.integers(0, len(near), size=(iterations, 3))
-    for i, j, k in triples.tolist():
-        a, b, c = near[i], near[j], near[k]
-        normal = np.cross(b - a, c - a)
-        norm = float(np.linalg.norm(normal))
-        if norm < 1e-9:
-            continue
-        normal = normal / norm
-        if normal[2] < 0.0:
-            normal = -normal
-        if math.degrees(math.acos(min(1.0, float(normal[2])))) > config.floor_max_tilt_deg:
-            continue
-        offset = -float(normal @ a)
-        count = int(np.count_nonzero(np.abs(near @ normal + offset) < config.floor_tolerance_m))
-        if best is None or count > best[0]:
-            best = (count, normal, offset)
-    if best is None or best[0] < max(50, 0.3 * len(near)):
+    a, b, c = near[triples[:, 0]], near[triples[:, 1]], near[triples[:, 2]]
+    normals = np.cross(b - a, c - a)
+    norms = np.linalg.norm(normals, axis=1)
+    usable = norms > 1e-9
+    normals = normals[usable] / norms[usable, None]
+    normals *= np.where(normals[:, 2] < 0.0, -1.0, 1.0)[:, None]
+    level = normals[:, 2] >= math.cos(math.radians(config.floor_max_tilt_deg))
+    normals, origins = normals[level], a[usable][level]
+    if len(normals) == 0:
+        return None
+    offsets = -(normals * origins).sum(axis=1)
+    counts = np.count_nonzero(np.abs(near @ normals.T + offsets) < config.floor_tolerance_m, axis=0)
+    winner = int(np.argmax(counts))  # the first of the best, as a loop would keep it
+    best = (int(counts[winner]), normals[winner], float(offsets[winner]))
+    if best[0] < max(50, 0.3 * len(near)):
         return None
     _, normal, offset = best
     inliers = near[np.abs(near @ normal + offset) < config.floor_tolerance_m]
