@@ -59,7 +59,9 @@ class ViewConfig(Settings):
         help="folder of avapp topview-calibrate files (<pair>.yaml): each replaces that pair's pose in the top view"
         ' ("none": the rig\'s poses)',
     )
-    max_clients: int = setting(8, unit="1", min=1, max=64, help="connections served at once (more get 503)")
+    max_clients: int = setting(
+        16, unit="1", min=1, max=64, help="connections served at once (more get 503); a page holds two open"
+    )
 
     def resolved_token(self) -> str | None:
         """The token in force (read from the environment for ``env:NAME``), None for no token."""

@@ -135,7 +135,7 @@ class LiveViewServer:
         port: int,
         token: str | None,
         cameras: tuple[str, ...],
-        max_clients: int = 8,
+        max_clients: int = 16,
         page: Callable[[], bytes] | None = None,
     ) -> None:
         if not is_loopback(bind) and not token:

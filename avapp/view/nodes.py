@@ -204,7 +204,13 @@ class TopViewNode(Node):
         future = self.executor.submit(self.renderer.render, frames, overlays)
         self._in_flight = future
         loop = asyncio.get_running_loop()
-        future.add_done_callback(lambda done: loop.call_soon_threadsafe(self._done, done, started_s, now_s))
+
+        def hand_back(done: Future[bytes]) -> None:
+            # From the view's thread to the loop's; a frame that ends after the run has nowhere to go.
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(self._done, done, started_s, now_s)
+
+        future.add_done_callback(hand_back)
         return out
 
     def _done(self, future: Future[bytes], started_s: float, now_s: float) -> None:
