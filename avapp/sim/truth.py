@@ -53,6 +53,7 @@ class TruthConeSource:
         # Where the cones are now (a pushed or knocked cone is seen where it lies).
         self._positions = positions
         self._half_fov_rad = math.radians(config.camera_fov_deg) / 2
+        self._camera_yaws_rad = np.array(list(CAMERA_YAWS_RAD.values()), dtype=np.float64)[:, None]
 
     def step(self, car: SimTruth, now_s: float) -> ConeDetections:
         if self._positions is not None:
@@ -69,14 +70,11 @@ class TruthConeSource:
         # The cameras' fields of view, for the cones in range only (an element's
         # value does not depend on which others are in the array).
         near = np.flatnonzero(distance <= self.config.max_range_m)
-        bearing_near = bearing[near]
-        seen_near = np.zeros(len(near), dtype=bool)
-        for camera_yaw in CAMERA_YAWS_RAD.values():
-            turned = np.exp(1j * (bearing_near - camera_yaw))
-            off_axis = np.abs(np.arctan2(turned.imag, turned.real))  # np.angle, without its wrapper
-            seen_near |= off_axis <= self._half_fov_rad
+        # All four cameras at once, a row each.
+        turned = np.exp(1j * (bearing[near] - self._camera_yaws_rad))
+        off_axis = np.abs(np.arctan2(turned.imag, turned.real))  # np.angle, without its wrapper
         seen = np.zeros(len(distance), dtype=bool)
-        seen[near] = seen_near
+        seen[near] = (off_axis <= self._half_fov_rad).any(axis=0)
         # Draw the same number of random values every cycle so that the noise
         # sequence does not depend on how many cones happen to be in view.
         misses = self.rng.random(len(distance)) < self.config.miss_probability
