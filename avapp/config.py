@@ -312,7 +312,7 @@ class Config(Settings):
     detector: DetectorConfig = field(default_factory=DetectorConfig, metadata=section("cone detection in the images"))
     stereo: StereoConfig = field(default_factory=StereoConfig, metadata=section("stereo obstacles: what is not a cone"))
     logging: LoggingConfig = field(default_factory=LoggingConfig, metadata=section("logs and run outputs"))
-    view: ViewConfig = field(default_factory=ViewConfig, metadata=section("the top view and the live view in a browser"))
+    view: ViewConfig = field(default_factory=ViewConfig, metadata=section("the top view and the live view"))
     vehicle: dict[str, VehicleParams] = field(default_factory=lambda: dict(PROFILES), metadata=section(_VEHICLE_HELP))
     control: dict[str, ControlProfile] = field(
         default_factory=lambda: dict(CONTROL_PROFILES), metadata=section(_CONTROL_HELP)

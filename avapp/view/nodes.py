@@ -61,7 +61,7 @@ VIEW_NICE = 10
 
 
 def decode_left_eye(image: CompressedImage) -> Image:
-    """The left eye of a side-by-side JPEG frame, decoded at half size when it is wide."""
+    """The left eye of a side-by-side JPEG frame, decoded."""
     data = np.frombuffer(image.data, dtype=np.uint8)
     frame = cv2.imdecode(data, cv2.IMREAD_COLOR)
     if frame is None:
