@@ -170,6 +170,8 @@ class LockstepClock(Clock):
         self._halted = False
         # Message-triggered steps the clock runs itself, due now, in the order of their messages.
         self._ready: deque[_Inline] = deque()
+        # The latest slot of each schedule (start, period): its tick and its time.
+        self._deadlines: dict[tuple[float, float], tuple[int, float]] = {}
 
     @property
     def lockstep(self) -> bool:
@@ -218,6 +220,21 @@ class LockstepClock(Clock):
             self._waiting = [w for w in self._waiting if w[2] is not future]
             heapq.heapify(self._waiting)
             raise
+
+    def deadline_s(self, start_s: float, period_s: float, tick: int) -> float:
+        """``round(start_s + tick * period_s, 9)``, the tick's slot, worked out once for all who share it.
+
+        The rounding (so that tasks at different rates agree on shared
+        instants) costs more than a step's scheduling; the tasks of one rate
+        ask for the same slots one after the other.
+        """
+        key = (start_s, period_s)
+        last = self._deadlines.get(key)
+        if last is not None and last[0] == tick:
+            return last[1]
+        value = round(start_s + tick * period_s, 9)
+        self._deadlines[key] = (tick, value)
+        return value
 
     async def run_inline(self, handle: Participant, first_deadline_s: float, tick: Callable[[], float]) -> None:
         """Let the clock step ``handle``'s task: ``tick()`` at each deadline, until cancelled.
@@ -419,9 +436,9 @@ async def run_periodic(
                     tick += missed
                     if stats is not None:
                         stats.overruns += missed
-                return round(start_s + tick * period_s, 9)
+                return clock.deadline_s(start_s, period_s, tick)
 
-            await clock.run_inline(handle, round(start_s + tick * period_s, 9), step_inline)
+            await clock.run_inline(handle, clock.deadline_s(start_s, period_s, tick), step_inline)
             return
         while True:
             # Rounded so that tasks at different rates agree on shared instants.
