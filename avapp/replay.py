@@ -52,7 +52,7 @@ from avapp.pipeline.nodes import BuildContext, Mission
 from avapp.pipeline.odometry import Pose2D
 from avapp.platform import Parts, Platform, RunOptions
 from avapp.report import LOG_NAME
-from avapp.runlog import LoggedMessage, read_run_messages
+from avapp.runlog import LoggedMessage, read_run_messages, topic_counts
 from avapp.runtime import Inputs, Node, OnMessage, Outputs, Rate, StopRun, Trigger
 from avapp.topics import EVENTS, TopicSpec
 
@@ -117,7 +117,10 @@ class RecordedRun:
 
     @property
     def camera_names(self) -> list[str]:
-        return [name.removeprefix("camera_") for name in self.by_topic if name.startswith("camera_")]
+        """The cameras in the run's order (its log's channels: the order the app declared them)."""
+        order = [name for name in topic_counts(self.path) if name.startswith("camera_") and name in self.by_topic]
+        order += [name for name in self.by_topic if name.startswith("camera_") and name not in order]
+        return [name.removeprefix("camera_") for name in order]
 
 
 class _Feed:
