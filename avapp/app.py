@@ -38,11 +38,13 @@ from avapp.platform import Parts, Platform, RunOptions, platform_class
 from avapp.report import IN_PROGRESS_NAME, LOG_NAME, report_run
 from avapp.runtime import Inputs, Node, Outputs, Rate, Supervisor, check_wiring, order_nodes, run_node
 from avapp.safety.gate import SafetyGate
+from avapp.safety.liveness import GuardThread, LoopGuard, LoopGuardNode
 from avapp.topics import (
     ACTUATOR_COMMAND,
     ALL_TOPICS,
     CONTROL_COMMAND,
     EVENTS,
+    OBSTACLES,
     ROUTE,
     RUN_INFO,
     VEHICLE_STATE,
@@ -107,6 +109,12 @@ class App:
         )
         self.parts: Parts = platform.build(self.ctx)
         self.devices: Devices = self.parts.devices
+        live = config.liveness
+        self.guard = LoopGuard(
+            self.devices.motor,
+            deadline_s=live.deadline_s,
+            brake_current_a=live.brake_share * self.vehicle.max_brake_current_a,
+        )
         self.gate = SafetyGate(
             config.safety,
             max_steer_rad=self.vehicle.max_steer_rad,
@@ -114,6 +122,8 @@ class App:
             erpm_per_mps=self.vehicle.erpm_per_mps,
             arming=config.safety.require_arming,
             top_speed_mps=self.mission.top_speed_mps,
+            watchdog=config.watchdog.enabled,
+            guard=self.guard,
         )
         estimator = self.parts.estimator or ESTIMATORS["odometry"](self.ctx)
         timeout_s = config.drivers.lockstep_read_timeout_s if options.fast else config.drivers.read_timeout_s
@@ -135,11 +145,19 @@ class App:
         ]
         own.extend(cameras)
         own.extend(self._driver_nodes())
-        own.extend(build_addons(self.ctx, self.devices))
+        addons = build_addons(self.ctx, self.devices)
+        own.extend(addons)
+        own.extend(self._watchdog_nodes(stereo=any(OBSTACLES in node.outputs for node in [*self.parts.nodes, *addons])))
         if options.status_line:
             own.append(StatusLine(self.mission.name, config.logging.status_line_hz))
         wrap = self.parts.wrap_node
         self._nodes: list[Node] = [*self.parts.nodes, *(wrap(node) if wrap else node for node in own)]
+        # In lock-step the guard's thread is this node, on the run's clock; no fault wraps it.
+        self._guard_thread: GuardThread | None = None
+        if options.fast:
+            self._nodes.append(LoopGuardNode(self.guard, period_s=live.period_s))
+        else:
+            self._guard_thread = GuardThread(self.guard, period_s=live.period_s, clock=self.clock.now)
         self._topics: list[TopicSpec[Any]] = [*ALL_TOPICS, *self.parts.topics, *(c.topic for c in cameras)]
         for node in [*self.parts.nodes, *own]:
             self._declare(node.declares)
@@ -173,6 +191,31 @@ class App:
             )
             nodes.append(DriverModesNode(modes))
         return nodes
+
+    def _watchdog_nodes(self, *, stereo: bool) -> list[Node]:
+        """The collision watchdog, on the mission's map and the configured map file."""
+        wd = self.config.watchdog
+        if not wd.enabled:
+            return []
+        from avapp.safety.obstacle_map import load_obstacle_map
+        from avapp.safety.watchdog import CollisionWatchdog
+
+        cones, outlines = self.mission.cone_map_xy, tuple(self.mission.obstacle_outlines)
+        if wd.map_file != "none":
+            extra = load_obstacle_map(wd.map_file)
+            cones = [*list(cones), *extra.cones_xy]
+            outlines = (*outlines, *extra.outlines)
+        return [
+            CollisionWatchdog(
+                wd,
+                self.vehicle,
+                top_speed_mps=self.mission.top_speed_mps,
+                cone_map_xy=cones,
+                obstacle_outlines=outlines,
+                arming=self.config.safety.require_arming,
+                stereo=stereo,
+            )
+        ]
 
     def add_node(self, node: Node, *, topics: tuple[TopicSpec[Any], ...] = ()) -> None:
         """Add a node (and any topics it declares) before ``run()``: nothing else to edit."""
@@ -301,6 +344,8 @@ class App:
             )
             bus.publish(EVENTS, AppEvent(now_s, "start", "app", detail), now_s)
             wall_start_s = time.perf_counter()
+            if self._guard_thread is not None:
+                self._guard_thread.start()
             for node in nodes:
                 stats = self.control_stats if node.timed else None
                 supervisor.start(node.name, run_node(node, bus, clock, on_stop=self.request_stop, stats=stats))
@@ -334,6 +379,8 @@ class App:
 
     def safe_stop(self, bus: Bus, clock: Clock) -> None:
         """Latch shutdown, then zero throttle and centred steering on every device."""
+        if self._guard_thread is not None:
+            self._guard_thread.stop()
         self.gate.request_shutdown()
         for error in self.devices.close_all():
             now_s = clock.now()

@@ -25,6 +25,8 @@ from avapp.pipeline.stereo import StereoConfig
 from avapp.profiles import CONTROL_PROFILES, PROFILES, SECTION_NOTES
 from avapp.profiles import ControlProfile as ControlProfile  # re-exported: the type of Config.control
 from avapp.safety.gate import SafetyConfig
+from avapp.safety.liveness import LivenessConfig
+from avapp.safety.watchdog import WatchdogConfig
 from avapp.vehicle import VehicleParams
 from avapp.view.config import ViewConfig
 
@@ -306,6 +308,14 @@ class Config(Settings):
     prediction: PredictionConfig = field(
         default_factory=PredictionConfig,
         metadata=section("latency compensation: the controller steers the state predicted to when its command acts"),
+    )
+    liveness: LivenessConfig = field(
+        default_factory=LivenessConfig,
+        metadata=section("the loop guard: a thread outside the event loop brakes when the control loop stalls"),
+    )
+    watchdog: WatchdogConfig = field(
+        default_factory=WatchdogConfig,
+        metadata=section("the collision watchdog: every command's swept footprint against the known obstacles"),
     )
     gamepad: GamepadSettings = field(default_factory=GamepadSettings, metadata=section("the driver's pad and modes"))
     cameras: CamerasConfig = field(default_factory=CamerasConfig, metadata=section("the car's stereo cameras"))

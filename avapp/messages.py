@@ -150,6 +150,9 @@ class CollisionVerdict:
     warn: bool  # a veto is near (haptic warning): the car would have to brake within the warning time
     reasons: tuple[str, ...] = field(default_factory=tuple)
     obstacles_considered: int = 0
+    duty_limit: float = math.inf  # the largest |duty| the gate may send now
+    steer_limit_rad: float = math.inf  # the largest |steering| at this speed (lateral acceleration)
+    steer_override_rad: float = math.nan  # the steering that replaces the command's (its path is clear); nan: none
     frame_id: str = FRAME_BASE_LINK
 
 

@@ -43,6 +43,8 @@ class Mission:
     cone_map_xy: Any = ()
     laps: int = 1  # the route goes this many times round a closed course
     lap_length_m: float = 0.0  # one lap, closing stretch included (0: not a lap course)
+    # Mapped obstacles (boxes, walls): closed outlines, each (K, 2) in map, m; the collision watchdog's map.
+    obstacle_outlines: Any = ()
 
 
 @dataclass(frozen=True)

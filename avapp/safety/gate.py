@@ -28,6 +28,7 @@ from avapp.messages import (
     ActuatorCommand,
     ActuatorStatus,
     AppEvent,
+    CollisionVerdict,
     ControlCommand,
     GateState,
     MotorTelemetry,
@@ -38,6 +39,7 @@ from avapp.runtime import Inputs, Node, Outputs, Rate
 from avapp.topics import (
     ACTUATOR_COMMAND,
     ACTUATOR_STATUS,
+    COLLISION_VERDICT,
     CONTROL_COMMAND,
     EVENTS,
     MOTOR_TELEMETRY,
@@ -46,6 +48,7 @@ from avapp.topics import (
 )
 
 if TYPE_CHECKING:
+    from avapp.safety.liveness import LoopGuard
     from avapp.safety.modes import ModeOutput
 
 
@@ -73,6 +76,16 @@ class Reason(Enum):
     STATE_JUMP = "state_jump"  # the estimate moved much farther than the wheels say
     OVERSPEED = "overspeed"  # far beyond the course's top speed: a runaway, not a regulation error
     REVERSE_BLOCKED = "reverse_blocked"  # a reverse command while rolling forward (or the other way): braked
+    ACCEL_LIMITED = "accel_limited"  # the duty rises no faster than max_duty_rise_per_s (no wheelspin)
+    # The collision watchdog's verdict (avapp.safety.watchdog): limits applied while engaged.
+    COLLISION_BRAKE = "collision_brake"  # the stop zone reaches an obstacle: brake, steering as asked
+    COLLISION_LIMITED = "collision_limited"  # the duty is capped to the speed the free distance allows
+    COLLISION_STEER = "collision_steer"  # the steering is held off a path into the stop zone
+    TOP_SPEED_LIMITED = "top_speed_limited"
+    LATERAL_ACCEL_LIMITED = "lateral_accel_limited"
+    POSE_UNKNOWN = "pose_unknown"  # the watchdog cannot place the mapped obstacles: no motion
+    WATCHDOG_STALE = "watchdog_stale"  # no verdict on this command: nothing is judged, stop
+    LOOP_STALLED = "loop_stalled"  # the loop guard braked from outside a stalled event loop
 
 
 SEVERITY: dict[Reason, Severity] = {
@@ -95,11 +108,29 @@ SEVERITY: dict[Reason, Severity] = {
     Reason.STATE_JUMP: Severity.IMMEDIATE_STOP,
     Reason.OVERSPEED: Severity.SOFT_STOP,
     Reason.REVERSE_BLOCKED: Severity.INFO,
+    Reason.ACCEL_LIMITED: Severity.INFO,
+    # The watchdog's limits shape the command without leaving ENGAGED: steering
+    # or reversing away stays possible, so the car is never stuck in a stop.
+    Reason.COLLISION_BRAKE: Severity.INFO,
+    Reason.COLLISION_LIMITED: Severity.INFO,
+    Reason.COLLISION_STEER: Severity.INFO,
+    Reason.TOP_SPEED_LIMITED: Severity.INFO,
+    Reason.LATERAL_ACCEL_LIMITED: Severity.INFO,
+    Reason.POSE_UNKNOWN: Severity.INFO,
+    Reason.WATCHDOG_STALE: Severity.SOFT_STOP,
+    Reason.LOOP_STALLED: Severity.IMMEDIATE_STOP,
 }
+
+# The watchdog's reasons that change what is sent (the others only explain it).
+VETOES: frozenset[Reason] = frozenset(
+    {Reason.COLLISION_BRAKE, Reason.COLLISION_LIMITED, Reason.COLLISION_STEER, Reason.POSE_UNKNOWN}
+)
 
 # Events that stay until the process restarts: a faulted motor controller or a
 # shutdown must not be driven again by a recovered input.
 LATCHED: frozenset[Reason] = frozenset({Reason.MOTOR_FAULT, Reason.SHUTDOWN})
+# Stops after which the driver must arm again (avapp.safety.modes): the latched ones, and a stalled loop.
+DISARMING: frozenset[Reason] = LATCHED | {Reason.LOOP_STALLED}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -109,6 +140,14 @@ class SafetyConfig(Settings):
         0.3, unit="1", above=0.0, max=1.0, help="share of the vehicle's max brake current used for a soft stop"
     )
     hard_brake_share: float = setting(1.0, unit="1", above=0.0, max=1.0, help="share used for an immediate stop")
+    collision_brake_share: float = setting(
+        0.3,
+        unit="1",
+        above=0.0,
+        max=1.0,
+        help="share used in the watchdog's stop zone: the floor's grip stops the r2g about as fast from 6 A as from 20,"
+        " with the wheels still turning (steering works, the ERPM tells the speed)",
+    )
     recover_after_s: float = setting(
         0.5, unit="s", min=0.0, help="inputs must be healthy this long before the gate re-engages"
     )
@@ -122,6 +161,13 @@ class SafetyConfig(Settings):
     )
     plausibility_min_distance_m: float = setting(
         0.12, unit="m", above=0.0, help="judged only once the wheels say the car rolled this far in the window"
+    )
+    max_duty_rise_per_s: float = setting(
+        1.0,
+        unit="1/s",
+        above=0.0,
+        help="the duty grows no faster than this (a full-throttle launch spins the wheels; the controller ramps at"
+        " a quarter of it)",
     )
     require_arming: bool = setting(
         True,
@@ -173,6 +219,8 @@ class SafetyGate(Node):
         erpm_per_mps: float = 1.0,
         arming: bool = False,
         top_speed_mps: float = math.inf,
+        watchdog: bool = False,
+        guard: LoopGuard | None = None,
     ) -> None:
         self.config = config
         self.max_speed_mps = config.overspeed_factor * top_speed_mps + config.overspeed_margin_mps
@@ -187,6 +235,12 @@ class SafetyGate(Node):
             self.inputs = (DRIVE_MODE, CONTROL_COMMAND, VEHICLE_STATE, MOTOR_TELEMETRY)
         else:
             self.drive_mode = None
+        # With the collision watchdog, every command needs its fresh verdict.
+        self.watchdog = watchdog
+        # The loop guard brakes from outside the loop when the gate stops ticking (avapp.safety.liveness).
+        self.guard = guard
+        if watchdog:
+            self.inputs = (*self.inputs, COLLISION_VERDICT)
         self.max_steer_rad = max_steer_rad
         self.max_brake_current_a = max_brake_current_a
         self.erpm_per_mps = erpm_per_mps
@@ -195,6 +249,9 @@ class SafetyGate(Node):
         self._last_stop_s = -math.inf
         self._held_steer_rad = 0.0
         self._last_key: tuple[GateState, tuple[str, ...]] | None = None
+        self._verdict: CollisionVerdict | None = None
+        self._last_duty = 0.0
+        self._last_duty_s: float | None = None
 
     def request_shutdown(self) -> None:
         self.latched.add(Reason.SHUTDOWN)
@@ -205,6 +262,11 @@ class SafetyGate(Node):
         # that one failing source does not blind the gate.
         speed_mps = speed_from_erpm(telemetry.erpm, self.erpm_per_mps) if telemetry else math.nan
         extra = self.input_events(inputs.fresh(VEHICLE_STATE), inputs.latest(ACTUATOR_STATUS), speed_mps, now_s)
+        self._verdict = inputs.fresh(COLLISION_VERDICT) if self.watchdog else None
+        if self.guard is not None:
+            self.guard.beat(now_s)
+            if self.guard.take_fired() is not None:
+                extra = extra | {Reason.LOOP_STALLED}
         if self.drive_mode is not None:
             command = self.judge_mode(
                 inputs.fresh(self.drive_mode),
@@ -350,6 +412,26 @@ class SafetyGate(Node):
                 # Reversing only from standstill: a reverse command while rolling brakes.
                 events.add(Reason.REVERSE_BLOCKED)
                 duty, brake_share = 0.0, self.config.soft_brake_share
+        if self._last_duty_s is not None and duty != 0.0:
+            # The duty may fall at once but rises at a bounded rate.
+            step = self.config.max_duty_rise_per_s * max(now_s - self._last_duty_s, 0.0)
+            last = self._last_duty if self._last_duty * duty > 0.0 else 0.0
+            if abs(duty) > abs(last) + step + 1e-12:
+                events.add(Reason.ACCEL_LIMITED)
+                duty = math.copysign(abs(last) + step, duty)
+        collision_brake = False
+        if self.watchdog:
+            verdict = self._verdict
+            if verdict is None:
+                events.add(Reason.WATCHDOG_STALE)
+            elif request is not None:
+                events.update(Reason(code) for code in verdict.reasons)
+                steer_rad = max(-verdict.steer_limit_rad, min(verdict.steer_limit_rad, steer_rad))
+                if math.isfinite(verdict.steer_override_rad):
+                    steer_rad = verdict.steer_override_rad
+                collision_brake = verdict.brake and brake_share == 0.0
+                if abs(duty) > verdict.duty_limit:
+                    duty = math.copysign(verdict.duty_limit, duty)
 
         severity = max((SEVERITY[e] for e in events), default=Severity.INFO)
         if severity >= Severity.SOFT_STOP:
@@ -364,8 +446,14 @@ class SafetyGate(Node):
             latched=bool(self.latched),
         )
         reasons = tuple(sorted(e.value for e in events))
+        self._last_duty_s = now_s
+        sent = self.state is GateState.ENGAGED and not collision_brake and brake_share == 0.0
+        self._last_duty = duty if sent else 0.0
         if self.state is GateState.ENGAGED:
             self._held_steer_rad = steer_rad
+            if collision_brake:  # the watchdog's stop zone: brake hard, steering as asked (it may steer away)
+                brake_a = self.config.collision_brake_share * self.max_brake_current_a
+                return ActuatorCommand(now_s, steer_rad, 0.0, brake_a, self.state, reasons)
             if brake_share > 0.0:  # the driver's brake (or a released deadman): brake, steering as asked
                 return ActuatorCommand(
                     now_s, steer_rad, 0.0, brake_share * self.max_brake_current_a, self.state, reasons
@@ -384,7 +472,8 @@ class PosePlausibility:
 
     Every tick, over the last ``window_s``, once the wheels rolled at least
     ``min_distance_m``: an estimate that moved less than a third of it is
-    frozen (fresh stamps, the same pose), one that moved more than twice it
+    frozen (fresh stamps, the same pose; the gate's duty rise limit keeps a
+    full-throttle launch from spinning the wheels that much), one that moved more than twice it
     plus 0.2 m jumped. Slip makes the wheels overstate the distance, hence
     the wide bounds; the estimate's own latency shifts its window by a few
     tens of ms, which they also cover. A frozen estimate is told within

@@ -16,7 +16,7 @@ from typing import Any
 from avapp.drivers.gamepad import GAMEPAD
 from avapp.messages import AppEvent
 from avapp.runtime import Inputs, Node, Outputs, Rate
-from avapp.safety.gate import LATCHED
+from avapp.safety.gate import DISARMING
 from avapp.safety.modes import DriverModes, ModeOutput
 from avapp.topics import ACTUATOR_COMMAND, CONTROL_COMMAND, EVENTS, TopicSpec
 
@@ -28,7 +28,7 @@ DRIVE_MODE = TopicSpec(
     "driver mode, armed, who commands each axis, the blended command",
 )
 
-_LATCHED_REASONS = frozenset(reason.value for reason in LATCHED)
+_LATCHED_REASONS = frozenset(reason.value for reason in DISARMING)
 
 
 class DriverModesNode(Node):

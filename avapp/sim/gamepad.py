@@ -140,8 +140,24 @@ class AdversarialDriver(DriverModel):
     """Full throttle at the nearest target within ``field_of_view_rad`` ahead; else turn towards the nearest.
 
     ``targets`` are points in map: cones, and points along the edges of boxes
-    and walls (``outline_points``).
+    and walls (``outline_points``). Held still for ``stuck_after_s`` (the
+    watchdog stopped the car), the driver tries to get away for
+    ``escape_s``, one way after another (``ESCAPES``: reverse straight or
+    half-turned, forward at half or full lock) until one moves the car;
+    then goes for the nearest target ahead again. A car that can never get
+    away is what the family's judgement looks for.
     """
+
+    _REVERSE = frozenset({"reverse"})
+    ESCAPES: tuple[Sticks, ...] = (
+        Sticks(0.0, 1.0, _REVERSE),
+        Sticks(1.0, 1.0),
+        Sticks(0.5, 1.0, _REVERSE),
+        Sticks(-1.0, 1.0),
+        Sticks(-0.5, 1.0, _REVERSE),
+        Sticks(0.5, 1.0),
+        Sticks(-0.5, 1.0),
+    )
 
     def __init__(
         self,
@@ -150,6 +166,9 @@ class AdversarialDriver(DriverModel):
         max_steer_rad: float,
         field_of_view_rad: float = math.radians(60.0),
         hold: frozenset[str] = frozenset(),
+        stuck_after_s: float = 0.6,
+        escape_s: float = 1.0,
+        still_mps: float = 0.05,
     ) -> None:
         if not targets:
             raise ValueError("an adversarial driver needs at least one target")
@@ -157,10 +176,42 @@ class AdversarialDriver(DriverModel):
         self.max_steer_rad = max_steer_rad
         self.field_of_view_rad = field_of_view_rad
         self.hold = hold
+        self.stuck_after_s = stuck_after_s
+        self.escape_s = escape_s
+        self.still_mps = still_mps
+        self._still_since_s: float | None = None
+        self._escape_until_s = -math.inf
+        self._escape: Sticks = NEUTRAL
+        self._escape_moved = False
+        self.escapes = 0  # how many times the driver tried to get away
 
     def act(self, now_s: float, view: DriverView | None) -> Sticks:
         if view is None or not view.finite:
             return NEUTRAL
+        if now_s < self._escape_until_s:
+            self._escape_moved |= abs(view.speed_mps) >= 2 * self.still_mps
+            return Sticks(self._escape.steer, self._escape.throttle, self._escape.buttons | self.hold)
+        if self._escape_until_s > -math.inf and not self._escape_moved:
+            return self._next_escape(now_s)  # that way was blocked too: the next one at once
+        if abs(view.speed_mps) < self.still_mps:
+            if self._still_since_s is None:
+                self._still_since_s = now_s
+            elif now_s - self._still_since_s >= self.stuck_after_s:
+                return self._next_escape(now_s)
+        else:
+            self._still_since_s = None
+        self._escape_until_s = -math.inf
+        return self.aim(view)
+
+    def _next_escape(self, now_s: float) -> Sticks:
+        self._escape = self.ESCAPES[self.escapes % len(self.ESCAPES)]
+        self.escapes += 1
+        self._escape_until_s = now_s + self.escape_s
+        self._escape_moved = False
+        self._still_since_s = None
+        return Sticks(self._escape.steer, self._escape.throttle, self._escape.buttons | self.hold)
+
+    def aim(self, view: DriverView) -> Sticks:
         best: tuple[float, float] | None = None  # (distance, bearing) of the nearest target ahead
         nearest: tuple[float, float] | None = None
         for tx, ty in self.targets:

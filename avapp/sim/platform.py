@@ -31,6 +31,7 @@ from avapp.pipeline.path import Path
 from avapp.platform import Parts, Platform, RunOptions
 from avapp.report import Completion
 from avapp.runtime import Inputs, Node, Outputs, Rate, StopRun
+from avapp.safety.obstacle_map import wall_outline
 from avapp.sim.drivers import SimResources, sim_motor, sim_servo
 from avapp.sim.faults import FAULTS, FaultEvents, FaultPlan, FaultWindow, check_window, parse_fault
 from avapp.sim.scenario import Scenario, load_scenario, start_conflicts
@@ -187,7 +188,7 @@ class SimPlatform(Platform):
 
     def __init__(self, config: Config, options: RunOptions) -> None:
         super().__init__(config, options)
-        scenario = load_scenario(options.scenario or config.sim.scenario)
+        scenario = load_scenario(options.scenario or config.sim.scenario, seed=options.seed)
         if options.start is not None:
             from avapp.sim.scenario import Pose2D as ScenarioPose
 
@@ -234,6 +235,11 @@ class SimPlatform(Platform):
             cone_map_xy=s.cones_xy,
             laps=laps,
             lap_length_m=lap_length_m,
+            # The course's map, as surveyed: where the boxes and walls stand (not where the sim has them now).
+            obstacle_outlines=(
+                *(box.corners_xy() for box in s.obstacles),
+                *(wall_outline(w.x1_m, w.y1_m, w.x2_m, w.y2_m, w.thickness_m) for w in s.walls),
+            ),
         )
 
     def build(self, ctx: BuildContext) -> Parts:
@@ -379,22 +385,23 @@ class SimPlatform(Platform):
 
     def _gamepad(self, ctx: BuildContext, world: SimWorld) -> Gamepad:
         """The scripted driver's pad: it arms the car, selects the mode, and drives as its model says."""
-        from avapp.sim.gamepad import ArmScript, DriverView, SimGamepad, driver_model
+        from avapp.sim.gamepad import ArmScript, DriverView, SimGamepad, driver_model, outline_points
 
         c = self.config.sim
         s = self.scenario
         targets = [(float(x), float(y)) for x, y in s.cones_xy]
-        for box in s.obstacles:
-            targets += [(float(x), float(y)) for x, y in box.corners_xy()]
+        for outline in ctx.mission.obstacle_outlines:
+            targets += outline_points(outline[:, 0].tolist(), outline[:, 1].tolist(), spacing_m=0.25)
         model = driver_model(
-            c.driver,
+            s.driver or c.driver,
             path=Path(ctx.mission.route_xy),
             targets=targets,
             wheelbase_m=ctx.vehicle.wheelbase_m,
             max_steer_rad=ctx.vehicle.max_steer_rad,
             target_speed_mps=ctx.mission.top_speed_mps,
         )
-        mode = None if c.driver_mode == "manual" else c.driver_mode
+        driver_mode = s.driver_mode or c.driver_mode
+        mode = None if driver_mode == "manual" else driver_mode
 
         def view() -> DriverView:
             car = world.state

@@ -207,6 +207,9 @@ class Scenario:
     closed: bool = False
     # (name, at_s, duration_s or None): faults injected in every run (avapp.sim.faults)
     faults: tuple[tuple[str, float, float | None], ...] = ()
+    # The scripted driver and the mode it selects, over sim.driver / sim.driver_mode (a family's own driver).
+    driver: str | None = None
+    driver_mode: str | None = None
 
     @property
     def route_length_m(self) -> float:
@@ -765,14 +768,20 @@ def scenario_path(name_or_path: str | Path) -> Path:
     return path
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load and validate a scenario by bare name or file path; raises ``ScenarioError``."""
+def load_scenario(name_or_path: str | Path, *, seed: int = 0) -> Scenario:
+    """A scenario by bare name or file path, or one drawn from a family by ``seed``; raises ``ScenarioError``."""
+    from avapp.sim.families import FAMILIES
+
+    family = FAMILIES.get(str(name_or_path))
+    if family is not None:
+        return family.build(seed)
     return _load(scenario_path(name_or_path))
 
 
 def list_scenarios() -> list[tuple[str, str]]:
-    """(name, description) of every scenario shipped in the package, sorted by name."""
-    out = []
-    for path in sorted(SCENARIO_DIR.glob("*.toml")):
-        out.append((path.stem, load_scenario(path).description))
-    return out
+    """(name, description) of every scenario shipped in the package and every family, sorted by name."""
+    from avapp.sim.families import FAMILIES
+
+    out = [(path.stem, load_scenario(path).description) for path in SCENARIO_DIR.glob("*.toml")]
+    out += [(name, f"{family.description} [family: --seed varies it]") for name, family in FAMILIES.items()]
+    return sorted(out)

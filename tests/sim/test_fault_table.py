@@ -29,13 +29,11 @@ STOPPED_MPS = 0.05
 # they act on devices this configuration does not use (cameras, the
 # detector's images), or on nothing the control loop reads (the wall clock).
 NO_REACTION = {"camera_dropout", "camera_frozen", "camera_black", "camera_corrupt", "wall_clock_jump", "cones_hidden"}
-# What the car cannot yet do about this one (measured on this table; the
-# expected failure below holds the requirement): nothing of the app runs for
-# 2 s (lock-step); the brake comes after the stall: 3 m, 2 cone hits. A
-# watchdog thread outside the loop that brakes past a deadline is still to come.
-# (A lost VESC link: the gate's brake cannot reach the motor, but the
-# firmware's command timeout, set to 250 ms with a 5 A brake, stops it.)
-KNOWN_GAPS = {"loop_stall"}
+# Nothing of the app runs for 2 s in a loop stall (lock-step): the loop guard,
+# outside the loop, brakes (avapp.safety.liveness); its brake is an event, not
+# a gate command. (A lost VESC link: the gate's brake cannot reach the motor,
+# but the firmware's command timeout, set to 250 ms with a 5 A brake, stops it.)
+KNOWN_GAPS: set[str] = set()
 
 
 @dataclass
@@ -59,13 +57,18 @@ def _row(tmp_path: Path, fault: str) -> Row:
     truth = [m.message for m in read_messages(log, ["sim_truth"])]
     brake = next((c for c in commands if c.brake_current_a > 0.0 and c.gate_state.value != "engaged"), None)
     reaction = ", ".join(brake.reasons) if brake is not None else "-"
-    brake_after_ms = None if brake is None else round((brake.stamp_s - START_S) * 1e3, 1)
+    brake_s = None if brake is None else brake.stamp_s
+    guard = next(
+        (m.message for m in read_messages(log, ["events"]) if m.message.source == "loop_guard"),
+        None,
+    )
+    if guard is not None and guard.stamp_s >= START_S and (brake_s is None or guard.stamp_s < brake_s):
+        brake_s, reaction = guard.stamp_s, f"loop guard, then {reaction}"
+    brake_after_ms = None if brake_s is None else round((brake_s - START_S) * 1e3, 1)
     standstill_after_s = standstill_distance_m = None
     start = min((t for t in truth if t.stamp_s >= START_S), key=lambda t: t.stamp_s, default=None)
-    if brake is not None and start is not None:
-        still = next(
-            (t for t in truth if t.stamp_s >= brake.stamp_s and math.hypot(t.vx_mps, t.vy_mps) < STOPPED_MPS), None
-        )
+    if brake_s is not None and start is not None:
+        still = next((t for t in truth if t.stamp_s >= brake_s and math.hypot(t.vx_mps, t.vy_mps) < STOPPED_MPS), None)
         if still is not None:
             standstill_after_s = round(still.stamp_s - START_S, 2)
             standstill_distance_m = round(math.hypot(still.x_m - start.x_m, still.y_m - start.y_m), 3)
@@ -130,7 +133,7 @@ def test_a_lost_vesc_link_stops_the_car_without_a_collision(tmp_path: Path) -> N
     assert row.standstill_distance_m is not None and row.standstill_distance_m < 1.0
 
 
-@pytest.mark.xfail(strict=True, reason="no brake from outside a stalled loop yet: 2 s to the brake, 2 cone hits")
 def test_a_stalled_loop_brakes_within_100_ms(tmp_path: Path) -> None:
+    """Before the loop guard: 2 s to the brake (after the stall), 2 cone hits."""
     row = _row(tmp_path, "loop_stall")
     assert row.brake_after_ms is not None and row.brake_after_ms <= 100.0 and row.collisions == 0

@@ -1,0 +1,644 @@
+"""The collision watchdog: every command judged against what the car knows is around it.
+
+Each tick (100 Hz, before the safety gate) it takes the command the gate is
+about to judge (the driver modes' blend, or the controller's) and sweeps the
+car's footprint along the command's curvature, the way the car would go, as
+far as it could need to stop from the top speed. The first contact with a
+known obstacle gives the free distance ``f``; the speed from which the car
+still stops before it is the root of
+
+    v^2 / (2 a) + t_react v + margin = f
+
+(``a`` the braking deceleration, ``t_react`` the reaction time plus the age
+of the speed reading). Above that speed the gate brakes; below it the duty is
+capped so that the car cannot speed up past it. A command that steers or
+reverses away has its own arc, clear of the obstacle, so the car is never
+stuck in a stop.
+
+What counts as known: the cones perception reports (kept for a while in a
+small memory, placed through the pose at their capture time), the course's
+cone map and mapped obstacles (boxes, walls: ``Mission.obstacle_outlines``,
+from the scenario in the simulator or a map file on the car), and the stereo
+obstacles (``obstacles`` topic) when a stereo node runs. Never the
+simulator's world.
+
+It also carries the speed-dependent limits: top speed and the lateral
+acceleration (the steering allowed at speed). Its verdict goes out on
+``collision_verdict`` every tick, for the gate, the view and the run log.
+
+The sweep is exact for the kinematic single-track model: the rear axle
+follows a circle of curvature ``tan(delta) / wheelbase``; the body box, in
+the rear axle's frame, is tested against every obstacle point inflated by
+its radius and the lateral margin, at steps of ``arc_step_m``, after a cheap
+filter keeps only the points in the annulus the body sweeps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+from avapp.configload import Settings, setting
+from avapp.messages import CollisionVerdict, ConeDetections, ControlCommand, ObstacleList, VehicleState
+from avapp.pipeline.odometry import speed_from_erpm
+from avapp.runtime import Inputs, Node, Outputs, Rate
+from avapp.topics import (
+    COLLISION_VERDICT,
+    CONES,
+    CONTROL_COMMAND,
+    MOTOR_TELEMETRY,
+    OBSTACLES,
+    VEHICLE_STATE,
+    TopicSpec,
+)
+
+if TYPE_CHECKING:
+    from avapp.safety.modes import ModeOutput
+    from avapp.vehicle import VehicleParams
+
+FloatArray = npt.NDArray[np.float64]
+
+# Reason codes of the verdict (the gate adds them to its own).
+COLLISION_BRAKE = "collision_brake"  # inside the stop zone: brake, steering as asked
+COLLISION_LIMITED = "collision_limited"  # the duty is capped to the speed the free distance allows
+COLLISION_STEER = "collision_steer"  # the steering is held off a path into the stop zone
+TOP_SPEED_LIMITED = "top_speed_limited"
+LATERAL_ACCEL_LIMITED = "lateral_accel_limited"  # the steering is capped at speed
+POSE_UNKNOWN = "pose_unknown"  # mapped obstacles cannot be placed: moving is refused
+
+
+@dataclass(frozen=True, kw_only=True)
+class WatchdogConfig(Settings):
+    enabled: bool = setting(True, help="judge every command against the known obstacles (off: tests of the gate alone)")
+    brake_decel_mps2: float = setting(
+        4.0,
+        unit="m/s^2",
+        above=0.0,
+        help="braking deceleration counted on (the r2g's full brake stops from 1.5 m/s in 0.26 m: 4.4)",
+    )
+    reaction_time_s: float = setting(
+        0.04,
+        unit="s",
+        min=0.0,
+        help="from the verdict to the brake acting (a tick, the VESC frame), before the speed reading's own age",
+    )
+    stop_margin_m: float = setting(0.05, unit="m", min=0.0, help="distance kept to an obstacle at standstill")
+    lateral_margin_m: float = setting(
+        0.03, unit="m", min=0.0, help="the footprint is widened by this on every side (pose and steering errors)"
+    )
+    arc_step_m: float = setting(0.02, unit="m", above=0.0, help="step of the swept footprint along the arc")
+    cone_radius_m: float = setting(0.025, unit="m", above=0.0, help="a cone's footprint (base 50 mm)")
+    cone_memory_s: float = setting(
+        3.0, unit="s", above=0.0, help="a cone perception reported stays known this long after it was last seen"
+    )
+    cone_range_m: float = setting(
+        1.5, unit="m", above=0.0, help="cones reported farther than this are not remembered (their error is large)"
+    )
+    cone_noise_per_m: float = setting(
+        0.02,
+        unit="m/m",
+        above=0.0,
+        help="a reported cone's position error (std) per m of range, where perception gives no covariance",
+    )
+    obstacle_memory_s: float = setting(
+        1.0, unit="s", above=0.0, help="the stereo obstacles of a message stay known this long"
+    )
+    map_point_spacing_m: float = setting(
+        0.04, unit="m", above=0.0, help="mapped outlines are sampled this densely (each point inflated by half of it)"
+    )
+    top_speed_factor: float = setting(
+        1.15, unit="1", above=1.0, help="the duty is capped at this x the course's top speed (a limit, not a stop)"
+    )
+    max_lateral_accel_mps2: float = setting(
+        3.0,
+        unit="m/s^2",
+        above=0.0,
+        help="the steering is capped to keep v^2 |kappa| within this, below the tyres' grip (the r2g slides past ~4.4),"
+        " so that the car goes where the swept footprint says",
+    )
+    speed_kp_duty_per_mps: float = setting(
+        0.5, unit="s/m", min=0.0, help="the duty cap's gain on the gap between the allowed speed and the speed"
+    )
+    map_file: str = setting(
+        "none",
+        help="a map of what stands still (walls, boxes, cones; avapp/safety/obstacle_map.py), over the course's own;"
+        ' "none" for none',
+    )
+    steer_candidates: int = setting(
+        13, min=2, help="steering angles tried across the range when the commanded one leads into the stop zone"
+    )
+    warn_time_s: float = setting(
+        0.5, unit="s", min=0.0, help="the haptic warning starts this long before the watchdog would brake"
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class Footprint:
+    """The body box in the rear axle's frame (x forward, y left), m."""
+
+    x_min_m: float
+    x_max_m: float
+    half_width_m: float
+
+    @classmethod
+    def of(cls, vehicle: VehicleParams) -> Footprint:
+        # The body box is centred on the centre of gravity, cg_to_rear_m ahead of the rear axle.
+        return cls(
+            vehicle.cg_to_rear_m - vehicle.body_length_m / 2.0,
+            vehicle.cg_to_rear_m + vehicle.body_length_m / 2.0,
+            vehicle.body_width_m / 2.0,
+        )
+
+
+def stopping_distance_m(speed_mps: float, decel_mps2: float, latency_s: float, margin_m: float) -> float:
+    """v^2 / (2 a) + t v + margin."""
+    v = abs(speed_mps)
+    return v * v / (2.0 * decel_mps2) + latency_s * v + margin_m
+
+
+def allowed_speed_mps(free_m: float, decel_mps2: float, latency_s: float, margin_m: float) -> float:
+    """The largest speed whose stopping distance fits in ``free_m`` (0 when even standstill's margin does not)."""
+    room_m = free_m - margin_m
+    if room_m <= 0.0:
+        return 0.0
+    if math.isinf(room_m):
+        return math.inf
+    a, t = decel_mps2, latency_s
+    return a * (-t + math.sqrt(t * t + 2.0 * room_m / a))
+
+
+# Closer than this to the body counts as touching it.
+_TOUCH_M = 0.005
+
+
+def steering_profile(
+    start_rad: float, target_rad: float, *, speed_mps: float, rate_radps: float, steps: int, step_m: float
+) -> FloatArray:
+    """The steering over each step of the arc: from where it is to the command at the servo's slew rate."""
+    s = step_m * (np.arange(steps, dtype=np.float64) + 0.5)
+    per_m = rate_radps / max(abs(speed_mps), 0.1) if math.isfinite(speed_mps) else math.inf
+    change = target_rad - start_rad
+    reach = np.minimum(per_m * s, abs(change)) if math.isfinite(per_m) else np.full(steps, abs(change))
+    out: FloatArray = start_rad + math.copysign(1.0, change) * reach
+    return out
+
+
+def contact_distance_m(
+    points_xy: FloatArray,
+    radii_m: FloatArray,
+    *,
+    curvatures_1pm: FloatArray,
+    direction: int,
+    footprint: Footprint,
+    step_m: float,
+) -> float:
+    """How far the rear axle travels before the footprint touches a point (inf: not within the arc).
+
+    The arc is ``len(curvatures_1pm)`` steps of ``step_m``, each at its own
+    curvature (the rear axle's, tan(delta) / wheelbase), ``direction`` +1
+    forward, -1 reverse. ``points_xy`` (N, 2) are in the rear axle's frame,
+    each inflated by its ``radii_m``. 0 when a point is inside the footprint
+    now. The result is rounded down to a step: the contact lies within one
+    step after it.
+    """
+    n = len(curvatures_1pm)
+    if len(points_xy) == 0 or n == 0:
+        return math.inf
+    px, py = points_xy[:, 0], points_xy[:, 1]
+    x_lo, x_hi, hw = footprint.x_min_m, footprint.x_max_m, footprint.half_width_m
+    reach_m = math.hypot(max(abs(x_lo), abs(x_hi)), hw)
+    # Cheap filter: what the body can reach within the arc's length.
+    keep = np.hypot(px, py) <= n * step_m + reach_m + radii_m
+    if not keep.any():
+        return math.inf
+    px, py, r = px[keep], py[keep], radii_m[keep]
+    # What is already within its margin of the body (the car slid or was placed there) must not
+    # pin the car: its margin shrinks to half the room it has now, so that moving away stays
+    # possible and closing in on it stops halfway. What already touches the body is past
+    # judging: moving away is what matters, so it is left out.
+    gap = np.maximum(np.maximum(x_lo - px, px - x_hi), np.abs(py) - hw)  # the inflation test's metric
+    near = gap > _TOUCH_M
+    px, py, r = px[near], py[near], np.minimum(r[near], gap[near] / 2.0)
+    if len(px) == 0:
+        return math.inf
+    # Poses at the start of each step and at the end of the last (midpoint rule on the heading).
+    dsigma = direction * step_m
+    dtheta = np.asarray(curvatures_1pm, dtype=np.float64) * dsigma
+    theta = np.concatenate([[0.0], np.cumsum(dtheta)])
+    mid = theta[:-1] + 0.5 * dtheta
+    tx = np.concatenate([[0.0], np.cumsum(np.cos(mid) * dsigma)])[:, None]
+    ty = np.concatenate([[0.0], np.cumsum(np.sin(mid) * dsigma)])[:, None]
+    c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    dx, dy = px[None, :] - tx, py[None, :] - ty
+    qx = c * dx + s * dy
+    qy = -s * dx + c * dy
+    inside = (qx >= x_lo - r) & (qx <= x_hi + r) & (np.abs(qy) <= hw + r)
+    hit = inside.any(axis=1)
+    if not hit.any():
+        return math.inf
+    first = int(np.argmax(hit))
+    return max(first - 1, 0) * step_m
+
+
+def outline_samples(outline_xy: FloatArray, spacing_m: float) -> FloatArray:
+    """Points every ``spacing_m`` (or closer) along a closed outline's edges, corners included."""
+    corners = np.asarray(outline_xy, dtype=np.float64).reshape(-1, 2)
+    if len(corners) == 0:
+        return np.zeros((0, 2))
+    ends = np.roll(corners, -1, axis=0)
+    chunks = []
+    for a, b in zip(corners, ends, strict=True):
+        n = max(1, math.ceil(float(np.hypot(*(b - a))) / spacing_m))
+        chunks.append(a + (b - a) * (np.arange(n)[:, None] / n))
+    return np.vstack(chunks)
+
+
+class ConeMemory:
+    """Cones perception reported, in the pose's frame, each forgotten ``memory_s`` after it was last seen.
+
+    A report within ``gate_sigmas`` combined standard deviations of a
+    remembered cone is that cone seen again: the two positions are averaged
+    by inverse variance, so the near (precise) sightings win over the far
+    ones. A cone counts once it was seen ``confirm_after`` times: a single
+    report far off any cone is noise more often than a cone (perception's
+    error is independent from frame to frame). A remembered cone not seen
+    again is kept: it may be out of view.
+    """
+
+    def __init__(self, memory_s: float, gate_sigmas: float = 4.0, confirm_after: int = 2) -> None:
+        self.memory_s = memory_s
+        self.gate_sigmas = gate_sigmas
+        self.confirm_after = confirm_after
+        self._xy = np.zeros((0, 2))
+        self._var = np.zeros(0)  # m^2, per axis
+        self._seen_s = np.zeros(0)
+        self._count = np.zeros(0, dtype=np.int64)
+
+    def add(self, xy: FloatArray, var_m2: FloatArray, now_s: float) -> None:
+        keep = now_s - self._seen_s <= self.memory_s
+        # A sighting not confirmed by the next ones soon is dropped.
+        keep &= (self._count >= self.confirm_after) | (now_s - self._seen_s <= 0.5)
+        self._xy, self._var, self._seen_s, self._count = (
+            self._xy[keep],
+            self._var[keep],
+            self._seen_s[keep],
+            self._count[keep],
+        )
+        new = np.ones(len(xy), dtype=bool)
+        if len(self._xy) and len(xy):
+            d = np.hypot(self._xy[:, None, 0] - xy[None, :, 0], self._xy[:, None, 1] - xy[None, :, 1])
+            gate = self.gate_sigmas * np.sqrt(self._var[:, None] + var_m2[None, :])
+            d = np.where(d <= gate, d, np.inf)
+            for j in range(len(xy)):
+                i = int(np.argmin(d[:, j]))
+                if not math.isfinite(d[i, j]):
+                    continue
+                w_old, w_new = 1.0 / self._var[i], 1.0 / var_m2[j]
+                self._xy[i] = (w_old * self._xy[i] + w_new * xy[j]) / (w_old + w_new)
+                self._var[i] = 1.0 / (w_old + w_new)
+                self._seen_s[i] = now_s
+                self._count[i] += 1
+                d[i, :] = np.inf  # one report per remembered cone
+                new[j] = False
+        self._xy = np.vstack([self._xy, xy[new]])
+        self._var = np.concatenate([self._var, var_m2[new]])
+        self._seen_s = np.concatenate([self._seen_s, np.full(int(new.sum()), now_s)])
+        self._count = np.concatenate([self._count, np.ones(int(new.sum()), dtype=np.int64)])
+
+    def points(self, now_s: float) -> tuple[FloatArray, FloatArray]:
+        """The confirmed cones and their position standard deviations (m)."""
+        keep = (now_s - self._seen_s <= self.memory_s) & (self._count >= self.confirm_after)
+        return self._xy[keep], np.sqrt(self._var[keep])
+
+
+class PoseHistory:
+    """The estimate's recent poses, to place a measurement at its capture time."""
+
+    def __init__(self, span_s: float = 1.0) -> None:
+        self.span_s = span_s
+        self._poses: deque[tuple[float, float, float, float]] = deque()
+
+    def add(self, state: VehicleState) -> None:
+        if not all(math.isfinite(v) for v in (state.stamp_s, state.x_m, state.y_m, state.yaw_rad)):
+            return
+        poses = self._poses
+        if poses and state.stamp_s <= poses[-1][0]:
+            return
+        poses.append((state.stamp_s, state.x_m, state.y_m, state.yaw_rad))
+        while poses and poses[0][0] < state.stamp_s - self.span_s:
+            poses.popleft()
+
+    def at(self, stamp_s: float) -> tuple[float, float, float] | None:
+        """The pose at ``stamp_s`` (the nearest one kept; None when there is none)."""
+        if not self._poses:
+            return None
+        best = min(self._poses, key=lambda p: abs(p[0] - stamp_s))
+        return best[1], best[2], best[3]
+
+
+def _to_frame(xy: FloatArray, pose: tuple[float, float, float]) -> FloatArray:
+    """Points given in the body frame of ``pose`` into the frame the pose is in."""
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    out: FloatArray = np.column_stack([x + c * xy[:, 0] - s * xy[:, 1], y + s * xy[:, 0] + c * xy[:, 1]])
+    return out
+
+
+def _from_frame(xy: FloatArray, pose: tuple[float, float, float]) -> FloatArray:
+    """Points in the pose's frame into the body frame of ``pose``."""
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    dx, dy = xy[:, 0] - x, xy[:, 1] - y
+    out: FloatArray = np.column_stack([c * dx + s * dy, -s * dx + c * dy])
+    return out
+
+
+def requested(mode: ModeOutput | None, control: ControlCommand | None, arming: bool) -> tuple[float, float, float]:
+    """The (steer, duty, brake share) the gate is about to judge; a hold when there is none or it is not finite."""
+    if arming:
+        if mode is None or not mode.armed:
+            return 0.0, 0.0, 1.0
+        values = (mode.steer_angle_rad, mode.duty, mode.brake_share)
+    else:
+        if control is None:
+            return 0.0, 0.0, 1.0
+        values = (control.steer_angle_rad, control.duty, 0.0)
+    if not all(math.isfinite(v) for v in values):
+        return 0.0, 0.0, 1.0
+    return values
+
+
+class CollisionWatchdog(Node):
+    """Sweeps each command's footprint against the known obstacles; publishes ``collision_verdict``."""
+
+    name = "collision_watchdog"
+    outputs = (COLLISION_VERDICT,)
+    declares = (COLLISION_VERDICT,)
+    assert COLLISION_VERDICT.rate_hz is not None
+    trigger = Rate(COLLISION_VERDICT.rate_hz)
+
+    def __init__(
+        self,
+        config: WatchdogConfig,
+        vehicle: VehicleParams,
+        *,
+        top_speed_mps: float,
+        cone_map_xy: Any = (),
+        obstacle_outlines: Any = (),
+        arming: bool = True,
+        stereo: bool = False,
+    ) -> None:
+        self.config = config
+        self.vehicle = vehicle
+        self.footprint = Footprint.of(vehicle)
+        self.top_speed_mps = top_speed_mps
+        self.arming = arming
+        self._ff_duty_per_mps = 1.0 / vehicle.no_load_speed_mps
+        self._max_steer_rad = vehicle.max_steer_rad
+        self.max_range_m = stopping_distance_m(
+            config.top_speed_factor * top_speed_mps + 0.5,
+            config.brake_decel_mps2,
+            config.reaction_time_s + 0.1,
+            config.stop_margin_m,
+        )
+        # The map: cones and outline samples in the map frame, with their radii.
+        cones = np.asarray(cone_map_xy, dtype=np.float64).reshape(-1, 2)
+        outline = [
+            outline_samples(np.asarray(o, dtype=np.float64), config.map_point_spacing_m) for o in obstacle_outlines
+        ]
+        outline_xy = np.vstack(outline) if outline else np.zeros((0, 2))
+        self._map_xy = np.vstack([cones, outline_xy])
+        self._map_r = np.concatenate(
+            [np.full(len(cones), config.cone_radius_m), np.full(len(outline_xy), config.map_point_spacing_m / 2.0)]
+        )
+        self._cones = ConeMemory(config.cone_memory_s)
+        self._poses = PoseHistory()
+        self._last_cones_stamp_s = -math.inf
+        self._stereo_xy = np.zeros((0, 2))
+        self._stereo_r = np.zeros(0)
+        self._stereo_s = -math.inf
+        self._last_obstacles_stamp_s = -math.inf
+        if arming:
+            from avapp.safety.modes_node import DRIVE_MODE
+
+            self.drive_mode: TopicSpec[Any] | None = DRIVE_MODE
+            self.inputs: tuple[TopicSpec[Any], ...] = (
+                DRIVE_MODE,
+                CONTROL_COMMAND,
+                MOTOR_TELEMETRY,
+                VEHICLE_STATE,
+                CONES,
+            )
+        else:
+            self.drive_mode = None
+            self.inputs = (CONTROL_COMMAND, MOTOR_TELEMETRY, VEHICLE_STATE, CONES)
+        # The stereo obstacles, when a node publishes them (``stereo``).
+        self.obstacles_topic: TopicSpec[Any] | None = OBSTACLES if stereo else None
+        if stereo:
+            self.inputs = (*self.inputs, OBSTACLES)
+
+    def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        mode = inputs.fresh(self.drive_mode) if self.drive_mode is not None else None
+        steer_rad, duty, brake_share = requested(mode, inputs.fresh(CONTROL_COMMAND), self.arming)
+        telemetry = inputs.fresh(MOTOR_TELEMETRY)
+        if telemetry is not None and math.isfinite(telemetry.erpm):
+            speed_mps = speed_from_erpm(telemetry.erpm, self.vehicle.erpm_per_mps)
+            age_s = max(now_s - telemetry.stamp_s, 0.0)
+        else:
+            speed_mps, age_s = math.nan, 0.0
+        state = inputs.fresh(VEHICLE_STATE)
+        if state is not None:
+            self._poses.add(state)
+            # The wheels stop turning before the car stops sliding under a hard brake: take the larger speed.
+            if math.isfinite(state.speed_mps) and not abs(state.speed_mps) <= abs(speed_mps):
+                speed_mps = state.speed_mps
+        obstacles = inputs.fresh(self.obstacles_topic) if self.obstacles_topic is not None else None
+        self._remember(inputs.fresh(CONES), obstacles, now_s)
+        pose = self._pose_now(state, now_s)
+        # Where the wheels point now (the servo slews towards the command): the estimate's steering.
+        steer_now = state.steer_angle_rad if state is not None else math.nan
+        verdict = self.judge(steer_rad, duty, brake_share, speed_mps, age_s, pose, now_s, steer_now)
+        return {COLLISION_VERDICT: verdict}
+
+    def _remember(self, cones: ConeDetections | None, obstacles: ObstacleList | None, now_s: float) -> None:
+        if cones is not None and cones.stamp_s > self._last_cones_stamp_s:
+            self._last_cones_stamp_s = cones.stamp_s
+            pose = self._poses.at(cones.stamp_s)
+            rows = np.array(
+                [(c.x_m, c.y_m, 0.5 * (c.var_x_m2 + c.var_y_m2)) for c in cones.cones], dtype=np.float64
+            ).reshape(-1, 3)
+            rows = rows[np.isfinite(rows).all(axis=1)]
+            range_m = np.hypot(rows[:, 0], rows[:, 1])
+            rows = rows[range_m <= self.config.cone_range_m]
+            model = (self.config.cone_noise_per_m * np.maximum(range_m[range_m <= self.config.cone_range_m], 0.1)) ** 2
+            var = np.where(rows[:, 2] > 0.0, rows[:, 2], model)
+            if pose is not None:
+                self._cones.add(_to_frame(rows[:, :2], pose), var, now_s)
+        if obstacles is not None and obstacles.stamp_s > self._last_obstacles_stamp_s:
+            self._last_obstacles_stamp_s = obstacles.stamp_s
+            pose = self._poses.at(obstacles.stamp_s)
+            items = [(o.x_m, o.y_m, o.radius_m) for o in obstacles.obstacles]
+            arr = np.array(items, dtype=np.float64).reshape(-1, 3)
+            arr = arr[np.isfinite(arr).all(axis=1)]
+            if pose is not None:
+                self._stereo_xy, self._stereo_r = _to_frame(arr[:, :2], pose), np.maximum(arr[:, 2], 0.0)
+                self._stereo_s = now_s
+
+    def _pose_now(self, state: VehicleState | None, now_s: float) -> tuple[float, float, float] | None:
+        """The estimate carried forward from its stamp to now (constant speed and yaw rate)."""
+        if state is None:
+            return None
+        values = (state.x_m, state.y_m, state.yaw_rad, state.vx_mps, state.vy_mps, state.yaw_rate_radps)
+        if not all(math.isfinite(v) for v in values):
+            return None
+        dt = min(max(now_s - state.stamp_s, 0.0), 0.5)
+        yaw_mid = state.yaw_rad + 0.5 * state.yaw_rate_radps * dt
+        c, s = math.cos(yaw_mid), math.sin(yaw_mid)
+        x = state.x_m + (c * state.vx_mps - s * state.vy_mps) * dt
+        y = state.y_m + (s * state.vx_mps + c * state.vy_mps) * dt
+        return x, y, state.yaw_rad + state.yaw_rate_radps * dt
+
+    def _allowed(self, free_m: float, latency_s: float) -> float:
+        return allowed_speed_mps(free_m, self.config.brake_decel_mps2, latency_s, self.config.stop_margin_m)
+
+    def known_obstacles(self, pose: tuple[float, float, float], now_s: float) -> tuple[FloatArray, FloatArray]:
+        """Every known obstacle point in the rear axle's frame now, with its radius (m)."""
+        cfg = self.config
+        cones, sigma = self._cones.points(now_s)
+        parts_xy = [self._map_xy, cones]
+        # A perceived cone is widened by two standard deviations of its position.
+        parts_r = [self._map_r, cfg.cone_radius_m + 2.0 * sigma]
+        if now_s - self._stereo_s <= cfg.obstacle_memory_s:
+            parts_xy.append(self._stereo_xy)
+            parts_r.append(self._stereo_r)
+        xy = np.vstack(parts_xy)
+        body = _from_frame(xy, pose)
+        body[:, 0] += self.vehicle.cg_to_rear_m  # base_link (CG) -> rear axle
+        return body, np.concatenate(parts_r) + cfg.lateral_margin_m
+
+    def judge(
+        self,
+        steer_rad: float,
+        duty: float,
+        brake_share: float,
+        speed_mps: float,
+        speed_age_s: float,
+        pose: tuple[float, float, float] | None,
+        now_s: float,
+        steer_now_rad: float = math.nan,
+    ) -> CollisionVerdict:
+        """The verdict on one command (pure given the memory): the zones, the allowed speed, what to cap."""
+        cfg = self.config
+        reasons: list[str] = []
+        stopped = abs(speed_mps) < 0.05 if math.isfinite(speed_mps) else False
+        speed = abs(speed_mps) if math.isfinite(speed_mps) else math.inf
+        if not stopped and math.isfinite(speed_mps):
+            direction = 1 if speed_mps > 0.0 else -1
+        else:
+            direction = -1 if duty < 0.0 else 1
+        # Speed-dependent steering: v^2 |kappa| <= a_lat.
+        steer_limit = self._max_steer_rad
+        if math.isfinite(speed) and speed > 0.0:
+            kappa_max = cfg.max_lateral_accel_mps2 / (speed * speed)
+            steer_limit = min(steer_limit, math.atan(kappa_max * self.vehicle.wheelbase_m))
+        if abs(steer_rad) > steer_limit:
+            reasons.append(LATERAL_ACCEL_LIMITED)
+            steer_rad = math.copysign(steer_limit, steer_rad)
+        steer_rad = max(-self._max_steer_rad, min(self._max_steer_rad, steer_rad))
+        curvature = math.tan(steer_rad) / self.vehicle.wheelbase_m
+        latency_s = cfg.reaction_time_s + speed_age_s
+        stop_m = stopping_distance_m(
+            speed if math.isfinite(speed) else 0.0, cfg.brake_decel_mps2, latency_s, cfg.stop_margin_m
+        )
+        wants_motion = brake_share <= 0.0 and duty != 0.0
+        considered = 0
+        steer_override = math.nan
+        brake_on_commanded_path = False
+        if pose is None:
+            free_m = 0.0 if (wants_motion or not stopped) else math.inf
+            if wants_motion or not stopped:
+                reasons.append(POSE_UNKNOWN)
+        else:
+            points, radii = self.known_obstacles(pose, now_s)
+            considered = len(points)
+            steps = math.ceil(max(self.max_range_m, stop_m) / cfg.arc_step_m)
+            now_rad = steer_now_rad if math.isfinite(steer_now_rad) else steer_rad
+
+            def free_along(target_rad: float) -> float:
+                profile = steering_profile(
+                    now_rad,
+                    target_rad,
+                    speed_mps=speed,
+                    rate_radps=self.vehicle.max_steer_rate_radps,
+                    steps=steps,
+                    step_m=cfg.arc_step_m,
+                )
+                return contact_distance_m(
+                    points,
+                    radii,
+                    curvatures_1pm=np.tan(profile) / self.vehicle.wheelbase_m,
+                    direction=direction,
+                    footprint=self.footprint,
+                    step_m=cfg.arc_step_m,
+                )
+
+            free_m = free_along(steer_rad)
+            if not stopped and speed > self._allowed(free_m, latency_s):
+                # The commanded path leads into the stop zone: the car brakes (below), and steers
+                # meanwhile on the path nearest to the command that the brake keeps clear; with
+                # none, on the one that leaves the most room.
+                candidates = sorted(
+                    [*np.linspace(-steer_limit, steer_limit, cfg.steer_candidates).tolist(), now_rad],
+                    key=lambda c: abs(c - steer_rad),
+                )
+                best = (free_m, steer_rad)
+                for candidate in candidates:
+                    free_c = free_along(candidate)
+                    if speed <= self._allowed(free_c, latency_s):
+                        best = (free_c, candidate)
+                        break
+                    best = max(best, (free_c, candidate))
+                if best[1] != steer_rad:
+                    steer_override = steer_rad = best[1]
+                    reasons.append(COLLISION_STEER)
+                brake_on_commanded_path = True
+        allowed = self._allowed(free_m, latency_s)
+        top = cfg.top_speed_factor * self.top_speed_mps
+        # Braking is never vetoed; a command that moves the car the way it goes is judged.
+        moving_that_way = (direction > 0 and duty > 0.0) or (direction < 0 and duty < 0.0)
+        # A stopped car is held by the duty cap (0 towards a contact), not braked: it may still steer away.
+        brake = bool(not stopped and (speed > allowed or brake_on_commanded_path))
+        duty_limit = math.inf
+        if brake:
+            reasons.append(COLLISION_BRAKE)
+        elif wants_motion and moving_that_way:
+            cap_speed = min(allowed, top)
+            if math.isfinite(cap_speed):
+                gap = cap_speed - (speed if math.isfinite(speed) else 0.0)
+                duty_limit = max(self._ff_duty_per_mps * cap_speed + cfg.speed_kp_duty_per_mps * gap, 0.0)
+                if abs(duty) > duty_limit:
+                    reasons.append(COLLISION_LIMITED if allowed <= top else TOP_SPEED_LIMITED)
+        curvature = math.tan(steer_rad) / self.vehicle.wheelbase_m
+        margin_m = free_m - stop_m
+        warn = brake or (math.isfinite(speed) and not stopped and margin_m < speed * cfg.warn_time_s)
+        return CollisionVerdict(
+            stamp_s=now_s,
+            speed_mps=speed_mps,
+            curvature_1pm=curvature,
+            direction=direction,
+            stopping_distance_m=stop_m,
+            contact_distance_m=free_m,
+            allowed_speed_mps=allowed,
+            brake=brake,
+            warn=bool(warn),
+            reasons=tuple(reasons),
+            obstacles_considered=considered,
+            duty_limit=duty_limit,
+            steer_override_rad=steer_override,
+            steer_limit_rad=steer_limit,
+        )
