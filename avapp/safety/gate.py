@@ -86,6 +86,8 @@ class Reason(Enum):
     POSE_UNKNOWN = "pose_unknown"  # the watchdog cannot place the mapped obstacles: no motion
     WATCHDOG_STALE = "watchdog_stale"  # no verdict on this command: nothing is judged, stop
     LOOP_STALLED = "loop_stalled"  # the loop guard braked from outside a stalled event loop
+    LOW_BATTERY = "low_battery"  # the VESC reports under-voltage (fault code 2): a battery swap
+    OVER_TEMPERATURE = "over_temperature"  # the VESC's FETs or motor too hot (fault codes 5, 6)
 
 
 SEVERITY: dict[Reason, Severity] = {
@@ -119,7 +121,13 @@ SEVERITY: dict[Reason, Severity] = {
     Reason.POSE_UNKNOWN: Severity.INFO,
     Reason.WATCHDOG_STALE: Severity.SOFT_STOP,
     Reason.LOOP_STALLED: Severity.IMMEDIATE_STOP,
+    # The motor still works: brake gently, steering held, and stay stopped.
+    Reason.LOW_BATTERY: Severity.SOFT_STOP,
+    Reason.OVER_TEMPERATURE: Severity.SOFT_STOP,
 }
+
+# The VESC's fault codes that are limits rather than faults of the controller (vesc-protocol.md).
+FAULT_REASONS: dict[int, Reason] = {2: Reason.LOW_BATTERY, 5: Reason.OVER_TEMPERATURE, 6: Reason.OVER_TEMPERATURE}
 
 # The watchdog's reasons that change what is sent (the others only explain it).
 VETOES: frozenset[Reason] = frozenset(
@@ -128,9 +136,17 @@ VETOES: frozenset[Reason] = frozenset(
 
 # Events that stay until the process restarts: a faulted motor controller or a
 # shutdown must not be driven again by a recovered input.
-LATCHED: frozenset[Reason] = frozenset({Reason.MOTOR_FAULT, Reason.SHUTDOWN})
-# Stops after which the driver must arm again (avapp.safety.modes): the latched ones, and a stalled loop.
-DISARMING: frozenset[Reason] = LATCHED | {Reason.LOOP_STALLED}
+LATCHED: frozenset[Reason] = frozenset({Reason.MOTOR_FAULT, Reason.SHUTDOWN, Reason.LOW_BATTERY})
+# Immediate stops that keep the last sane steering (the others centre it: the steering is suspect).
+HOLD_STEERING: frozenset[Reason] = frozenset({Reason.SHUTDOWN, Reason.LOOP_STALLED})
+# Stops after which the driver must arm again (avapp.safety.modes): the latched ones, a stalled loop, a
+# lost link to the motor controller or the servo (it may come back: the car waits for the driver), heat.
+DISARMING: frozenset[Reason] = LATCHED | {
+    Reason.LOOP_STALLED,
+    Reason.MOTOR_WRITE_FAULT,
+    Reason.SERVO_FAULT,
+    Reason.OVER_TEMPERATURE,
+}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -249,7 +265,6 @@ class SafetyGate(Node):
         self._last_stop_s = -math.inf
         self._held_steer_rad = 0.0
         self._last_key: tuple[GateState, tuple[str, ...]] | None = None
-        self._verdict: CollisionVerdict | None = None
         self._last_duty = 0.0
         self._last_duty_s: float | None = None
 
@@ -262,7 +277,7 @@ class SafetyGate(Node):
         # that one failing source does not blind the gate.
         speed_mps = speed_from_erpm(telemetry.erpm, self.erpm_per_mps) if telemetry else math.nan
         extra = self.input_events(inputs.fresh(VEHICLE_STATE), inputs.latest(ACTUATOR_STATUS), speed_mps, now_s)
-        self._verdict = inputs.fresh(COLLISION_VERDICT) if self.watchdog else None
+        verdict = inputs.fresh(COLLISION_VERDICT) if self.watchdog else None
         if self.guard is not None:
             self.guard.beat(now_s)
             if self.guard.take_fired() is not None:
@@ -276,6 +291,7 @@ class SafetyGate(Node):
                 speed_mps=speed_mps,
                 now_s=now_s,
                 extra=extra,
+                verdict=verdict,
             )
         else:
             command = self.judge(
@@ -285,6 +301,7 @@ class SafetyGate(Node):
                 speed_mps=speed_mps,
                 now_s=now_s,
                 extra=extra,
+                verdict=verdict,
             )
         out: dict[TopicSpec[Any], Any] = {ACTUATOR_COMMAND: command}
         key = (command.gate_state, command.reasons)
@@ -322,6 +339,7 @@ class SafetyGate(Node):
         speed_mps: float,
         now_s: float,
         extra: frozenset[Reason] = frozenset(),
+        verdict: CollisionVerdict | None = None,
     ) -> ActuatorCommand:
         """One gate tick on the driver modes' command; ``system`` is the controller's (None when stale).
 
@@ -347,7 +365,13 @@ class SafetyGate(Node):
         if request is not None and not all(math.isfinite(v) for v in request):
             events.add(Reason.NON_FINITE_COMMAND)
         return self._decide(
-            events | extra, request, state_fresh=state_fresh, telemetry=telemetry, speed_mps=speed_mps, now_s=now_s
+            events | extra,
+            request,
+            state_fresh=state_fresh,
+            telemetry=telemetry,
+            speed_mps=speed_mps,
+            now_s=now_s,
+            verdict=verdict,
         )
 
     def judge(
@@ -359,6 +383,7 @@ class SafetyGate(Node):
         speed_mps: float,
         now_s: float,
         extra: frozenset[Reason] = frozenset(),
+        verdict: CollisionVerdict | None = None,
     ) -> ActuatorCommand:
         """One gate tick. ``command``/``telemetry`` are None when stale; ``extra``: events of ``input_events``."""
         events: set[Reason] = set()
@@ -370,7 +395,13 @@ class SafetyGate(Node):
         else:
             request = (command.steer_angle_rad, command.duty, 0.0)
         return self._decide(
-            events | extra, request, state_fresh=state_fresh, telemetry=telemetry, speed_mps=speed_mps, now_s=now_s
+            events | extra,
+            request,
+            state_fresh=state_fresh,
+            telemetry=telemetry,
+            speed_mps=speed_mps,
+            now_s=now_s,
+            verdict=verdict,
         )
 
     def _decide(
@@ -382,6 +413,7 @@ class SafetyGate(Node):
         telemetry: MotorTelemetry | None,
         speed_mps: float,
         now_s: float,
+        verdict: CollisionVerdict | None = None,
     ) -> ActuatorCommand:
         """The events of the inputs, the state machine, and what goes out. ``request``: steer, duty, brake share."""
         if not state_fresh:
@@ -389,7 +421,7 @@ class SafetyGate(Node):
         if telemetry is None:
             events.add(Reason.TELEMETRY_STALE)
         elif telemetry.fault_code != 0:
-            events.add(Reason.MOTOR_FAULT)
+            events.add(FAULT_REASONS.get(telemetry.fault_code, Reason.MOTOR_FAULT))
         elif not (math.isfinite(telemetry.erpm) and math.isfinite(telemetry.duty)):
             events.add(Reason.NON_FINITE_TELEMETRY)
         self.latched |= events & LATCHED
@@ -421,7 +453,6 @@ class SafetyGate(Node):
                 duty = math.copysign(abs(last) + step, duty)
         collision_brake = False
         if self.watchdog:
-            verdict = self._verdict
             if verdict is None:
                 events.add(Reason.WATCHDOG_STALE)
             elif request is not None:
@@ -461,6 +492,8 @@ class SafetyGate(Node):
             return ActuatorCommand(now_s, steer_rad, duty, 0.0, self.state, reasons)
         if severity >= Severity.IMMEDIATE_STOP:
             brake_a, steer_out = self.config.hard_brake_share * self.max_brake_current_a, 0.0
+            if all(SEVERITY[e] < Severity.IMMEDIATE_STOP or e in HOLD_STEERING for e in events):
+                steer_out = self._held_steer_rad  # a shutdown brakes on the path the car was on
         else:
             brake_a = self.config.soft_brake_share * self.max_brake_current_a
             steer_out = self._held_steer_rad

@@ -83,12 +83,6 @@ def test_unplugged_mid_drive_the_car_stops_and_drives_on_once_re_armed(tmp_path:
     assert summary["collisions"] == 0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="a lost VESC link is not a latched stop yet: the gate's motor_write_fault / servo_fault do not disarm the "
-    "driver modes (avapp/safety/modes_node.py takes only gate.LATCHED), so the car re-engages by itself once the link "
-    "is back; the change is proposed with issue 10",
-)
 def test_after_a_reconnect_the_car_stays_stopped_until_the_driver_re_arms(tmp_path: Path) -> None:
     # The scripted driver does not press arm again within the run.
     summary, events, truth = _unplugged_run(tmp_path, "sim.driver_rearm_s=1000")

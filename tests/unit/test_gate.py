@@ -4,17 +4,27 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import pytest
 
-from avapp.messages import ActuatorCommand, ActuatorStatus, ControlCommand, GateState, MotorTelemetry, VehicleState
-from avapp.safety.gate import LATCHED, SEVERITY, Reason, SafetyConfig, SafetyGate, Severity
+from avapp.messages import (
+    ActuatorCommand,
+    ActuatorStatus,
+    CollisionVerdict,
+    ControlCommand,
+    GateState,
+    MotorTelemetry,
+    VehicleState,
+)
+from avapp.safety.gate import HOLD_STEERING, LATCHED, SEVERITY, Reason, SafetyConfig, SafetyGate, Severity
 from avapp.safety.modes import ARMED_MODES, DriveMode, ModeOutput, Source
 
 MAX_STEER_RAD = 0.6
 MAX_BRAKE_A = 20.0
-CONFIG = SafetyConfig()
+# The duty's rise limit would shape every command of these single-tick tests; it has its own test.
+CONFIG = SafetyConfig(max_duty_rise_per_s=1000.0)
 
 
 def _command(t: float, steer: float = 0.1, duty: float = 0.2) -> ControlCommand:
@@ -85,6 +95,34 @@ def _plausibility(gate: SafetyGate, t: float, *, moved_m: float, speed_mps: floa
     return {"extra": verdict}
 
 
+def _verdict(gate: SafetyGate, t: float, *reasons: str, **fields: Any) -> dict[str, Any]:
+    """The collision watchdog's verdict on this tick's command (the gate then requires one)."""
+    gate.watchdog = True
+    base: dict[str, Any] = {
+        "stamp_s": t,
+        "speed_mps": 1.0,
+        "curvature_1pm": 0.0,
+        "direction": 1,
+        "stopping_distance_m": 0.3,
+        "contact_distance_m": math.inf,
+        "allowed_speed_mps": math.inf,
+        "brake": False,
+        "warn": False,
+        "reasons": reasons,
+    }
+    return {"verdict": CollisionVerdict(**{**base, **fields})}
+
+
+def _no_verdict(gate: SafetyGate) -> dict[str, Any]:
+    gate.watchdog = True
+    return {"verdict": None}
+
+
+def _slow_rise(gate: SafetyGate, t: float) -> dict[str, Any]:
+    gate.config = replace(gate.config, max_duty_rise_per_s=1.0)
+    return {"command": _command(t, duty=0.7)}
+
+
 # How to make each event happen on one tick.
 TRIGGERS: dict[Reason, Callable[[SafetyGate, float], dict[str, Any]]] = {
     Reason.CONTROL_STALE: lambda g, t: {"command": None},
@@ -104,6 +142,19 @@ TRIGGERS: dict[Reason, Callable[[SafetyGate, float], dict[str, Any]]] = {
     Reason.STATE_JUMP: lambda g, t: _plausibility(g, t, moved_m=1.5, speed_mps=0.5),
     Reason.OVERSPEED: lambda g, t: {"extra": g.input_events(None, None, 1.5 * TOP_SPEED_MPS + 0.6, t)},
     Reason.REVERSE_BLOCKED: lambda g, t: {"command": _command(t, duty=-0.2)},
+    Reason.ACCEL_LIMITED: lambda g, t: _slow_rise(g, t),
+    Reason.COLLISION_BRAKE: lambda g, t: _verdict(g, t, "collision_brake", brake=True),
+    Reason.COLLISION_LIMITED: lambda g, t: _verdict(g, t, "collision_limited", duty_limit=0.1),
+    Reason.COLLISION_STEER: lambda g, t: _verdict(
+        g, t, "collision_steer", "collision_brake", brake=True, steer_override_rad=-0.2
+    ),
+    Reason.TOP_SPEED_LIMITED: lambda g, t: _verdict(g, t, "top_speed_limited", duty_limit=0.1),
+    Reason.LATERAL_ACCEL_LIMITED: lambda g, t: _verdict(g, t, "lateral_accel_limited", steer_limit_rad=0.05),
+    Reason.POSE_UNKNOWN: lambda g, t: _verdict(g, t, "pose_unknown", duty_limit=0.0),
+    Reason.WATCHDOG_STALE: lambda g, t: _no_verdict(g),
+    Reason.LOOP_STALLED: lambda g, t: {"extra": frozenset({Reason.LOOP_STALLED})},
+    Reason.LOW_BATTERY: lambda g, t: {"telemetry": _telemetry(t, fault=2)},
+    Reason.OVER_TEMPERATURE: lambda g, t: {"telemetry": _telemetry(t, fault=5)},
 }
 
 # Expected next state for (state, event) with the car moving, right after the
@@ -138,6 +189,13 @@ def test_state_by_event(state: GateState, reason: Reason, moving: bool) -> None:
             assert out.duty == 0.0 and out.brake_current_a == CONFIG.soft_brake_share * MAX_BRAKE_A
             assert reason.value in out.reasons
             return
+    if reason in (Reason.COLLISION_BRAKE, Reason.COLLISION_STEER) and out.gate_state is GateState.ENGAGED:
+        # The watchdog's stop zone brakes without leaving ENGAGED: steering away stays possible.
+        assert out.duty == 0.0 and out.brake_current_a == CONFIG.collision_brake_share * MAX_BRAKE_A
+        if reason is Reason.COLLISION_STEER:
+            assert out.steer_angle_rad == -0.2
+        assert reason.value in out.reasons
+        return
     assert reason.value in out.reasons
     expected = EXPECTED_MOVING[(state, severity)]
     if not moving and expected is GateState.STOPPING:
@@ -150,7 +208,8 @@ def test_state_by_event(state: GateState, reason: Reason, moving: bool) -> None:
         assert out.duty == 0.0 and out.brake_current_a > 0.0
         if severity is Severity.IMMEDIATE_STOP:
             assert out.brake_current_a == CONFIG.hard_brake_share * MAX_BRAKE_A
-            assert out.steer_angle_rad == 0.0
+            # A shutdown or a stalled loop brakes on the path the car was on; a fault centres the steering.
+            assert out.steer_angle_rad == (0.1 if reason in HOLD_STEERING else 0.0)
         else:
             assert out.brake_current_a == CONFIG.soft_brake_share * MAX_BRAKE_A
     assert all(math.isfinite(v) for v in (out.steer_angle_rad, out.duty, out.brake_current_a))
@@ -267,3 +326,18 @@ def test_a_frozen_estimate_is_told_within_two_thirds_of_the_window() -> None:
     assert (
         told_at_s is not None and frozen_at_s < told_at_s <= frozen_at_s + 2 / 3 * CONFIG.plausibility_window_s + 0.01
     )
+
+
+def test_the_duty_rises_at_a_bounded_rate_and_falls_at_once() -> None:
+    gate, _ = _gate_in(GateState.ENGAGED)  # engaged at duty 0.2
+    gate.config = replace(gate.config, max_duty_rise_per_s=SafetyConfig().max_duty_rise_per_s)
+    rate = gate.config.max_duty_rise_per_s
+    out = _tick(gate, 0.01, command=_command(0.01, duty=0.8))
+    assert out.duty == pytest.approx(0.2 + rate * 0.01) and Reason.ACCEL_LIMITED.value in out.reasons
+    out = _tick(gate, 0.02, command=_command(0.02, duty=0.8))
+    assert out.duty == pytest.approx(0.2 + rate * 0.02)
+    out = _tick(gate, 0.03, command=_command(0.03, duty=0.05))
+    assert out.duty == 0.05 and Reason.ACCEL_LIMITED.value not in out.reasons
+    # Reversing starts from zero duty, whatever the forward duty was.
+    stopped = _tick(gate, 0.04, command=_command(0.04, duty=-0.5), speed=0.0)
+    assert stopped.duty == pytest.approx(-rate * 0.01)
