@@ -154,7 +154,9 @@ class App:
         self._nodes: list[Node] = [*self.parts.nodes, *(wrap(node) if wrap else node for node in own)]
         # In lock-step the guard's thread is this node, on the run's clock; no fault wraps it.
         self._guard_thread: GuardThread | None = None
-        if options.fast:
+        if not live.enabled:
+            self.gate.guard = None
+        elif options.fast:
             self._nodes.append(LoopGuardNode(self.guard, period_s=live.period_s))
         else:
             self._guard_thread = GuardThread(self.guard, period_s=live.period_s, clock=self.clock.now)

@@ -33,6 +33,7 @@ from avapp.topics import EVENTS
 
 @dataclass(frozen=True, kw_only=True)
 class LivenessConfig(Settings):
+    enabled: bool = setting(True, help="brake from outside the event loop when the control loop stalls")
     deadline_s: float = setting(
         0.09,
         unit="s",

@@ -169,9 +169,13 @@ def test_a_2_s_stall_in_real_time_the_car_rolls_on_until_the_vesc_timeout(tmp_pa
     """
     # The firmware's own defaults (1 s, coasting), not the shorter timeout and
     # the brake avapp asks the VESC to be set to.
+    # The loop guard (which brakes from outside the stalled loop) is off: this is the plant's honesty.
     firmware = ("--set", "drivers.vesc_timeout_s=1.0", "--set", "drivers.vesc_timeout_brake_current_a=0")
-    before, after = _stall_in_real_time(tmp_path / "timeout", *firmware)
-    held_before, held_after = _stall_in_real_time(tmp_path / "no-timeout", "--set", "drivers.vesc_timeout_s=0")
+    unguarded = ("--set", "liveness.enabled=false")
+    before, after = _stall_in_real_time(tmp_path / "timeout", *firmware, *unguarded)
+    held_before, held_after = _stall_in_real_time(
+        tmp_path / "no-timeout", "--set", "drivers.vesc_timeout_s=0", *unguarded
+    )
     for start, end in ((before, after), (held_before, held_after)):
         moved_m = math.hypot(end.x_m - start.x_m, end.y_m - start.y_m)
         assert moved_m > 1.5  # a real car rolls on: it did not stop with the software
@@ -179,6 +183,15 @@ def test_a_2_s_stall_in_real_time_the_car_rolls_on_until_the_vesc_timeout(tmp_pa
     # 1 s of drive, then the timeout cut the motor: the wheels lost speed coasting
     # (about 0.3 m/s in that second on rolling resistance and drag).
     assert after.wheel_speed_mps < held_after.wheel_speed_mps - 0.15
+
+
+def test_a_2_s_stall_in_real_time_is_braked_by_the_loop_guard(tmp_path: Path) -> None:
+    """The guard's thread brakes while the loop sleeps: the car stops within a car length, not 3 m on."""
+    before, after = _stall_in_real_time(tmp_path / "guarded", "--set", "drivers.vesc_timeout_s=0")
+    assert math.hypot(after.x_m - before.x_m, after.y_m - before.y_m) < 0.5
+    assert abs(after.wheel_speed_mps) < 0.05
+    events = [m.message for m in read_messages(tmp_path / "guarded" / "log.mcap", topics=["events"])]
+    assert any(e.kind == "gate" and "loop_stalled" in e.detail for e in events)
 
 
 @pytest.mark.parametrize(

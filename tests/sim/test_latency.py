@@ -50,10 +50,16 @@ def test_ideal_sensors_deliver_at_once(run_sim: RunSim) -> None:
 
 
 def test_without_compensation_50_ms_of_state_delay_hits_cones(run_sim: RunSim) -> None:
-    """The finding that made the predictor necessary (36 hits on this seed)."""
-    s, _ = run_sim("cone-track", overrides=("sim.timing.state_latency_s=0.05", "prediction.enabled=false"))
+    """The finding that made the predictor necessary (36 hits on this seed), the controller alone."""
+    late = ("sim.timing.state_latency_s=0.05", "prediction.enabled=false")
+    s, _ = run_sim("cone-track", overrides=(*late, "watchdog.enabled=false"))
     assert s["collisions"] > 10
     assert s["steer_saturation_share"] > 0.3
+    # The collision watchdog behind the same late controller: it brakes and steers clear.
+    guarded, out = run_sim("cone-track", overrides=late, name="guarded")
+    assert guarded["collisions"] == 0 and guarded["route_completed"]
+    vetoes = [m.message for m in read_messages(out / "log.mcap", ["collision_verdict"]) if m.message.brake]
+    assert len(vetoes) > 20
 
 
 @pytest.mark.parametrize("controller", ["sliding", "pursuit"])

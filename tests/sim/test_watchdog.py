@@ -77,11 +77,16 @@ def test_nothing_writes_to_the_actuators_but_the_actuation_node() -> None:
     """Every motor or servo command in the app goes through the gate's ``actuator_command``.
 
     Allowed: the actuation node (it writes what the gate sent), the smoke test
-    (it checks the devices with the app stopped) and a device that wraps
-    another (``self.inner``), which only passes a command on.
+    (it checks the devices with the app stopped), the loop guard (a brake when
+    the gate has stopped ticking) and a device that wraps another
+    (``self.inner``), which only passes a command on.
     """
     writer = re.compile(r"\b(\w+(?:\.\w+)*)\.(set_duty|set_current_brake|set_position)\(")
-    allowed_files = {Path("avapp/drivers/nodes.py"), Path("avapp/smoke.py")}
+    allowed_files = {
+        Path("avapp/drivers/nodes.py"),
+        Path("avapp/smoke.py"),
+        Path("avapp/safety/liveness.py"),  # the loop guard: only ever a brake, from outside a stalled loop
+    }
     found = []
     for path in sorted((REPO / "avapp").rglob("*.py")):
         rel = path.relative_to(REPO)
