@@ -32,11 +32,21 @@ from avapp.clock import Clock, LockstepClock, PeriodStats, RealClock
 from avapp.config import Config
 from avapp.drivers.nodes import ActuationNode, CameraNode, Devices, MotorTelemetryNode
 from avapp.errors import ConfigError
-from avapp.messages import AppEvent, Route, RunInfo
+from avapp.messages import AppEvent, GateState, Route, RunInfo
 from avapp.pipeline.nodes import ESTIMATORS, BuildContext, Mission, make_controller
 from avapp.platform import Parts, Platform, RunOptions, platform_class
 from avapp.report import IN_PROGRESS_NAME, LOG_NAME, report_run
-from avapp.runtime import Inputs, Node, Outputs, Rate, Supervisor, check_wiring, order_nodes, run_node
+from avapp.runtime import (
+    Inputs,
+    Node,
+    Outputs,
+    Rate,
+    StopRun,
+    Supervisor,
+    check_wiring,
+    order_nodes,
+    run_node,
+)
 from avapp.safety.gate import SafetyGate
 from avapp.safety.liveness import GuardThread, LoopGuard, LoopGuardNode
 from avapp.topics import (
@@ -80,6 +90,38 @@ class StatusLine(Node):
             f"gate={(gate.gate_state.value if gate else '-'):8s} rtf={rtf:5.1f}x \x1b[K"
         )
         sys.stdout.flush()
+        return {}
+
+
+# Stops that brake the car to a standstill before the devices are released: a stop signal (the
+# service stopping). The route's end finds the car stopped already; at the simulation's duration the
+# simulated world ends too. A crash stops at once: the devices are released, and the VESC's own
+# command timeout brakes the motor (drivers.vesc_timeout_s).
+BRAKE_FIRST = frozenset({"signal"})
+
+
+class StopBrake(Node):
+    """Ends a braking stop once the gate has the car standing still, or after ``timeout_s``."""
+
+    name = "stop_brake"
+    feedback = (ACTUATOR_COMMAND, VEHICLE_STATE)
+    trigger = Rate(100.0)
+
+    def __init__(self, app: App, *, timeout_s: float) -> None:
+        self.app = app
+        self.timeout_s = timeout_s
+
+    def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        since_s = self.app._stop_brake_since_s
+        if since_s is None:
+            return {}
+        sent = inputs.latest(ACTUATOR_COMMAND)
+        state = inputs.latest(VEHICLE_STATE)
+        # Still by the wheels (the gate) and by the estimate: a braked wheel stops before the car.
+        still = sent is not None and sent.stamp_s > since_s and sent.gate_state is GateState.STOPPED
+        still = still and (state is None or not abs(state.speed_mps) >= 0.05)
+        if still or now_s - since_s >= self.timeout_s:
+            raise StopRun(self.app._stop_brake_reason or "signal")
         return {}
 
 
@@ -152,6 +194,10 @@ class App:
             own.append(StatusLine(self.mission.name, config.logging.status_line_hz))
         wrap = self.parts.wrap_node
         self._nodes: list[Node] = [*self.parts.nodes, *(wrap(node) if wrap else node for node in own)]
+        # A stop brakes first: this node ends it once the car stands still; no fault wraps it.
+        self._stop_brake_since_s: float | None = None
+        self._stop_brake_reason: str | None = None
+        self._nodes.append(StopBrake(self, timeout_s=config.safety.stop_brake_s))
         # In lock-step the guard's thread is this node, on the run's clock; no fault wraps it.
         self._guard_thread: GuardThread | None = None
         if not live.enabled:
@@ -241,10 +287,25 @@ class App:
         raise KeyError(f"no node {name!r} (nodes: {', '.join(n.name for n in self._nodes)})")
 
     def request_stop(self, reason: str) -> None:
-        if self._supervisor is not None:
-            if not self._supervisor.stopping:
-                logger.info("stopping", reason=reason)
-            self._supervisor.request_stop(reason)
+        """Stop the run; a stop signal first brakes the car to a standstill (``StopBrake``)."""
+        supervisor = self._supervisor
+        if supervisor is None:
+            return
+        if (
+            reason in BRAKE_FIRST
+            and self._stop_brake_since_s is None
+            and not supervisor.stopping
+            and self.config.safety.stop_brake_s > 0.0
+        ):
+            self._stop_brake_since_s = self.clock.now()
+            self._stop_brake_reason = reason
+            logger.info("stopping: braking to a standstill first", reason=reason)
+            self.gate.request_shutdown()
+            return
+        reason = self._stop_brake_reason or reason
+        if not supervisor.stopping:
+            logger.info("stopping", reason=reason)
+        supervisor.request_stop(reason)
 
     def _run_info(self) -> RunInfo:
         sliding = self.control.sliding

@@ -185,6 +185,13 @@ class SafetyConfig(Settings):
         help="the duty grows no faster than this (a full-throttle launch spins the wheels; the controller ramps at"
         " a quarter of it)",
     )
+    stop_brake_s: float = setting(
+        3.0,
+        unit="s",
+        min=0.0,
+        help="a stop (a signal, a crash) brakes to standstill with the steering held, at most this long, before the"
+        " devices are released (within the service's TimeoutStopSec); 0: release at once",
+    )
     require_arming: bool = setting(
         True,
         help="commands come through the driver modes (drive_mode): nothing moves until the driver arms the car;"
@@ -493,7 +500,9 @@ class SafetyGate(Node):
         if severity >= Severity.IMMEDIATE_STOP:
             brake_a, steer_out = self.config.hard_brake_share * self.max_brake_current_a, 0.0
             if all(SEVERITY[e] < Severity.IMMEDIATE_STOP or e in HOLD_STEERING for e in events):
-                steer_out = self._held_steer_rad  # a shutdown brakes on the path the car was on
+                # A shutdown brakes on the path the car was on, as hard as the wheels keep turning.
+                steer_out = self._held_steer_rad
+                brake_a = self.config.collision_brake_share * self.max_brake_current_a
         else:
             brake_a = self.config.soft_brake_share * self.max_brake_current_a
             steer_out = self._held_steer_rad

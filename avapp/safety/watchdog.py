@@ -63,6 +63,9 @@ if TYPE_CHECKING:
 
 FloatArray = npt.NDArray[np.float64]
 
+# The body length the settings' lengths are for: the R2-G's (avapp.profiles).
+REFERENCE_BODY_LENGTH_M = 0.43
+
 # Reason codes of the verdict (the gate adds them to its own).
 COLLISION_BRAKE = "collision_brake"  # inside the stop zone: brake, steering as asked
 COLLISION_LIMITED = "collision_limited"  # the duty is capped to the speed the free distance allows
@@ -400,22 +403,36 @@ class CollisionWatchdog(Node):
         self.arming = arming
         self._ff_duty_per_mps = 1.0 / vehicle.no_load_speed_mps
         self._max_steer_rad = vehicle.max_steer_rad
+        # The lengths of the settings are the 1:10 car's; a vehicle k times longer gets k times them.
+        self.scale = vehicle.body_length_m / REFERENCE_BODY_LENGTH_M
+        self.stop_margin_m = config.stop_margin_m * self.scale
+        self.lateral_margin_m = config.lateral_margin_m * self.scale
+        self.arc_step_m = config.arc_step_m * self.scale
+        spacing_m = config.map_point_spacing_m * self.scale
         self.max_range_m = stopping_distance_m(
             config.top_speed_factor * top_speed_mps + 0.5,
             config.brake_decel_mps2,
             config.reaction_time_s + 0.1,
-            config.stop_margin_m,
+            self.stop_margin_m,
         )
         # The map: cones and outline samples in the map frame, with their radii.
         cones = np.asarray(cone_map_xy, dtype=np.float64).reshape(-1, 2)
-        outline = [
-            outline_samples(np.asarray(o, dtype=np.float64), config.map_point_spacing_m) for o in obstacle_outlines
-        ]
+        outline = [outline_samples(np.asarray(o, dtype=np.float64), spacing_m) for o in obstacle_outlines]
         outline_xy = np.vstack(outline) if outline else np.zeros((0, 2))
         self._map_xy = np.vstack([cones, outline_xy])
         self._map_r = np.concatenate(
-            [np.full(len(cones), config.cone_radius_m), np.full(len(outline_xy), config.map_point_spacing_m / 2.0)]
+            [np.full(len(cones), config.cone_radius_m), np.full(len(outline_xy), spacing_m / 2.0)]
         )
+        # The map in cells as large as the farthest the sweep reaches: a tick looks at 3 x 3 cells.
+        reach_m = math.hypot(vehicle.body_length_m, vehicle.body_width_m)
+        self._cell_m = max(self.max_range_m + reach_m + float(self._map_r.max(initial=0.0)), 1e-3)
+        self._grid: dict[tuple[int, int], npt.NDArray[np.intp]] = {}
+        if len(self._map_xy):
+            cells = np.floor(self._map_xy / self._cell_m).astype(np.int64)
+            order = np.lexsort((cells[:, 1], cells[:, 0]))
+            keys, starts = np.unique(cells[order], axis=0, return_index=True)
+            for key, chunk in zip(keys, np.split(order, starts[1:]), strict=True):
+                self._grid[(int(key[0]), int(key[1]))] = chunk
         self._cones = ConeMemory(config.cone_memory_s)
         self._poses = PoseHistory()
         self._last_cones_stamp_s = -math.inf
@@ -504,22 +521,27 @@ class CollisionWatchdog(Node):
         return x, y, state.yaw_rad + state.yaw_rate_radps * dt
 
     def _allowed(self, free_m: float, latency_s: float) -> float:
-        return allowed_speed_mps(free_m, self.config.brake_decel_mps2, latency_s, self.config.stop_margin_m)
+        return allowed_speed_mps(free_m, self.config.brake_decel_mps2, latency_s, self.stop_margin_m)
 
     def known_obstacles(self, pose: tuple[float, float, float], now_s: float) -> tuple[FloatArray, FloatArray]:
         """Every known obstacle point in the rear axle's frame now, with its radius (m)."""
         cfg = self.config
         cones, sigma = self._cones.points(now_s)
-        parts_xy = [self._map_xy, cones]
+        ix, iy = math.floor(pose[0] / self._cell_m), math.floor(pose[1] / self._cell_m)
+        near = [
+            self._grid[key] for key in ((ix + i, iy + j) for i in (-1, 0, 1) for j in (-1, 0, 1)) if key in self._grid
+        ]
+        index = np.concatenate(near) if near else np.zeros(0, dtype=np.intp)
+        parts_xy = [self._map_xy[index], cones]
         # A perceived cone is widened by two standard deviations of its position.
-        parts_r = [self._map_r, cfg.cone_radius_m + 2.0 * sigma]
+        parts_r = [self._map_r[index], cfg.cone_radius_m + 2.0 * sigma]
         if now_s - self._stereo_s <= cfg.obstacle_memory_s:
             parts_xy.append(self._stereo_xy)
             parts_r.append(self._stereo_r)
         xy = np.vstack(parts_xy)
         body = _from_frame(xy, pose)
         body[:, 0] += self.vehicle.cg_to_rear_m  # base_link (CG) -> rear axle
-        return body, np.concatenate(parts_r) + cfg.lateral_margin_m
+        return body, np.concatenate(parts_r) + self.lateral_margin_m
 
     def judge(
         self,
@@ -553,7 +575,7 @@ class CollisionWatchdog(Node):
         curvature = math.tan(steer_rad) / self.vehicle.wheelbase_m
         latency_s = cfg.reaction_time_s + speed_age_s
         stop_m = stopping_distance_m(
-            speed if math.isfinite(speed) else 0.0, cfg.brake_decel_mps2, latency_s, cfg.stop_margin_m
+            speed if math.isfinite(speed) else 0.0, cfg.brake_decel_mps2, latency_s, self.stop_margin_m
         )
         wants_motion = brake_share <= 0.0 and duty != 0.0
         considered = 0
@@ -566,7 +588,7 @@ class CollisionWatchdog(Node):
         else:
             points, radii = self.known_obstacles(pose, now_s)
             considered = len(points)
-            steps = math.ceil(max(self.max_range_m, stop_m) / cfg.arc_step_m)
+            steps = math.ceil(max(self.max_range_m, stop_m) / self.arc_step_m)
             now_rad = steer_now_rad if math.isfinite(steer_now_rad) else steer_rad
 
             def free_along(target_rad: float) -> float:
@@ -576,7 +598,7 @@ class CollisionWatchdog(Node):
                     speed_mps=speed,
                     rate_radps=self.vehicle.max_steer_rate_radps,
                     steps=steps,
-                    step_m=cfg.arc_step_m,
+                    step_m=self.arc_step_m,
                 )
                 return contact_distance_m(
                     points,
@@ -584,7 +606,7 @@ class CollisionWatchdog(Node):
                     curvatures_1pm=np.tan(profile) / self.vehicle.wheelbase_m,
                     direction=direction,
                     footprint=self.footprint,
-                    step_m=cfg.arc_step_m,
+                    step_m=self.arc_step_m,
                 )
 
             free_m = free_along(steer_rad)

@@ -21,7 +21,7 @@ from avapp.errors import DriverTimeoutError
 from avapp.main import main
 from avapp.messages import MotorTelemetry
 from avapp.runlog import read_messages, topic_counts
-from avapp.runtime import Inputs, Node, Outputs, Rate
+from avapp.runtime import Inputs, Node, Outputs, Rate, StopRun
 from avapp.sim.vehicle_model import MotorMode
 from avapp.topics import ALL_TOPICS, CONTROL_COMMAND, TopicSpec
 from tests.sim.conftest import sim_app, world_of
@@ -145,6 +145,46 @@ def test_a_node_that_crashes_or_is_cancelled_stops_safely_and_exits_1(
     assert len(crashes) == 1 and crashes[0]["source"] == "exploding" and cause in crashes[0]["detail"]
     events = [m.message for m in read_messages(tmp_path / "log.mcap", topics=["events"])]
     assert any(e.kind == "crash" and cause in e.detail for e in events)
+
+
+class _Signal(Node):
+    """Ends the run at ``at_s`` the way a stop signal does."""
+
+    name = "signal"
+    trigger = Rate(100.0)
+
+    def __init__(self, at_s: float) -> None:
+        self.at_s = at_s
+        self.sent = False
+
+    def step(self, inputs: Inputs, now_s: float) -> Outputs | None:
+        if now_s >= self.at_s and not self.sent:  # once: a second signal stops at once
+            self.sent = True
+            raise StopRun("signal")
+        return None
+
+
+def test_a_stop_signal_at_speed_brakes_to_a_standstill_with_the_steering_held(tmp_path: Path) -> None:
+    """Before: zero duty and centred steering at once, the car rolled on (10 m at 4.95 m/s on town02)."""
+    app = sim_app(tmp_path, "cone-track", duration_s=20.0)
+    app.add_node(_Signal(4.0))  # in the first curve, at 1.5 m/s
+    assert asyncio.run(app.run()) == 0
+    assert app.exit_reason == "signal"
+    sent = [m.message for m in read_messages(tmp_path / "log.mcap", topics=["actuator_command"])]
+    # The signal comes at the end of the 4 s instant: the gate's command of that instant is the last one driven.
+    before = [c for c in sent if c.stamp_s <= 4.0]
+    after = [c for c in sent if c.stamp_s > 4.0]
+    assert after and all(c.brake_current_a > 0.0 and "shutdown" in c.reasons for c in after)
+    held_rad = before[-1].steer_angle_rad
+    assert held_rad > 0.1 and all(c.steer_angle_rad == held_rad for c in after)  # the curve's steering, held
+    truth = [m.message for m in read_messages(tmp_path / "log.mcap", topics=["sim_truth"])]
+    at_stop = next(t for t in truth if t.stamp_s >= 4.0)
+    assert math.hypot(at_stop.vx_mps, at_stop.vy_mps) > 1.0
+    assert math.hypot(truth[-1].vx_mps, truth[-1].vy_mps) < 0.05  # standing still at the end
+    assert truth[-1].stamp_s - 4.0 < 1.0
+    assert math.hypot(truth[-1].x_m - at_stop.x_m, truth[-1].y_m - at_stop.y_m) < 0.5
+    # Then released: zero duty, the steering centred.
+    assert world_of(app).commanded == (0.0, MotorMode.DUTY, 0.0)
 
 
 def test_a_node_added_through_the_public_api_runs_and_is_logged(tmp_path: Path) -> None:

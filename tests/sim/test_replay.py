@@ -39,7 +39,7 @@ def test_replay_with_the_same_config_reproduces_the_commands_exactly(
     _, run = run_sim("cone-track", duration_s=2.5, seed=2, overrides=(f"sim.estimator={estimator}",))
     result = replay_run(run, tmp_path / "replay")
     assert result.exit_code == 0
-    assert result.recomputed == ["estimator", "controller", "driver_modes", "safety_gate"]
+    assert result.recomputed == ["estimator", "controller", "driver_modes", "collision_watchdog", "safety_gate"]
     diffs = _by_topic(compare_logs(run / "log.mcap", result.out_dir / "log.mcap"))
     for topic in (*COMMANDS, "vehicle_state"):
         assert diffs[topic].identical, diffs[topic]
@@ -58,7 +58,7 @@ def test_a_changed_key_changes_the_commands_downstream_of_from(run_sim: RunSim, 
     result = replay_run(
         run, tmp_path / "replay", from_node="controller", overrides=("control.r2g.sliding.lookahead_m=0.5",)
     )
-    assert result.recomputed == ["controller", "driver_modes", "safety_gate"]
+    assert result.recomputed == ["controller", "driver_modes", "collision_watchdog", "safety_gate"]
     diffs = _by_topic(compare_logs(run / "log.mcap", result.out_dir / "log.mcap"))
     assert diffs["vehicle_state"].identical  # replayed: the estimator is upstream of --from
     control = diffs["control_command"]
@@ -94,7 +94,7 @@ def test_replay_command_line(run_sim: RunSim, tmp_path: Path, capsys: pytest.Cap
     _, run = run_sim("cone-track", duration_s=1.0)
     assert main(["replay", str(run), "--out", str(tmp_path / "r"), "--compare", "--from", "controller"]) == 0
     out = capsys.readouterr().out
-    assert "recomputed controller, driver_modes, safety_gate" in out
+    assert "recomputed controller, driver_modes, collision_watchdog, safety_gate" in out
     assert "actuator_command" in out and "identical" in out
     assert (tmp_path / "r" / "summary.json").is_file()
     assert main(["replay", str(run), "--out", str(tmp_path / "r2"), "--from", "plant"]) == 2

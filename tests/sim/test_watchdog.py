@@ -64,13 +64,13 @@ def test_twenty_normal_laps_draw_no_veto(run_sim: RunSim, mode: str) -> None:
     assert _vetoed_ticks(out) == 0
 
 
-def test_every_lap_of_the_camera_pipeline_sees_the_watchdog_judge(run_sim: RunSim) -> None:
+def test_every_tick_has_its_verdict_in_the_run_log(run_sim: RunSim) -> None:
     # Each tick's verdict is in the run log, for the view and for review.
     summary, out = run_sim("slalom", duration_s=3.0)
     verdicts = [m.message for m in read_messages(out / "log.mcap", topics=["collision_verdict"])]
     assert len(verdicts) == summary["messages"]["actuator_command"]
     assert all(math.isfinite(v.stopping_distance_m) for v in verdicts)
-    assert max(v.obstacles_considered for v in verdicts) >= 8  # the slalom's cones
+    assert max(v.obstacles_considered for v in verdicts) >= 3  # the slalom's cones near the car (1.2 m apart)
 
 
 def test_nothing_writes_to_the_actuators_but_the_actuation_node() -> None:

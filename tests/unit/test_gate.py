@@ -207,7 +207,9 @@ def test_state_by_event(state: GateState, reason: Reason, moving: bool) -> None:
     else:
         assert out.duty == 0.0 and out.brake_current_a > 0.0
         if severity is Severity.IMMEDIATE_STOP:
-            assert out.brake_current_a == CONFIG.hard_brake_share * MAX_BRAKE_A
+            hold = reason in HOLD_STEERING  # a shutdown brakes as hard as the wheels keep turning
+            share = CONFIG.collision_brake_share if hold else CONFIG.hard_brake_share
+            assert out.brake_current_a == share * MAX_BRAKE_A
             # A shutdown or a stalled loop brakes on the path the car was on; a fault centres the steering.
             assert out.steer_angle_rad == (0.1 if reason in HOLD_STEERING else 0.0)
         else:
