@@ -121,8 +121,8 @@ class WatchdogConfig(Settings):
         3.0,
         unit="m/s^2",
         above=0.0,
-        help="the steering is capped to keep v^2 |kappa| within this, below the tyres' grip (the r2g slides past ~4.4),"
-        " so that the car goes where the swept footprint says",
+        help="the steering is capped to keep v^2 |kappa| within this, well below the tyres' grip, so that the car"
+        " goes where the swept footprint (no slip) says",
     )
     speed_kp_duty_per_mps: float = setting(
         0.5, unit="s/m", min=0.0, help="the duty cap's gain on the gap between the allowed speed and the speed"
@@ -557,6 +557,8 @@ class CollisionWatchdog(Node):
         """The verdict on one command (pure given the memory): the zones, the allowed speed, what to cap."""
         cfg = self.config
         reasons: list[str] = []
+        if not (math.isfinite(steer_rad) and math.isfinite(duty) and math.isfinite(brake_share)):
+            steer_rad, duty, brake_share = 0.0, 0.0, 1.0  # judged as a hold (the gate stops on it)
         stopped = abs(speed_mps) < 0.05 if math.isfinite(speed_mps) else False
         speed = abs(speed_mps) if math.isfinite(speed_mps) else math.inf
         if not stopped and math.isfinite(speed_mps):
@@ -565,7 +567,7 @@ class CollisionWatchdog(Node):
             direction = -1 if duty < 0.0 else 1
         # Speed-dependent steering: v^2 |kappa| <= a_lat.
         steer_limit = self._max_steer_rad
-        if math.isfinite(speed) and speed > 0.0:
+        if math.isfinite(speed) and speed > 1e-3:
             kappa_max = cfg.max_lateral_accel_mps2 / (speed * speed)
             steer_limit = min(steer_limit, math.atan(kappa_max * self.vehicle.wheelbase_m))
         if abs(steer_rad) > steer_limit:
@@ -588,8 +590,10 @@ class CollisionWatchdog(Node):
         else:
             points, radii = self.known_obstacles(pose, now_s)
             considered = len(points)
-            steps = math.ceil(max(self.max_range_m, stop_m) / self.arc_step_m)
+            # As far as a stop from the fastest the car may go needs; a faster car brakes on a shorter sweep.
+            steps = math.ceil(self.max_range_m / self.arc_step_m)
             now_rad = steer_now_rad if math.isfinite(steer_now_rad) else steer_rad
+            now_rad = max(-self._max_steer_rad, min(self._max_steer_rad, now_rad))
 
             def free_along(target_rad: float) -> float:
                 profile = steering_profile(

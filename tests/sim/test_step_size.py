@@ -23,7 +23,8 @@ from avapp.profiles import R2G
 from avapp.sim.vehicle_model import GRAVITY_MPS2
 from tests.sim.conftest import sim_app
 
-FAST = ("control.r2g.speed.gamma_p_per_s=12",)
+# The controller alone, at the tyres' limit: the watchdog would cap the lateral acceleration well below it.
+FAST = ("control.r2g.speed.gamma_p_per_s=12", "watchdog.enabled=false")
 
 
 def run_at(tmp_path: Path, substep_s: float) -> tuple[dict[str, Any], float]:

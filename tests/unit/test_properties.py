@@ -58,6 +58,47 @@ def test_gate_output_is_always_finite_and_within_limits(
             )
 
 
+@settings(max_examples=200, deadline=None, derandomize=True, database=None)
+@given(
+    ticks=st.lists(
+        st.tuples(any_float, any_float, any_float, any_float, any_float, any_float, any_float),
+        min_size=1,
+        max_size=30,
+    )
+)
+def test_nothing_the_watchdog_and_the_gate_are_fed_gets_out_of_limits(
+    ticks: list[tuple[float, float, float, float, float, float, float]],
+) -> None:
+    """Random commands, speeds, poses and steering, NaN and infinities included, through the watchdog's verdict
+    and the gate: the verdict is well formed and what goes to the devices is within the limits."""
+    from avapp.profiles import R2G
+    from avapp.safety.watchdog import CollisionWatchdog, WatchdogConfig
+
+    wd = CollisionWatchdog(WatchdogConfig(), R2G, top_speed_mps=1.5, cone_map_xy=[(1.0, 0.0), (0.5, 0.4)])
+    config = SafetyConfig()
+    gate = SafetyGate(config, max_steer_rad=R2G.max_steer_rad, max_brake_current_a=20.0, watchdog=True)
+    for i, (steer, duty, speed, x, y, yaw, steer_now) in enumerate(ticks):
+        t = 0.01 * i
+        pose = (x, y, yaw) if all(math.isfinite(v) and abs(v) < 1e6 for v in (x, y, yaw)) else None
+        verdict = wd.judge(steer, duty, 0.0, speed, 0.0, pose, t, steer_now)
+        assert verdict.duty_limit >= 0.0 and not math.isnan(verdict.duty_limit)
+        assert 0.0 <= verdict.steer_limit_rad <= R2G.max_steer_rad
+        if not math.isnan(verdict.steer_override_rad):
+            assert abs(verdict.steer_override_rad) <= R2G.max_steer_rad
+        out = gate.judge(
+            ControlCommand(t, steer, duty, 1.0, 0.0, 0.0, False, False, "x"),
+            state_fresh=True,
+            telemetry=MotorTelemetry(t, 0.0, 0.0, 0.0, 11.0, 0),
+            speed_mps=speed,
+            now_s=t,
+            verdict=verdict,
+        )
+        assert all(math.isfinite(v) for v in (out.steer_angle_rad, out.duty, out.brake_current_a))
+        assert abs(out.steer_angle_rad) <= R2G.max_steer_rad
+        assert abs(out.duty) <= min(config.max_duty, verdict.duty_limit) + 1e-12
+        assert 0.0 <= out.brake_current_a <= 20.0
+
+
 toml_value = st.one_of(
     st.integers(-10, 10).map(str),
     st.floats(-5, 5, allow_nan=False).map(repr),

@@ -230,8 +230,10 @@ SHIPPED = ["boxes", "cone-track", "slalom", "town02"]
 
 
 def test_list_scenarios() -> None:
+    from avapp.sim.families import FAMILIES
+
     listed = dict(list_scenarios())
-    assert sorted(listed) == SHIPPED
+    assert sorted(listed) == sorted([*SHIPPED, *FAMILIES])
     assert all(listed.values())
 
 
