@@ -70,22 +70,28 @@ def adversarial(seed: int) -> Scenario:
     boxes: list[Box] = []
     placed: list[tuple[float, float]] = []  # centres of what is in the room, kept apart
 
-    def free_spot(margin_m: float, apart_m: float) -> tuple[float, float]:
+    def free_spot(margin_m: float, apart_m: float) -> tuple[float, float] | None:
         for _ in range(200):
             x, y = rng.uniform(margin_m, w - margin_m), rng.uniform(margin_m, h - margin_m)
             if all(math.hypot(x - px, y - py) >= apart_m for px, py in placed):
                 placed.append((x, y))
                 return x, y
-        raise RuntimeError(f"seed {seed}: no free spot in the room")  # pragma: no cover - the room is roomy
+        return None  # the room is full: one thing fewer
 
     for _ in range(int(rng.integers(2, 4))):  # walls of cones, 5 to 8 cones 12 cm apart
         n = int(rng.integers(5, 9))
-        cx, cy = free_spot(0.8, 1.2)
+        spot = free_spot(0.8, 1.2)
+        if spot is None:
+            continue
+        cx, cy = spot
         yaw = rng.uniform(0.0, math.pi)
         offsets = (np.arange(n) - (n - 1) / 2) * 0.12
         cones += [(cx + o * math.cos(yaw), cy + o * math.sin(yaw)) for o in offsets]
     for _ in range(int(rng.integers(2, 4))):  # boxes of 25 to 50 cm
-        cx, cy = free_spot(0.7, 1.2)
+        spot = free_spot(0.7, 1.2)
+        if spot is None:
+            continue
+        cx, cy = spot
         boxes.append(
             Box(cx, cy, float(rng.uniform(0.25, 0.5)), float(rng.uniform(0.25, 0.5)), float(rng.uniform(0, math.pi)))
         )
