@@ -175,8 +175,8 @@ def allowed_speed_mps(free_m: float, decel_mps2: float, latency_s: float, margin
     return a * (-t + math.sqrt(t * t + 2.0 * room_m / a))
 
 
-# Closer than this to the body counts as touching it.
-_TOUCH_M = 0.005
+# Nothing already this close to the body may come closer (m).
+_FLOOR_M = 0.01
 
 
 def steering_profile(
@@ -221,14 +221,14 @@ def contact_distance_m(
         return math.inf
     px, py, r = px[keep], py[keep], radii_m[keep]
     # What is already within its margin of the body (the car slid or was placed there) must not
-    # pin the car: its margin shrinks to half the room it has now, so that moving away stays
-    # possible and closing in on it stops halfway. What already touches the body is past
-    # judging: moving away is what matters, so it is left out.
+    # pin the car, nor let it creep in tick by tick: within the margin its margin shrinks to
+    # ``_FLOOR_M`` (the car may close in that far, no farther); within the floor, any motion that
+    # does not take the body away from it is blocked.
     gap = np.maximum(np.maximum(x_lo - px, px - x_hi), np.abs(py) - hw)  # the inflation test's metric
-    near = gap > _TOUCH_M
-    px, py, r = px[near], py[near], np.minimum(r[near], gap[near] / 2.0)
-    if len(px) == 0:
-        return math.inf
+    close = gap <= r
+    floor = gap <= _FLOOR_M
+    r = np.where(close, np.minimum(r, _FLOOR_M), r)
+    r = np.where(floor, gap + 1e-4, r)
     # Poses at the start of each step and at the end of the last (midpoint rule on the heading).
     dsigma = direction * step_m
     dtheta = np.asarray(curvatures_1pm, dtype=np.float64) * dsigma
@@ -241,6 +241,7 @@ def contact_distance_m(
     qx = c * dx + s * dy
     qy = -s * dx + c * dy
     inside = (qx >= x_lo - r) & (qx <= x_hi + r) & (np.abs(qy) <= hw + r)
+    inside[0, floor] = False  # judged by where the motion takes them, not where they are
     hit = inside.any(axis=1)
     if not hit.any():
         return math.inf
