@@ -162,13 +162,10 @@ class Box:
     yaw_rad: float
 
     def corners_xy(self) -> FloatArray:
-        """(4, 2) corners in the map frame, counter-clockwise."""
-        half_l, half_w = self.length_m / 2.0, self.width_m / 2.0
-        local = np.array([[half_l, half_w], [-half_l, half_w], [-half_l, -half_w], [half_l, -half_w]])
-        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
-        rot = np.array([[c, -s], [s, c]])
-        out: FloatArray = local @ rot.T + np.array([self.center_x_m, self.center_y_m])
-        return out
+        """(4, 2) corners in the map frame, counter-clockwise (the watchdog's map file draws boxes the same way)."""
+        from avapp.safety.obstacle_map import box_outline
+
+        return box_outline(self.center_x_m, self.center_y_m, self.length_m, self.width_m, self.yaw_rad)
 
 
 @dataclass(frozen=True, slots=True)
