@@ -165,6 +165,8 @@ SUBCOMMANDS: dict[str, str] = {
     "replay": "avapp.replay:main",
     "sweep": "avapp.sweep:main",
     "hil": "avapp.hil:main",
+    # Cone maps (CSV, map frame): export a scenario's or a run's, show one, compare two.
+    "map": "avapp.pipeline.cone_map:main",
 }
 
 

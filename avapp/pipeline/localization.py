@@ -21,10 +21,45 @@ measurement since, so it is fused exactly as if it had come on time
 (``tests/unit/test_localization.py`` checks that equivalence).
 
 **Data association.** Each observation is matched to the nearest map cone
-in Mahalanobis distance (its innovation covariance ``H P H^T + R``), one map
-cone per observation, greedily by distance; one farther than the gate
-(chi-square, 2 degrees of freedom) is not used: a false detection, a cone
-missing from the map, or a knocked cone. The counts are published.
+in Mahalanobis distance (its innovation covariance ``H P H^T + R``, with the
+map cone's own covariance in it), one map cone per observation, greedily by
+distance; one farther than the gate (chi-square, 2 degrees of freedom) is
+not used: a false detection, a cone missing from the map, or a knocked
+cone. The counts are published.
+
+**Two modes** (``localization.mode``):
+
+- ``known_map``: the cones are a map given at start, ``localization.map_file``
+  (a cone-map file, ``avapp/pipeline/cone_map.py``) or, by default, the
+  course's own surveyed cones. A map cone's covariance (a map built by SLAM
+  has one) is added to the observation's, ``R + R(yaw)^T Sigma_m R(yaw)``.
+- ``slam``: the map is built while driving, EKF-SLAM: each mapped cone is two
+  more states ``(m_x, m_y)`` in ``map``, correlated with the pose, so that
+  seeing the first cones again at the end of a lap corrects the whole map.
+  The map frame is the course's: the car starts at its known start pose.
+  Policy for what does not match:
+
+  * an observation that matches no mapped cone and lies farther than
+    ``slam.min_separation_m`` from every one is a *tentative* cone, kept
+    beside the filter (its mean and covariance in ``map``); observations of
+    later captures that fall in its gate are counted on it. Seen
+    ``slam.confirm_sightings`` times, it joins the state, initialised from
+    that last observation: ``m = p + R(yaw) z`` with covariance
+    ``G_x P_pose G_x^T + R(yaw) R_z R(yaw)^T`` and cross-covariance
+    ``G_x P_pose,*`` (``G_x = dm/d(x, y, yaw)``). A tentative cone not seen
+    again within ``slam.tentative_timeout_s`` is dropped: a false detection;
+  * an unmatched observation closer than ``slam.min_separation_m`` to a
+    mapped cone is rejected (an outlier, or a cone pushed a little);
+  * a mapped cone that should be seen (closer than ``slam.expected_range_m``)
+    and is not matched in ``slam.retire_after_misses`` captures in a row,
+    while at least two others are, is *retired*: knocked over or moved. It
+    no longer takes part in association and is left out of the map written;
+    where it went, it is mapped again as a new cone.
+
+  Decisions that change the map (a cone confirmed, retired, a tentative
+  counted) are taken once, when a capture is first fused; a replay after a
+  late measurement re-applies them at the same capture, so the state keeps
+  the same cones in the same order.
 
 Everything is pure: time is passed in, nothing reads a clock.
 """
@@ -34,14 +69,17 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field
+from pathlib import Path as FsPath
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
-from avapp.configload import Settings, setting
+from avapp.configload import Settings, section, setting
+from avapp.errors import ConfigError
 from avapp.messages import FRAME_MAP, PoseEstimate, VehicleState
+from avapp.pipeline.cone_map import CONE_MAP, ConeMap, ConeMapMessage, MapCone, load_map, save_map
 from avapp.pipeline.estimation import OdometryEstimator
 from avapp.pipeline.odometry import speed_from_erpm
 from avapp.runtime import Inputs, Node, Outputs, Rate
@@ -61,8 +99,48 @@ _KINEMATIC_BELOW_MPS = 0.3
 _KINEMATIC_RELAX_S = 0.02
 
 
+MODES = ("known_map", "slam")
+COURSE_MAP = "course"
+MAP_OUT_NAME = "cone_map.csv"  # the map SLAM built, written into the run's directory at the end
+
+
+@dataclass(frozen=True, kw_only=True)
+class SlamConfig(Settings):
+    confirm_sightings: int = setting(
+        3, min=1, max=100, help="a new cone joins the map once seen in this many captures (tentative before)"
+    )
+    tentative_timeout_s: float = setting(
+        0.5, unit="s", above=0.0, help="a tentative cone not seen again for this long is dropped: a false detection"
+    )
+    min_separation_m: float = setting(
+        0.15,
+        unit="m",
+        above=0.0,
+        help="an unmatched observation this close to a mapped cone is no new cone (an outlier, a pushed cone)",
+    )
+    expected_range_m: float = setting(2.0, unit="m", above=0.0, help="a mapped cone closer than this should be seen")
+    retire_after_misses: int = setting(
+        10,
+        min=1,
+        help="a mapped cone that should be seen, unmatched in this many captures in a row while others"
+        " match, is retired (knocked or moved)",
+    )
+    max_landmarks: int = setting(400, min=1, max=5000, help="most cones in the filter's state (two states each)")
+
+
 @dataclass(frozen=True, kw_only=True)
 class LocalizationConfig(Settings):
+    mode: str = setting(
+        "known_map",
+        choices=MODES,
+        help='"known_map": match the cones against a map given at start (map_file);'
+        ' "slam": build the map while driving (written to the run directory as cone_map.csv at the end)',
+    )
+    map_file: str = setting(
+        COURSE_MAP,
+        help='known_map: a cone-map file (CSV, avapp/pipeline/cone_map.py; avapp map export), or "course" for'
+        " the course's own surveyed cones",
+    )
     accel_noise_mps2: float = setting(3.0, unit="m/s^2", above=0.0, help="process noise: unmodelled acceleration")
     lateral_noise_mps2: float = setting(
         0.5, unit="m/s^2", above=0.0, help="process noise: lateral dynamics the tyre model misses"
@@ -84,6 +162,9 @@ class LocalizationConfig(Settings):
     )
     initial_position_std_m: float = setting(0.05, unit="m", above=0.0, help="start pose uncertainty")
     initial_yaw_std_rad: float = setting(0.03, unit="rad", above=0.0, help="start heading uncertainty")
+    slam: SlamConfig = field(
+        default_factory=SlamConfig, metadata=section('mode = "slam": how cones join and leave the map')
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,6 +184,8 @@ class _Measurement:
     wheel_speed_mps: float = 0.0
     cones: tuple[ConeObservation, ...] = ()
     fused: bool = False  # once: a replay fuses it again without counting it again
+    # SLAM: the cones this capture added to the map, (observation index, landmark id), decided at its first fusion.
+    creates: list[tuple[int, int]] = field(default_factory=list)
 
 
 @dataclass(slots=True)
@@ -112,6 +195,7 @@ class _Checkpoint:
     cov: Matrix
     steer_rad: float  # the steering angle reached at time_s (servo model)
     command_rad: float  # the command in force from time_s
+    landmarks: tuple[int, ...] = ()  # SLAM: the id of each landmark in the state, in state order
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,7 +203,7 @@ class Association:
     """What the last cone measurement did: matched map cones, and observations left out."""
 
     time_s: float
-    matched: tuple[tuple[int, int], ...]  # (observation index, map cone index)
+    matched: tuple[tuple[int, int], ...]  # (observation index, map cone index; SLAM: landmark id)
     rejected: int
 
 
@@ -131,10 +215,36 @@ class _Counters:
     too_late: int = 0
     replays: int = 0
     last: Association | None = None
+    # SLAM
+    landmarks_created: int = 0
+    false_detections: int = 0  # tentative cones dropped unconfirmed
+    retired: int = 0  # mapped cones no longer seen where they were
+    map_full: int = 0  # confirmed cones left out: max_landmarks reached
+
+
+@dataclass(slots=True)
+class _Tentative:
+    """A cone seen but not confirmed yet: its mean and covariance in map (information-weighted over sightings)."""
+
+    xy: Vector
+    cov: Matrix
+    sightings: int
+    last_seen_s: float
+
+
+@dataclass(slots=True)
+class _LandmarkInfo:
+    sightings: int = 1
+    misses: int = 0
+    retired: bool = False
 
 
 class ConeEkf:
-    """The filter. ``advance(now_s, command_rad)`` each tick; ``add_wheel_speed`` and ``add_cones`` as they come."""
+    """The filter. ``advance(now_s, command_rad)`` each tick; ``add_wheel_speed`` and ``add_cones`` as they come.
+
+    Known map: ``cone_map_xy`` (M, 2) and optionally ``cone_map_cov`` (M, 2, 2).
+    SLAM (``slam=True``): the map starts empty and is built in the state.
+    """
 
     def __init__(
         self,
@@ -144,10 +254,19 @@ class ConeEkf:
         *,
         start_xy_yaw: tuple[float, float, float],
         start_s: float = 0.0,
+        cone_map_cov: npt.ArrayLike | None = None,
+        slam: bool = False,
     ) -> None:
         self.vehicle = vehicle
         self.config = config
-        self.cone_map_xy = np.asarray(cone_map_xy, dtype=float).reshape(-1, 2)
+        self.slam = slam
+        self.cone_map_xy = np.zeros((0, 2)) if slam else np.asarray(cone_map_xy, dtype=float).reshape(-1, 2)
+        if cone_map_cov is None or slam:
+            self.cone_map_cov = np.zeros((len(self.cone_map_xy), 2, 2))
+        else:
+            self.cone_map_cov = np.asarray(cone_map_cov, dtype=float).reshape(-1, 2, 2)
+            if len(self.cone_map_cov) != len(self.cone_map_xy):
+                raise ValueError(f"{len(self.cone_map_cov)} covariances for {len(self.cone_map_xy)} map cones")
         state = np.zeros(N_STATE)
         state[X], state[Y], state[YAW] = start_xy_yaw
         cov = np.diag(
@@ -165,6 +284,10 @@ class ConeEkf:
         self._seq = 0
         self.counters = _Counters()
         self._max_fy_front_n, self._max_fy_rear_n = vehicle.axle_grip_n
+        # SLAM bookkeeping beside the state, changed only at a capture's first fusion.
+        self._tentative: list[_Tentative] = []
+        self._landmark_info: dict[int, _LandmarkInfo] = {}
+        self._next_landmark_id = 0
 
     # -- what the filter knows -------------------------------------------------
 
@@ -174,15 +297,63 @@ class ConeEkf:
 
     @property
     def state(self) -> Vector:
-        return np.array(self._checkpoints[-1].state, dtype=np.float64)
+        """The vehicle's six states (the landmarks are in ``landmarks``)."""
+        return np.array(self._checkpoints[-1].state[:N_STATE], dtype=np.float64)
 
     @property
     def cov(self) -> Matrix:
+        """The vehicle's 6 x 6 covariance."""
+        return np.array(self._checkpoints[-1].cov[:N_STATE, :N_STATE], dtype=np.float64)
+
+    @property
+    def full_state(self) -> Vector:
+        return np.array(self._checkpoints[-1].state, dtype=np.float64)
+
+    @property
+    def full_cov(self) -> Matrix:
         return np.array(self._checkpoints[-1].cov, dtype=np.float64)
+
+    @property
+    def landmark_ids(self) -> tuple[int, ...]:
+        return self._checkpoints[-1].landmarks
+
+    @property
+    def tentative_count(self) -> int:
+        return len(self._tentative)
 
     @property
     def steer_rad(self) -> float:
         return self._checkpoints[-1].steer_rad
+
+    def cone_map(self) -> ConeMap:
+        """The map the filter matches against: the known map, or the SLAM map without its retired cones."""
+        if not self.slam:
+            return ConeMap(
+                tuple(
+                    MapCone(i, float(x), float(y), float(c[0, 0]), float(c[0, 1]), float(c[1, 1]))
+                    for i, ((x, y), c) in enumerate(zip(self.cone_map_xy, self.cone_map_cov, strict=True))
+                )
+            )
+        last = self._checkpoints[-1]
+        cones = []
+        for k, lid in enumerate(last.landmarks):
+            info = self._landmark_info[lid]
+            if info.retired:
+                continue
+            i = N_STATE + 2 * k
+            block = last.cov[i : i + 2, i : i + 2]
+            cones.append(
+                MapCone(
+                    lid,
+                    float(last.state[i]),
+                    float(last.state[i + 1]),
+                    float(block[0, 0]),
+                    float(block[0, 1]),
+                    float(block[1, 1]),
+                    observations=info.sightings,
+                )
+            )
+        return ConeMap(tuple(cones))
 
     # -- inputs ------------------------------------------------------------------
 
@@ -253,6 +424,7 @@ class ConeEkf:
         """From the last checkpoint to ``until_s``: predict to each measurement in between, fuse it."""
         base = self._checkpoints[-1]
         state, cov, steer, command = base.state, base.cov, base.steer_rad, base.command_rad
+        ids = base.landmarks
         t_s = base.time_s
         keys = [(m.time_s, m.seq) for m in self._measurements]
         i = bisect.bisect_right(keys, (t_s, math.inf))
@@ -260,10 +432,10 @@ class ConeEkf:
             m = self._measurements[i]
             state, cov, steer = self._predict(state, cov, steer, command, m.time_s - t_s)
             t_s = m.time_s
-            state, cov = self._update(state, cov, m)
+            state, cov, ids = self._update(state, cov, ids, m)
             i += 1
         state, cov, steer = self._predict(state, cov, steer, command, until_s - t_s)
-        self._checkpoints.append(_Checkpoint(until_s, state, cov, steer, command))
+        self._checkpoints.append(_Checkpoint(until_s, state, cov, steer, command, ids))
 
     def _trim(self, now_s: float) -> None:
         times = [c.time_s for c in self._checkpoints]
@@ -280,11 +452,17 @@ class ConeEkf:
     def _predict(
         self, state: Vector, cov: Matrix, steer: float, command: float, dt_s: float
     ) -> tuple[Vector, Matrix, float]:
+        """The vehicle's states move, the landmarks stand still: only the vehicle's rows of P change.
+
+        With the step's Jacobian ``F`` (the product of the sub-steps'),
+        ``P_vv' = F P_vv F^T + Q`` and ``P_vm' = F P_vm``: O(n), not O(n^3).
+        """
         if dt_s <= 0.0:
             return state, cov, steer
         p = self.vehicle
         c = self.config
-        speed = max(abs(float(state[VX])), _KINEMATIC_BELOW_MPS)
+        vehicle = state[:N_STATE]
+        speed = max(abs(float(vehicle[VX])), _KINEMATIC_BELOW_MPS)
         fastest = (p.cornering_stiffness_front_n_per_rad + p.cornering_stiffness_rear_n_per_rad) / (p.mass_kg * speed)
         fastest = max(fastest, 1.0 / _KINEMATIC_RELAX_S)
         steps = max(1, math.ceil(dt_s * fastest / 0.5 - 1e-9))
@@ -292,17 +470,29 @@ class ConeEkf:
         target = max(-p.max_steer_rad, min(p.max_steer_rad, command))
         lag = -math.expm1(-h / p.steer_time_constant_s)
         max_change = p.max_steer_rate_radps * h
+        vv = cov[:N_STATE, :N_STATE]
+        jac_all = np.eye(N_STATE)
         for _ in range(steps):
             steer = steer + max(-max_change, min(max_change, (target - steer) * lag))
-            jac = self._jacobian(state, steer, h)
-            state = self._f(state, steer, h)
-            cov = jac @ cov @ jac.T
+            jac = self._jacobian(vehicle, steer, h)
+            vehicle = self._f(vehicle, steer, h)
+            vv = jac @ vv @ jac.T
+            jac_all = jac @ jac_all
         q = np.zeros(N_STATE)
         q[VX] = (c.accel_noise_mps2 * dt_s) ** 2
         q[VY] = (c.lateral_noise_mps2 * dt_s) ** 2
         q[R] = (c.yaw_accel_noise_radps2 * dt_s) ** 2
-        cov = cov + np.diag(q)
-        return state, 0.5 * (cov + cov.T), steer
+        vv = vv + np.diag(q)
+        if len(state) == N_STATE:
+            return vehicle, 0.5 * (vv + vv.T), steer
+        new_state = state.copy()
+        new_state[:N_STATE] = vehicle
+        new_cov = cov.copy()
+        new_cov[:N_STATE, :N_STATE] = 0.5 * (vv + vv.T)
+        cross = jac_all @ cov[:N_STATE, N_STATE:]
+        new_cov[:N_STATE, N_STATE:] = cross
+        new_cov[N_STATE:, :N_STATE] = cross.T
+        return new_state, new_cov, steer
 
     def _derivatives(self, s: Vector, steer: float) -> tuple[float, float]:
         """d(vy)/dt and d(r)/dt."""
@@ -391,53 +581,125 @@ class ConeEkf:
         jac[R, R] += dr_dr * h
         return jac
 
-    def _update(self, state: Vector, cov: Matrix, m: _Measurement) -> tuple[Vector, Matrix]:
+    def _update(
+        self, state: Vector, cov: Matrix, ids: tuple[int, ...], m: _Measurement
+    ) -> tuple[Vector, Matrix, tuple[int, ...]]:
         if m.kind == "wheel":
             c = self.config
             std = c.wheel_speed_noise_mps + c.wheel_slip_fraction * abs(m.wheel_speed_mps)
-            h = np.zeros((1, N_STATE))
+            h = np.zeros((1, len(state)))
             h[0, VX] = 1.0
             innovation = np.array([m.wheel_speed_mps - state[VX]])
-            return _kalman(state, cov, h, innovation, np.array([[std**2]]))
-        return self._update_cones(state, cov, m)
+            new_state, new_cov = _kalman(state, cov, h, innovation, np.array([[std**2]]))
+            return new_state, new_cov, ids
+        return self._update_cones(state, cov, ids, m)
 
-    def _update_cones(self, state: Vector, cov: Matrix, m: _Measurement) -> tuple[Vector, Matrix]:
+    def _landmarks(self, state: Vector, cov: Matrix, ids: tuple[int, ...]) -> tuple[Vector, Matrix, Matrix, Vector]:
+        """What association matches against: positions (M, 2), covariances (M, 2, 2), pose cross-covariances
+        (M, 3, 2) and whether each may be matched (M,)."""
+        if not self.slam:
+            n = len(self.cone_map_xy)
+            return self.cone_map_xy, self.cone_map_cov, np.zeros((n, 3, 2)), np.ones(n, dtype=bool)
+        n = len(ids)
+        xy = state[N_STATE:].reshape(n, 2)
+        k = np.arange(n)
+        rows = N_STATE + 2 * k
+        lm_cov = np.empty((n, 2, 2))
+        lm_cov[:, 0, 0] = cov[rows, rows]
+        lm_cov[:, 0, 1] = cov[rows, rows + 1]
+        lm_cov[:, 1, 0] = cov[rows + 1, rows]
+        lm_cov[:, 1, 1] = cov[rows + 1, rows + 1]
+        cross = np.stack([cov[:3, rows], cov[:3, rows + 1]], axis=2)  # (3, n, 2) -> below (n, 3, 2)
+        active = np.array([not self._landmark_info[i].retired for i in ids], dtype=bool)
+        return xy, lm_cov, np.transpose(cross, (1, 0, 2)), active
+
+    def _update_cones(
+        self, state: Vector, cov: Matrix, ids: tuple[int, ...], m: _Measurement
+    ) -> tuple[Vector, Matrix, tuple[int, ...]]:
         first = not m.fused
         m.fused = True
         if first:
             self.counters.cone_updates += 1
-        if not len(self.cone_map_xy):
-            if first:
-                self.counters.rejected += len(m.cones)
-            return state, cov
+        lm_xy, lm_cov, lm_cross, active = self._landmarks(state, cov, ids)
+        pairs: list[tuple[int, int]] = []
         x, y, yaw = float(state[X]), float(state[Y]), float(state[YAW])
         cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
-        dx = self.cone_map_xy[:, 0] - x
-        dy = self.cone_map_xy[:, 1] - y
-        pred_x = cos_yaw * dx + sin_yaw * dy
-        pred_y = -sin_yaw * dx + cos_yaw * dy
-        pose_cov = cov[:3, :3]
+        rot_t = np.array([[cos_yaw, sin_yaw], [-sin_yaw, cos_yaw]])  # R(yaw)^T: map -> base_link
+        pred_x = pred_y = np.zeros(0)
+        if len(lm_xy):
+            dx = lm_xy[:, 0] - x
+            dy = lm_xy[:, 1] - y
+            pred_x = cos_yaw * dx + sin_yaw * dy
+            pred_y = -sin_yaw * dx + cos_yaw * dy
+            pairs = self._associate(m, cov, pred_x, pred_y, rot_t, lm_cov, lm_cross, active)
+        rejected = len(m.cones) - len(pairs)
+        if first:
+            self.counters.matched += len(pairs)
+            self.counters.rejected += rejected
+        self.counters.last = Association(m.time_s, tuple((o, ids[j] if self.slam else j) for o, j in pairs), rejected)
+        if pairs:
+            # One stacked update with every matched cone of the capture.
+            n = len(pairs)
+            h = np.zeros((2 * n, len(state)))
+            nu = np.zeros(2 * n)
+            r_all = np.zeros((2 * n, 2 * n))
+            for k, (obs_index, map_index) in enumerate(pairs):
+                obs = m.cones[obs_index]
+                rows = slice(2 * k, 2 * k + 2)
+                h[rows, :3] = _cone_jacobian(float(pred_x[map_index]), float(pred_y[map_index]), cos_yaw, sin_yaw)
+                nu[2 * k] = obs.x_m - pred_x[map_index]
+                nu[2 * k + 1] = obs.y_m - pred_y[map_index]
+                r_all[rows, rows] = _obs_cov(obs)
+                if self.slam:
+                    col = N_STATE + 2 * map_index
+                    h[rows, col : col + 2] = rot_t
+                else:
+                    r_all[rows, rows] += rot_t @ lm_cov[map_index] @ rot_t.T
+            state, cov = _kalman(state, cov, h, nu, r_all)
+        if not self.slam:
+            return state, cov, ids
+        if first:
+            self._bookkeep(state, ids, m, pairs, pred_x, pred_y, active)
+        return self._create_landmarks(state, cov, ids, m)
+
+    def _associate(
+        self,
+        m: _Measurement,
+        cov: Matrix,
+        pred_x: Vector,
+        pred_y: Vector,
+        rot_t: Matrix,
+        lm_cov: Matrix,
+        lm_cross: Matrix,
+        active: Vector,
+    ) -> list[tuple[int, int]]:
+        """Greedy nearest-neighbour pairs (observation, map index) under the Mahalanobis gate."""
         obs_xy = np.array([(o.x_m, o.y_m) for o in m.cones])
         obs_cov = np.array([_obs_cov(o) for o in m.cones])
         # Pairs that can pass the gate at all (within 1 m), then the
         # Mahalanobis test on all of them at once.
-        near_obs, near_map = np.nonzero(
-            np.hypot(obs_xy[:, None, 0] - pred_x[None, :], obs_xy[:, None, 1] - pred_y[None, :]) < 1.0
+        near = np.hypot(obs_xy[:, None, 0] - pred_x[None, :], obs_xy[:, None, 1] - pred_y[None, :]) < 1.0
+        near &= active[None, :].astype(bool)
+        near_obs, near_map = np.nonzero(near)
+        if not len(near_obs):
+            return []
+        cos_yaw, sin_yaw = float(rot_t[0, 0]), float(rot_t[0, 1])
+        px, py = pred_x[near_map], pred_y[near_map]
+        h3 = np.zeros((len(near_obs), 2, 3))
+        h3[:, 0, 0], h3[:, 0, 1], h3[:, 0, 2] = -cos_yaw, -sin_yaw, py
+        h3[:, 1, 0], h3[:, 1, 1], h3[:, 1, 2] = sin_yaw, -cos_yaw, -px
+        # S = Hp P_pp Hp^T + Hp P_pm Hm^T + (.)^T + Hm P_mm Hm^T + R, with Hm = R(yaw)^T.
+        s_cov = np.einsum("kab,bc,kdc->kad", h3, cov[:3, :3], h3) + obs_cov[near_obs]
+        cross = np.einsum("kab,kbc,dc->kad", h3, lm_cross[near_map], rot_t)
+        s_cov += cross + np.transpose(cross, (0, 2, 1))
+        s_cov += np.einsum("ab,kbc,dc->kad", rot_t, lm_cov[near_map], rot_t)
+        nu_x = obs_xy[near_obs, 0] - px
+        nu_y = obs_xy[near_obs, 1] - py
+        a_, b_, d_ = s_cov[:, 0, 0], s_cov[:, 0, 1], s_cov[:, 1, 1]
+        d2 = (d_ * nu_x * nu_x - 2 * b_ * nu_x * nu_y + a_ * nu_y * nu_y) / (a_ * d_ - b_ * b_)
+        candidates = sorted(
+            (float(d2[k]), int(near_obs[k]), int(near_map[k])) for k in np.flatnonzero(d2 <= self.config.gate_chi2)
         )
-        candidates: list[tuple[float, int, int]] = []
-        if len(near_obs):
-            px, py = pred_x[near_map], pred_y[near_map]
-            h3 = np.zeros((len(near_obs), 2, 3))
-            h3[:, 0, 0], h3[:, 0, 1], h3[:, 0, 2] = -cos_yaw, -sin_yaw, py
-            h3[:, 1, 0], h3[:, 1, 1], h3[:, 1, 2] = sin_yaw, -cos_yaw, -px
-            s_cov = np.einsum("kab,bc,kdc->kad", h3, pose_cov, h3) + obs_cov[near_obs]
-            nu_x = obs_xy[near_obs, 0] - px
-            nu_y = obs_xy[near_obs, 1] - py
-            a_, b_, d_ = s_cov[:, 0, 0], s_cov[:, 0, 1], s_cov[:, 1, 1]
-            d2 = (d_ * nu_x * nu_x - 2 * b_ * nu_x * nu_y + a_ * nu_y * nu_y) / (a_ * d_ - b_ * b_)
-            for passed in np.flatnonzero(d2 <= self.config.gate_chi2):
-                candidates.append((float(d2[passed]), int(near_obs[passed]), int(near_map[passed])))
-        candidates.sort()
         used_obs: set[int] = set()
         used_map: set[int] = set()
         pairs: list[tuple[int, int]] = []
@@ -447,27 +709,97 @@ class ConeEkf:
             used_obs.add(obs_index)
             used_map.add(map_index)
             pairs.append((obs_index, map_index))
-        rejected = len(m.cones) - len(pairs)
-        if first:
-            self.counters.matched += len(pairs)
-            self.counters.rejected += rejected
-        self.counters.last = Association(m.time_s, tuple(pairs), rejected)
-        if not pairs:
-            return state, cov
-        # One stacked update with every matched cone of the capture.
-        n = len(pairs)
-        h = np.zeros((2 * n, N_STATE))
-        nu = np.zeros(2 * n)
-        r_all = np.zeros((2 * n, 2 * n))
-        for k, (obs_index, map_index) in enumerate(pairs):
-            obs = m.cones[obs_index]
-            h[2 * k : 2 * k + 2, :3] = _cone_jacobian(
-                float(pred_x[map_index]), float(pred_y[map_index]), cos_yaw, sin_yaw
-            )
-            nu[2 * k] = obs.x_m - pred_x[map_index]
-            nu[2 * k + 1] = obs.y_m - pred_y[map_index]
-            r_all[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = _obs_cov(obs)
-        return _kalman(state, cov, h, nu, r_all)
+        return pairs
+
+    # -- SLAM: cones joining and leaving the map -------------------------------------
+
+    def _bookkeep(
+        self,
+        state: Vector,
+        ids: tuple[int, ...],
+        m: _Measurement,
+        pairs: list[tuple[int, int]],
+        pred_x: Vector,
+        pred_y: Vector,
+        active: Vector,
+    ) -> None:
+        """A capture's first fusion: sightings and misses of mapped cones, tentative cones, which to confirm."""
+        cfg = self.config.slam
+        matched = {j for _, j in pairs}
+        for j in matched:
+            info = self._landmark_info[ids[j]]
+            info.sightings += 1
+            info.misses = 0
+        if len(matched) >= 2:
+            # Perception works (others match): a cone in range and unseen counts a miss.
+            in_range = np.flatnonzero(np.hypot(pred_x, pred_y) < cfg.expected_range_m)
+            for j in in_range.tolist():
+                info = self._landmark_info[ids[j]]
+                if j in matched or info.retired:
+                    continue
+                info.misses += 1
+                if info.misses >= cfg.retire_after_misses:
+                    info.retired = True
+                    self.counters.retired += 1
+        # Tentative cones not seen for too long were false detections.
+        kept = [t for t in self._tentative if m.time_s - t.last_seen_s <= cfg.tentative_timeout_s]
+        self.counters.false_detections += len(self._tentative) - len(kept)
+        self._tentative = kept
+        used_obs = {o for o, _ in pairs}
+        yaw = float(state[YAW])
+        rot = _rotation(yaw)
+        mapped = state[N_STATE:].reshape(-1, 2)[active] if len(ids) else np.zeros((0, 2))
+        seen: set[int] = set()
+        for obs_index, obs in enumerate(m.cones):
+            if obs_index in used_obs:
+                continue
+            xy = state[:2] + rot @ np.array([obs.x_m, obs.y_m])
+            if len(mapped) and float(np.min(np.hypot(*(mapped - xy).T))) < cfg.min_separation_m:
+                continue  # near a mapped cone: an outlier, or that cone pushed a little
+            cov_xy = rot @ _obs_cov(obs) @ rot.T
+            best: tuple[float, int] | None = None
+            for k, t in enumerate(self._tentative):
+                if k in seen:
+                    continue
+                d = xy - t.xy
+                d2 = float(d @ np.linalg.solve(t.cov + cov_xy, d))
+                if d2 <= self.config.gate_chi2 and (best is None or d2 < best[0]):
+                    best = (d2, k)
+            if best is None:
+                t = _Tentative(xy, cov_xy, 1, m.time_s)
+                self._tentative.append(t)
+                seen.add(len(self._tentative) - 1)
+            else:
+                t = self._tentative[best[1]]
+                seen.add(best[1])
+                info_sum = np.linalg.inv(t.cov) + np.linalg.inv(cov_xy)
+                new_cov = np.linalg.inv(info_sum)
+                t.xy = new_cov @ (np.linalg.solve(t.cov, t.xy) + np.linalg.solve(cov_xy, xy))
+                t.cov = new_cov
+                t.sightings += 1
+                t.last_seen_s = m.time_s
+            if t.sightings >= cfg.confirm_sightings:
+                if len(self._landmark_info) >= cfg.max_landmarks:
+                    self.counters.map_full += 1
+                else:
+                    lid = self._next_landmark_id
+                    self._next_landmark_id += 1
+                    self._landmark_info[lid] = _LandmarkInfo(sightings=t.sightings)
+                    m.creates.append((obs_index, lid))
+                    self.counters.landmarks_created += 1
+                t.sightings = -(10**9)  # spent: removed below
+        self._tentative = [t for t in self._tentative if t.sightings > 0]
+
+    def _create_landmarks(
+        self, state: Vector, cov: Matrix, ids: tuple[int, ...], m: _Measurement
+    ) -> tuple[Vector, Matrix, tuple[int, ...]]:
+        """Add the cones this capture confirmed (again, on a replay) to the state."""
+        for obs_index, lid in m.creates:
+            if lid in ids:
+                continue
+            state, cov = initialise_landmark(state, cov, m.cones[obs_index])
+            ids = (*ids, lid)
+        return state, cov, ids
 
     def observation_from(
         self, x_m: float, y_m: float, var: tuple[float, float, float] | None = None
@@ -477,6 +809,37 @@ class ConeEkf:
             return ConeObservation(x_m, y_m, var)
         std = self.config.cone_noise_m + self.config.cone_noise_per_m * math.hypot(x_m, y_m)
         return ConeObservation(x_m, y_m, (std**2, 0.0, std**2))
+
+
+def _rotation(yaw_rad: float) -> Matrix:
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array([[c, -s], [s, c]])
+
+
+def initialise_landmark(state: Vector, cov: Matrix, obs: ConeObservation) -> tuple[Vector, Matrix]:
+    """The state and covariance with one more landmark, seen once as ``obs`` (base_link) from the state's pose.
+
+    ``m = p + R(yaw) z``; with ``G_x = dm/d(x, y, yaw)`` and ``G_z = R(yaw)``:
+    ``P_mm = G_x P_pp G_x^T + G_z R_z G_z^T``, ``P_m* = G_x P_p*`` (p: the
+    pose's three states, *: every state).
+    """
+    yaw = float(state[YAW])
+    rot = _rotation(yaw)
+    z = np.array([obs.x_m, obs.y_m])
+    mean = state[:2] + rot @ z
+    g_x = np.zeros((2, len(state)))
+    g_x[0, 0] = g_x[1, 1] = 1.0
+    g_x[0, YAW] = -math.sin(yaw) * z[0] - math.cos(yaw) * z[1]
+    g_x[1, YAW] = math.cos(yaw) * z[0] - math.sin(yaw) * z[1]
+    cross = g_x @ cov  # (2, n)
+    p_mm = cross @ g_x.T + rot @ _obs_cov(obs) @ rot.T
+    n = len(state)
+    new_cov = np.zeros((n + 2, n + 2))
+    new_cov[:n, :n] = cov
+    new_cov[n:, :n] = cross
+    new_cov[:n, n:] = cross.T
+    new_cov[n:, n:] = 0.5 * (p_mm + p_mm.T)
+    return np.concatenate([state, mean]), new_cov
 
 
 def _obs_cov(obs: ConeObservation) -> Matrix:
@@ -490,12 +853,17 @@ def _cone_jacobian(pred_x: float, pred_y: float, cos_yaw: float, sin_yaw: float)
 
 
 def _kalman(state: Vector, cov: Matrix, h: Matrix, innovation: Vector, r: Matrix) -> tuple[Vector, Matrix]:
-    """The EKF update in Joseph form (keeps the covariance symmetric and positive)."""
-    s = h @ cov @ h.T + r
-    gain = np.linalg.solve(s, h @ cov).T
+    """The EKF update: in Joseph form (keeps the covariance symmetric and positive) for the vehicle's six
+    states; with landmarks in the state (O(n^3) for Joseph) in the standard form ``P - K H P``, symmetrised."""
+    hp = h @ cov
+    s = hp @ h.T + r
+    gain = np.linalg.solve(s, hp).T
     new_state = state + gain @ innovation
-    i_kh = np.eye(N_STATE) - gain @ h
-    new_cov = i_kh @ cov @ i_kh.T + gain @ r @ gain.T
+    if len(state) == N_STATE:
+        i_kh = np.eye(N_STATE) - gain @ h
+        new_cov = i_kh @ cov @ i_kh.T + gain @ r @ gain.T
+    else:
+        new_cov = cov - gain @ hp
     return new_state, 0.5 * (new_cov + new_cov.T)
 
 
@@ -518,21 +886,54 @@ ODOMETRY = TopicSpec(
 
 
 class LocalizationNode(Node):
-    """The EKF on the motor telemetry, the cones and the steering sent; a dead-reckoning twin beside it."""
+    """The EKF on the motor telemetry, the cones and the steering sent; a dead-reckoning twin beside it.
+
+    It publishes the map it matches against on ``cone_map`` at the topic's
+    rate (the known map, or the SLAM map as it grows), so that the run log
+    holds it from the start to the end; ``map_out`` (SLAM) is where the map
+    is written when the run ends.
+    """
 
     name = "estimator"
     inputs = (MOTOR_TELEMETRY, CONES)
     feedback = (ACTUATOR_COMMAND,)
-    outputs = (VEHICLE_STATE, LOCALIZATION, ODOMETRY)
-    declares = (LOCALIZATION, ODOMETRY)
+    outputs = (VEHICLE_STATE, LOCALIZATION, ODOMETRY, CONE_MAP)
+    declares = (LOCALIZATION, ODOMETRY, CONE_MAP)
     assert VEHICLE_STATE.rate_hz is not None
     trigger = Rate(VEHICLE_STATE.rate_hz)
 
-    def __init__(self, ekf: ConeEkf, odometry: OdometryEstimator) -> None:
+    def __init__(
+        self, ekf: ConeEkf, odometry: OdometryEstimator, *, map_source: str = "course", map_out: FsPath | None = None
+    ) -> None:
         self.ekf = ekf
         self.odometry = odometry
+        self.map_source = "slam" if ekf.slam else map_source
+        self.map_out = map_out
         self._telemetry_stamp_s = -math.inf
         self._cones_stamp_s = -math.inf
+        self._next_map_s = -math.inf
+        self._known_cones = () if ekf.slam else ekf.cone_map().cones
+
+    def map_message(self, now_s: float) -> ConeMapMessage:
+        ekf = self.ekf
+        if not ekf.slam:
+            return ConeMapMessage(now_s, self._known_cones, self.map_source)
+        return ConeMapMessage(
+            now_s, ekf.cone_map().cones, self.map_source, tentative=ekf.tentative_count, retired=ekf.counters.retired
+        )
+
+    def close(self) -> None:
+        """SLAM: the map as it stands at the end, into ``map_out``."""
+        if self.ekf.slam and self.map_out is not None:
+            c = self.ekf.counters
+            save_map(
+                self.map_out,
+                self.ekf.cone_map(),
+                comments=[
+                    f"built by SLAM until t = {self.ekf.time_s:.2f} s: {c.landmarks_created} cones confirmed,"
+                    f" {c.retired} retired, {c.false_detections} tentative dropped"
+                ],
+            )
 
     def step(self, inputs: Inputs, now_s: float) -> Outputs:
         ekf = self.ekf
@@ -553,12 +954,16 @@ class LocalizationNode(Node):
             )
         ekf.advance(now_s, sent.steer_angle_rad if sent is not None else 0.0)
         odom = self.odometry.step(telemetry, sent.steer_angle_rad if sent is not None else 0.0, now_s)
+        out: dict[TopicSpec[Any], Any] = {}
+        if now_s >= self._next_map_s:
+            self._next_map_s = now_s + CONE_MAP.period_s - 1e-9
+            out[CONE_MAP] = self.map_message(now_s)
         s, cov = ekf.state, ekf.cov
         if not (np.all(np.isfinite(s)) and np.all(np.isfinite(cov))):
             # A diverged filter must not steer the car: the controller and the
             # gate stop it on a non-finite state.
             nan_state = VehicleState(now_s, *(math.nan,) * 6, frame_id=FRAME_MAP)
-            return {VEHICLE_STATE: nan_state, ODOMETRY: odom}
+            return {**out, VEHICLE_STATE: nan_state, ODOMETRY: odom}
         state = VehicleState(
             stamp_s=now_s,
             x_m=float(s[X]),
@@ -601,7 +1006,7 @@ class LocalizationNode(Node):
             cones_rejected=last.rejected if last else 0,
             measurements_replayed=ekf.counters.replays,
         )
-        return {VEHICLE_STATE: state, LOCALIZATION: estimate, ODOMETRY: odom}
+        return {**out, VEHICLE_STATE: state, LOCALIZATION: estimate, ODOMETRY: odom}
 
 
 def _sideslip(s: Vector, cov: Matrix) -> tuple[float, float]:
@@ -616,11 +1021,27 @@ def _sideslip(s: Vector, cov: Matrix) -> tuple[float, float]:
 
 
 def make_localization(ctx: BuildContext) -> Node:
+    """The estimator in the configured mode: known map (the course's cones or a map file) or SLAM."""
+    config = ctx.config.localization
     start = ctx.mission.start
+    slam = config.mode == "slam"
+    if slam and config.map_file != COURSE_MAP:
+        raise ConfigError(
+            f"localization.map_file = {config.map_file!r}: a map file is for mode known_map; slam starts empty"
+        )
+    if slam or config.map_file == COURSE_MAP:
+        known = ConeMap.from_xy(ctx.mission.cone_map_xy)
+        source = COURSE_MAP
+    else:
+        known = load_map(config.map_file)
+        source = f"file:{config.map_file}"
     ekf = ConeEkf(
         ctx.vehicle,
-        ctx.config.localization,
-        np.asarray(ctx.mission.cone_map_xy, dtype=float).reshape(-1, 2),
+        config,
+        known.xy,
+        cone_map_cov=known.cov,
+        slam=slam,
         start_xy_yaw=(start.x_m, start.y_m, start.yaw_rad),
     )
-    return LocalizationNode(ekf, OdometryEstimator(ctx.vehicle, start))
+    map_out = ctx.out_dir / MAP_OUT_NAME if slam and ctx.out_dir is not None else None
+    return LocalizationNode(ekf, OdometryEstimator(ctx.vehicle, start), map_source=source, map_out=map_out)

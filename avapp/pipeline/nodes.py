@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from pathlib import Path as FsPath
 from typing import Any
 
 from avapp.clock import Clock
@@ -58,6 +59,8 @@ class BuildContext:
     controller: str
     seed: int
     clock: Clock  # the run's clock (the simulator syncs its world to it)
+    # The run's directory, for what a node writes when the run ends (the SLAM map); None: nothing written.
+    out_dir: FsPath | None = None
 
 
 class OdometryNode(Node):

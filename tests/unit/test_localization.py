@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -15,7 +16,7 @@ CONFIG = LocalizationConfig()
 TINY_S = 1e-6  # a step with no motion and next to no process noise
 
 
-def _ekf(cone_map: list[tuple[float, float]], **kwargs: float) -> ConeEkf:
+def _ekf(cone_map: list[tuple[float, float]], **kwargs: Any) -> ConeEkf:
     return ConeEkf(R2G, CONFIG, cone_map, start_xy_yaw=(0.0, 0.0, 0.0), **kwargs)
 
 
