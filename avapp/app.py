@@ -37,6 +37,7 @@ from avapp.pipeline.nodes import ESTIMATORS, BuildContext, Mission, make_control
 from avapp.platform import Parts, Platform, RunOptions, platform_class
 from avapp.report import IN_PROGRESS_NAME, LOG_NAME, report_run
 from avapp.runtime import (
+    Crash,
     Inputs,
     Node,
     Outputs,
@@ -94,10 +95,11 @@ class StatusLine(Node):
 
 
 # Stops that brake the car to a standstill before the devices are released: a stop signal (the
-# service stopping). The route's end finds the car stopped already; at the simulation's duration the
-# simulated world ends too. A crash stops at once: the devices are released, and the VESC's own
-# command timeout brakes the motor (drivers.vesc_timeout_s).
-BRAKE_FIRST = frozenset({"signal"})
+# service stopping) and a task's crash (the others brake; a crashed gate's brake is the loop guard's).
+# The route's end finds the car stopped already; at the simulation's duration the simulated world ends
+# too. A crash during the braking stop, or of the node that ends it, stops at once: the devices are
+# released, and the VESC's own command timeout brakes the motor (drivers.vesc_timeout_s).
+BRAKE_FIRST = frozenset({"signal", "crash"})
 
 
 class StopBrake(Node):
@@ -118,8 +120,12 @@ class StopBrake(Node):
         sent = inputs.latest(ACTUATOR_COMMAND)
         state = inputs.latest(VEHICLE_STATE)
         # Still by the wheels (the gate) and by the estimate: a braked wheel stops before the car.
-        still = sent is not None and sent.stamp_s > since_s and sent.gate_state is GateState.STOPPED
-        still = still and (state is None or not abs(state.speed_mps) >= 0.05)
+        # Without a gate (it crashed; the loop guard brakes) the estimate alone tells.
+        if self.app.gate_crashed:
+            still = state is not None and state.stamp_s > since_s and abs(state.speed_mps) < 0.05
+        else:
+            still = sent is not None and sent.stamp_s > since_s and sent.gate_state is GateState.STOPPED
+            still = still and (state is None or not abs(state.speed_mps) >= 0.05)
         if still or now_s - since_s >= self.timeout_s:
             raise StopRun(self.app._stop_brake_reason or "signal")
         return {}
@@ -196,6 +202,7 @@ class App:
         self._nodes: list[Node] = [*self.parts.nodes, *(wrap(node) if wrap else node for node in own)]
         # A stop brakes first: this node ends it once the car stands still; no fault wraps it.
         self._stop_brake_since_s: float | None = None
+        self._bus: Bus | None = None
         self._stop_brake_reason: str | None = None
         self._nodes.append(StopBrake(self, timeout_s=config.safety.stop_brake_s))
         # In lock-step the guard's thread is this node, on the run's clock; no fault wraps it.
@@ -307,6 +314,29 @@ class App:
             logger.info("stopping", reason=reason)
         supervisor.request_stop(reason)
 
+    @property
+    def gate_crashed(self) -> bool:
+        supervisor = self._supervisor
+        return supervisor is not None and any(c.task == self.gate.name for c in supervisor.crashes)
+
+    def _on_crash(self, crash: Crash) -> None:
+        """A task crashed: brake to a standstill, then stop (at once if the stop is already braking)."""
+        now_s = self.clock.now()
+        if self._bus is not None:
+            self._bus.publish(EVENTS, AppEvent(now_s, "crash", crash.task, crash.cause), now_s)
+        if crash.error is not None:
+            logger.error("task crashed", task=crash.task, error=crash.cause, exc_info=crash.error)
+        if crash.task == self.gate.name and self.gate.guard is not None:
+            # The gate is gone: nothing judges a command any more; the guard brakes now, not 90 ms later.
+            self.gate.guard.brake_now(now_s)
+            if self._bus is not None:
+                event = AppEvent(now_s, "warning", "loop_guard", "braked: the safety gate's task crashed")
+                self._bus.publish(EVENTS, event, now_s)
+        if crash.task == StopBrake.name or self._stop_brake_since_s is not None:
+            self.request_stop("error")
+            return
+        self.request_stop("crash")
+
     def _run_info(self) -> RunInfo:
         sliding = self.control.sliding
         return RunInfo(
@@ -379,7 +409,9 @@ class App:
         check_wiring(nodes, bus)
         writer = self._open_log(bus)
         bus.add_hook(self._log_event)
+        self._bus = bus
         supervisor = self._supervisor = Supervisor()
+        supervisor.on_crash = self._on_crash
         for signum in STOP_SIGNALS:
             loop.add_signal_handler(signum, self.request_stop, "signal")
         exit_code = 0
@@ -418,11 +450,8 @@ class App:
                 bus.publish(
                     EVENTS, AppEvent(clock.now(), "warning", name, "task did not end when stopped"), clock.now()
                 )
-            for crash in supervisor.crashes:
+            if supervisor.crashes:  # each in the log as it happened (_on_crash)
                 exit_code = 1
-                bus.publish(EVENTS, AppEvent(clock.now(), "crash", crash.task, crash.cause), clock.now())
-                if crash.error is not None:
-                    logger.error("task crashed", task=crash.task, error=crash.cause, exc_info=crash.error)
             self.exit_reason = "error" if exit_code else (supervisor.stop_reason or "error")
         finally:
             # Signals stay handled (as "stop") until the outputs are written, so

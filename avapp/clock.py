@@ -167,7 +167,6 @@ class LockstepClock(Clock):
         self._instant_end: list[Callable[[], None]] = []
         self._started = False
         # A step the clock ran itself raised: the run is over, nothing steps any more.
-        self._halted = False
         # Message-triggered steps the clock runs itself, due now, in the order of their messages.
         self._ready: deque[_Inline] = deque()
         # The latest slot of each schedule (start, period): its tick and its time.
@@ -243,7 +242,8 @@ class LockstepClock(Clock):
         returns the next deadline. It runs when the task would have woken,
         so the order of the steps is that of ``sleep_until`` and a step;
         only the trip through the event loop is saved. What a tick raises
-        ends the task with that error, and the clock stops stepping anyone.
+        ends the task with that error; the others step on (the app brakes
+        the car to a standstill after a crash, on this clock).
         """
         entry = _Inline(tick, asyncio.get_running_loop().create_future())
         heapq.heappush(self._waiting, (max(first_deadline_s, self._now_s), handle.order, entry))
@@ -261,7 +261,7 @@ class LockstepClock(Clock):
         in progress (the publisher's) has finished, before anyone later in the
         instant, once per request, as a parked task woken by the message
         would. ``until`` is what the task awaits: cancelled with it, or failed
-        with what a step raised (then the clock stops stepping anyone).
+        with what a step raised.
         """
 
         def tick() -> float:
@@ -304,7 +304,7 @@ class LockstepClock(Clock):
         # Steps the clock runs itself follow one another here until a task
         # must wake, or a new instant begins (the loop gets its turn first).
         ready = self._ready
-        while not self._halted and len(waiting) >= len(self._participants):
+        while len(waiting) >= len(self._participants):
             if ready:
                 # A message's step: before anything else, as soon as its publisher is done.
                 entry = ready.popleft()
@@ -353,14 +353,14 @@ class LockstepClock(Clock):
     def _tick(self, entry: _Inline) -> float | None:
         """Run one step the clock steps itself; None if it raised (its task then ends as it would have).
 
-        An error fails the task with it, a cancellation cancels it; either way
-        the run is over and the clock steps no one any more. ``KeyboardInterrupt``
-        and ``SystemExit`` go on up, as out of a task.
+        An error fails the task with it, a cancellation cancels it; the task's
+        end removes it from the clock, which steps the others on (the supervisor
+        hears of the crash on the loop's next turn). ``KeyboardInterrupt`` and
+        ``SystemExit`` go on up, as out of a task.
         """
         try:
             return entry.tick()
         except BaseException as error:
-            self._halted = True
             if isinstance(error, asyncio.CancelledError):
                 entry.done.cancel()
             elif isinstance(error, Exception):

@@ -295,6 +295,8 @@ class Supervisor:
         self.stopping = False
         self.stop_reason: str | None = None
         self.crashes: list[Crash] = []
+        # Told of each crash instead of stopping at once; it calls ``request_stop`` when it is done.
+        self.on_crash: Callable[[Crash], None] | None = None
         self.stuck: list[str] = []
         self._tasks: list[asyncio.Task[None]] = []
         self._done = asyncio.Event()
@@ -319,7 +321,10 @@ class Supervisor:
         else:
             return
         self.crashes.append(crash)
-        self.request_stop("error")
+        if self.on_crash is not None:
+            self.on_crash(crash)  # the app brakes the car before it stops the tasks
+        else:
+            self.request_stop("error")
 
     def request_stop(self, reason: str) -> None:
         if self.stop_reason is None:

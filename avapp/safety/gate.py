@@ -64,6 +64,9 @@ class Reason(Enum):
     TELEMETRY_STALE = "telemetry_stale"
     NON_FINITE_COMMAND = "non_finite_command"
     NON_FINITE_TELEMETRY = "non_finite_telemetry"
+    # A command no motor or servo can carry out (|duty| > 1, a wheel angle past 90 deg): a broken
+    # controller, stopped rather than clipped into something that looks sane.
+    COMMAND_OUT_OF_RANGE = "command_out_of_range"
     MOTOR_FAULT = "motor_fault"
     SHUTDOWN = "shutdown"
     STEER_LIMITED = "steer_limited"
@@ -95,6 +98,7 @@ SEVERITY: dict[Reason, Severity] = {
     Reason.STATE_STALE: Severity.SOFT_STOP,
     Reason.TELEMETRY_STALE: Severity.SOFT_STOP,
     Reason.NON_FINITE_COMMAND: Severity.IMMEDIATE_STOP,
+    Reason.COMMAND_OUT_OF_RANGE: Severity.IMMEDIATE_STOP,
     # The gate's own speed comes from the ERPM: without it, it cannot tell a stopped car.
     Reason.NON_FINITE_TELEMETRY: Severity.IMMEDIATE_STOP,
     Reason.MOTOR_FAULT: Severity.IMMEDIATE_STOP,
@@ -147,6 +151,23 @@ DISARMING: frozenset[Reason] = LATCHED | {
     Reason.SERVO_FAULT,
     Reason.OVER_TEMPERATURE,
 }
+
+
+# A command that is nonsense, not merely beyond a limit: nothing of it is sent.
+BAD_COMMAND: frozenset[Reason] = frozenset({Reason.NON_FINITE_COMMAND, Reason.COMMAND_OUT_OF_RANGE})
+# Beyond these no device can act: a duty cycle is a fraction, a road wheel turns less than a right angle.
+MAX_COMMAND_DUTY = 1.0
+MAX_COMMAND_STEER_RAD = math.pi / 2
+
+
+def command_fault(command: ControlCommand) -> Reason | None:
+    """Why the controller's ``command`` is nonsense (non-finite, out of any device's range), else None."""
+    steer_rad, duty = command.steer_angle_rad, command.duty
+    if not (math.isfinite(steer_rad) and math.isfinite(duty)):
+        return Reason.NON_FINITE_COMMAND
+    if abs(duty) > MAX_COMMAND_DUTY or abs(steer_rad) > MAX_COMMAND_STEER_RAD:
+        return Reason.COMMAND_OUT_OF_RANGE
+    return None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -367,8 +388,8 @@ class SafetyGate(Node):
             if Source.SYSTEM in (mode.steer_source, mode.throttle_source):
                 if system is None:
                     events.add(Reason.CONTROL_STALE)
-                elif not (math.isfinite(system.steer_angle_rad) and math.isfinite(system.duty)):
-                    events.add(Reason.NON_FINITE_COMMAND)
+                elif (reason := command_fault(system)) is not None:
+                    events.add(reason)
         if request is not None and not all(math.isfinite(v) for v in request):
             events.add(Reason.NON_FINITE_COMMAND)
         return self._decide(
@@ -397,8 +418,8 @@ class SafetyGate(Node):
         request: tuple[float, float, float] | None = None
         if command is None:
             events.add(Reason.CONTROL_STALE)
-        elif not (math.isfinite(command.steer_angle_rad) and math.isfinite(command.duty)):
-            events.add(Reason.NON_FINITE_COMMAND)
+        elif (reason := command_fault(command)) is not None:
+            events.add(reason)
         else:
             request = (command.steer_angle_rad, command.duty, 0.0)
         return self._decide(
@@ -437,7 +458,7 @@ class SafetyGate(Node):
         steer_rad = 0.0
         duty = 0.0
         brake_share = 0.0
-        if request is not None and Reason.NON_FINITE_COMMAND not in events:
+        if request is not None and events.isdisjoint(BAD_COMMAND):
             steer_rad, duty, brake_share = request
             brake_share = min(max(brake_share, 0.0), 1.0)
             if abs(steer_rad) > self.max_steer_rad:

@@ -81,6 +81,18 @@ class LoopGuard:
             self.errors.append(f"{type(error).__name__}: {error}")
         return silent_s
 
+    def brake_now(self, now_s: float) -> None:
+        """Brake at once (the gate crashed: no beat will come); the gate, if it ever ticks again, sees it."""
+        with self._lock:
+            self._last_beat_s = -math.inf  # keep braking: no late beat releases it
+            self._braking = True
+            self._fired_at_s = now_s
+            self.fired += 1
+        try:
+            self.motor.set_current_brake(self.brake_current_a)
+        except Exception as error:
+            self.errors.append(f"{type(error).__name__}: {error}")
+
     def take_fired(self) -> float | None:
         """When the guard braked since the last call (s), else None."""
         with self._lock:

@@ -11,7 +11,9 @@ Where a fault acts:
 - the simulated VESC (``avapp.sim.drivers``): ``vesc_disconnect``,
   ``vesc_garbage``, ``telemetry_nan``, ``servo_write_failure``;
 - the app's nodes, through the platform's node wrapper (``wrap_node``):
-  ``estimator_nan``, ``estimator_frozen``, ``loop_stall``; the node that
+  ``estimator_nan``, ``estimator_inf``, ``estimator_frozen``, ``loop_stall``;
+  the node that publishes ``control_command``: ``controller_runaway``,
+  ``controller_reverse``; the gate: ``gate_cancelled``; the node that
   publishes ``cones`` (truth perception, or a detector): ``detector_exception``,
   ``cones_hidden``; a node with an image ``detector`` (``avapp.pipeline.detector.DetectorNode``):
   ``detector_exception`` raised inside its inference; the node that publishes
@@ -21,7 +23,9 @@ Where a fault acts:
   with the camera's name appended (``camera_dropout_front``), on one;
 - the sim gamepad itself: ``SimGamepad(..., dropouts=plan.gamepad_dropouts())``
   disconnects it over the ``gamepad_loss`` windows (and re-arms after them);
-- the process's wall clock (``FaultEvents``): ``wall_clock_jump``;
+- the process's wall clock (``FaultEvents``): ``wall_clock_jump``; the
+  process's stop signal (``FaultEvents`` ends the run as the loop's signal
+  handler does): ``stop_signal``;
 - the VESC emulator (``avapp.sim.vesc_emulator``, with ``--vesc emulator`` and
   ``avapp hil --vesc emulator``): ``vesc_disconnect`` pulls its pty (the USB
   cable) over the window, through ``FaultPlan.on_change``; the limit faults
@@ -47,14 +51,19 @@ import numpy.typing as npt
 from avapp.drivers.base import Camera, CameraFrame
 from avapp.errors import ConfigError, DriverOperationError
 from avapp.messages import AppEvent, VehicleState
-from avapp.runtime import Inputs, Node, Outputs, Rate
-from avapp.topics import CONES, EVENTS, MOTOR_TELEMETRY, VEHICLE_STATE
+from avapp.runtime import Inputs, Node, Outputs, Rate, StopRun
+from avapp.topics import ACTUATOR_COMMAND, CONES, CONTROL_COMMAND, EVENTS, MOTOR_TELEMETRY, VEHICLE_STATE
 
 # What the VESC emulator reports under vesc_low_battery and vesc_over_temperature:
 # a 3-cell pack at 3.1 V a cell; a controller and a motor past the firmware's derating.
 LOW_BATTERY_V = 9.3
 HOT_FET_C = 92.0
 HOT_MOTOR_C = 95.0
+
+
+# What controller_runaway and controller_reverse command instead of the controller's duty.
+RUNAWAY_DUTY = 0.8
+REVERSE_DUTY = -5.0
 
 
 @dataclass(frozen=True)
@@ -81,10 +90,33 @@ FAULTS: dict[str, FaultSpec] = {
         FaultSpec("telemetry_nan", "motor controller", "the VESC reports NaN ERPM, duty and current"),
         FaultSpec("servo_write_failure", "steering servo", "servo commands fail; the servo holds its last position"),
         FaultSpec("estimator_nan", "estimator", "the state estimate's pose, heading and yaw rate are NaN"),
+        FaultSpec("estimator_inf", "estimator", "the state estimate's heading and yaw rate are +inf"),
         FaultSpec(
             "estimator_frozen",
             "estimator",
             "the state estimate repeats the pose of the fault's start with fresh stamps",
+        ),
+        FaultSpec(
+            "controller_runaway",
+            "controller",
+            f"the controller commands duty {RUNAWAY_DUTY:g} (about 6 m/s on the r2g), whatever the course's speed",
+        ),
+        FaultSpec(
+            "controller_reverse",
+            "controller",
+            f"the controller commands duty {REVERSE_DUTY:g}, an impossible value, backwards at speed",
+        ),
+        FaultSpec(
+            "gate_cancelled",
+            "safety gate",
+            "the safety gate's task is cancelled (CancelledError in its step) at the fault's start: "
+            "the gate is gone; the app stops as after any task's crash",
+        ),
+        FaultSpec(
+            "stop_signal",
+            "process",
+            "the process gets a stop signal (SIGTERM, as `systemctl stop` sends) at the fault's start, "
+            "whatever the car is doing",
         ),
         FaultSpec(
             "loop_stall",
@@ -276,13 +308,17 @@ class FaultPlan:
         camera through a ``FaultyCamera``.
         """
         names = self._names
-        if node.name == "estimator" and names & {"estimator_nan", "estimator_frozen"}:
+        if node.name == "estimator" and names & {"estimator_nan", "estimator_inf", "estimator_frozen"}:
             node = EstimatorFault(node, self)
         if CONES in node.outputs and names & {"detector_exception", "cones_hidden"}:
             node = PerceptionFault(node, self)
         detector = getattr(node, "detector", None)
         if "detector_exception" in names and callable(getattr(detector, "detect", None)):
             node = DetectorFault(node, self, detector)
+        if CONTROL_COMMAND in node.outputs and names & {"controller_runaway", "controller_reverse"}:
+            node = ControllerFault(node, self)
+        if ACTUATOR_COMMAND in node.outputs and "gate_cancelled" in names:
+            node = GateCancelFault(node, self)
         if "gamepad_loss" in names and any(spec.name == "gamepad" for spec in node.outputs):
             node = GamepadFault(node, self)
         camera = getattr(node, "camera", None)
@@ -313,10 +349,15 @@ class FaultEvents(Node):
     def __init__(self, plan: FaultPlan) -> None:
         self.plan = plan
         self._active: set[int] = set()
+        self._signalled = False
         self.wall_clock = WallClockJump()
 
     def step(self, inputs: Inputs, now_s: float) -> Outputs:
         del inputs
+        if self.plan.announced_active("stop_signal", now_s) and not self._signalled:
+            # The tick after the injection's event: what the loop's SIGTERM handler does.
+            self._signalled = True
+            raise StopRun("signal")
         for index, window in enumerate(self.plan.windows):
             on = window.active(now_s)
             if on != (index in self._active):
@@ -563,6 +604,8 @@ class EstimatorFault(_Wrapper):
             return result  # type: ignore[no-any-return]
         if self.plan.active("estimator_nan", now_s):
             state = replace(state, x_m=math.nan, y_m=math.nan, yaw_rad=math.nan, yaw_rate_radps=math.nan)
+        if self.plan.active("estimator_inf", now_s):
+            state = replace(state, yaw_rad=math.inf, yaw_rate_radps=math.inf)
         if self.plan.active("estimator_frozen", now_s):
             if self._frozen is None:
                 self._frozen = state
@@ -570,6 +613,31 @@ class EstimatorFault(_Wrapper):
         else:
             self._frozen = None
         return {**result, VEHICLE_STATE: state}
+
+
+class ControllerFault(_Wrapper):
+    """The controller's command with the duty of ``controller_runaway`` or ``controller_reverse``."""
+
+    def step(self, inputs: Inputs, now_s: float) -> Outputs | None:
+        result: Any = self.inner.step(inputs, now_s)
+        command = result.get(CONTROL_COMMAND) if result else None
+        if command is None:
+            return result  # type: ignore[no-any-return]
+        if self.plan.active("controller_runaway", now_s):
+            command = replace(command, duty=RUNAWAY_DUTY)
+        if self.plan.active("controller_reverse", now_s):
+            command = replace(command, duty=REVERSE_DUTY)
+        return {**result, CONTROL_COMMAND: command}
+
+
+class GateCancelFault(_Wrapper):
+    """The gate's step raises ``CancelledError`` once the ``gate_cancelled`` injection is in the log."""
+
+    def step(self, inputs: Inputs, now_s: float) -> Outputs | None:
+        if self.plan.announced_active("gate_cancelled", now_s):
+            raise asyncio.CancelledError(f"{self.name}: cancelled (injected gate_cancelled at {now_s:g} s)")
+        result: Outputs | None = self.inner.step(inputs, now_s)  # type: ignore[assignment]
+        return result
 
 
 class StallFault(_Wrapper):

@@ -19,7 +19,7 @@ import pytest
 from avapp import log
 from avapp.errors import DriverTimeoutError
 from avapp.main import main
-from avapp.messages import MotorTelemetry
+from avapp.messages import GateState, MotorTelemetry
 from avapp.runlog import read_messages, topic_counts
 from avapp.runtime import Inputs, Node, Outputs, Rate, StopRun
 from avapp.sim.vehicle_model import MotorMode
@@ -137,10 +137,15 @@ def test_a_node_that_crashes_or_is_cancelled_stops_safely_and_exits_1(
     app.add_node(_Exploding(error))
     assert asyncio.run(app.run()) == 1
     assert app.exit_reason == "error"
-    # Safe stop: the last motor command is zero duty, the steering is centred.
+    # Safe stop: braked to a standstill first (the crash was at 1.07 s), then zero duty, steering centred.
     assert world_of(app).commanded == (0.0, MotorMode.DUTY, 0.0)
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["exit_reason"] == "error" and summary["duration_s"] < 1.2
+    assert summary["exit_reason"] == "error" and 1.07 < summary["duration_s"] < 1.07 + 1.0
+    sent = [m.message for m in read_messages(tmp_path / "log.mcap", topics=["actuator_command"])]
+    assert any(c.brake_current_a > 0.0 and c.stamp_s > 1.07 for c in sent)
+    assert sent[-1].gate_state is GateState.STOPPED
+    truth = [m.message for m in read_messages(tmp_path / "log.mcap", topics=["sim_truth"])]
+    assert abs(truth[-1].vx_mps) < 0.05
     crashes = [e for e in _json_logs(capsys.readouterr().err) if e["event"] == "crash"]
     assert len(crashes) == 1 and crashes[0]["source"] == "exploding" and cause in crashes[0]["detail"]
     events = [m.message for m in read_messages(tmp_path / "log.mcap", topics=["events"])]

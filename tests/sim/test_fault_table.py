@@ -3,9 +3,10 @@
 Each fault is injected at 3 s for 2 s into a ``--fast`` run (sliding mode,
 truth perception and the truth estimator, realistic timing). The table
 (printed with ``pytest -s``, and written to ``fault_table.md`` in the test's
-directory) gives the gate's first reaction, the time from the fault to the
-first brake command, the time and distance to standstill, collisions and
-whether the lap was completed after the fault cleared.
+directory) gives the gate's first reaction, the time from the fault to it and
+to the first brake command, the time and distance to standstill, the top speed
+while the fault holds (and 0.5 s after), collisions and whether the lap was completed after the fault
+cleared.
 """
 
 from __future__ import annotations
@@ -34,6 +35,11 @@ NO_REACTION = {"camera_dropout", "camera_frozen", "camera_black", "camera_corrup
 # a gate command. (A lost VESC link: the gate's brake cannot reach the motor,
 # but the firmware's command timeout, set to 250 ms with a 5 A brake, stops it.)
 KNOWN_GAPS: set[str] = set()
+# Faults that end the run (a crash, a stop signal): braked to a standstill first, then the exit code.
+ENDS_RUN = {"detector_exception": 1, "gate_cancelled": 1, "stop_signal": 0}
+# A runaway controller within the devices' range is limited, not stopped: the top speed holds.
+LIMITED = {"controller_runaway"}
+TOP_SPEED_MPS = 1.5  # cone-track's; the watchdog holds 1.15 x it
 
 
 @dataclass
@@ -41,9 +47,11 @@ class Row:
     fault: str
     exit_code: int
     reaction: str
+    reaction_after_ms: float | None
     brake_after_ms: float | None
     standstill_after_s: float | None
     standstill_distance_m: float | None
+    top_speed_mps: float
     collisions: int
     completed: bool
 
@@ -53,18 +61,26 @@ def _row(tmp_path: Path, fault: str) -> Row:
     code = asyncio.run(app.run())
     assert app.summary is not None
     log = tmp_path / "log.mcap"
-    commands = [m.message for m in read_messages(log, ["actuator_command"]) if m.message.stamp_s >= START_S]
+    sent = [m.message for m in read_messages(log, ["actuator_command"])]
+    commands = [c for c in sent if c.stamp_s >= START_S]
     truth = [m.message for m in read_messages(log, ["sim_truth"])]
+    # What the gate said in the half second before the fault is the normal; a reaction is anything new.
+    normal = {r for c in sent if START_S - 0.5 <= c.stamp_s < START_S for r in c.reasons}
+    during = [c for c in commands if c.stamp_s < START_S + DURATION_S + 0.5]
+    first = next((c for c in during if not normal.issuperset(c.reasons)), None)
+    reaction_s = None if first is None else first.stamp_s
     brake = next((c for c in commands if c.brake_current_a > 0.0 and c.gate_state.value != "engaged"), None)
-    reaction = ", ".join(brake.reasons) if brake is not None else "-"
+    reaction = ", ".join(sorted(set(first.reasons) - normal)) if first is not None else "-"
     brake_s = None if brake is None else brake.stamp_s
     guard = next(
         (m.message for m in read_messages(log, ["events"]) if m.message.source == "loop_guard"),
         None,
     )
     if guard is not None and guard.stamp_s >= START_S and (brake_s is None or guard.stamp_s < brake_s):
-        brake_s, reaction = guard.stamp_s, f"loop guard, then {reaction}"
+        brake_s, reaction = guard.stamp_s, "loop guard" + (f", then {reaction}" if first is not None else "")
+        reaction_s = guard.stamp_s if reaction_s is None else min(reaction_s, guard.stamp_s)
     brake_after_ms = None if brake_s is None else round((brake_s - START_S) * 1e3, 1)
+    reaction_after_ms = None if reaction_s is None else round((reaction_s - START_S) * 1e3, 1)
     standstill_after_s = standstill_distance_m = None
     start = min((t for t in truth if t.stamp_s >= START_S), key=lambda t: t.stamp_s, default=None)
     if brake_s is not None and start is not None:
@@ -72,13 +88,19 @@ def _row(tmp_path: Path, fault: str) -> Row:
         if still is not None:
             standstill_after_s = round(still.stamp_s - START_S, 2)
             standstill_distance_m = round(math.hypot(still.x_m - start.x_m, still.y_m - start.y_m), 3)
+    top_speed_mps = max(
+        (math.hypot(t.vx_mps, t.vy_mps) for t in truth if START_S <= t.stamp_s < START_S + DURATION_S + 0.5),
+        default=0.0,
+    )
     return Row(
         fault,
         code,
         reaction,
+        reaction_after_ms,
         brake_after_ms,
         standstill_after_s,
         standstill_distance_m,
+        round(top_speed_mps, 2),
         int(app.summary["collisions"]),
         bool(app.summary["route_completed"]),
     )
@@ -86,9 +108,9 @@ def _row(tmp_path: Path, fault: str) -> Row:
 
 def _markdown(rows: list[Row]) -> str:
     lines = [
-        "| fault | exit | gate's reaction | brake after ms | standstill after s | distance to standstill m "
-        "| collisions | lap completed |",
-        "|---|---|---|---|---|---|---|---|",
+        "| fault | exit | reaction | reaction after ms | brake after ms | standstill after s "
+        "| distance to standstill m | top speed m/s | collisions | lap completed |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def show(value: object) -> str:
@@ -96,9 +118,9 @@ def _markdown(rows: list[Row]) -> str:
 
     for r in rows:
         lines.append(
-            f"| `{r.fault}` | {r.exit_code} | {r.reaction} | {show(r.brake_after_ms)} "
-            f"| {show(r.standstill_after_s)} | {show(r.standstill_distance_m)} "
-            f"| {r.collisions} | {'yes' if r.completed else 'no'} |"
+            f"| `{r.fault}` | {r.exit_code} | {r.reaction} | {show(r.reaction_after_ms)} "
+            f"| {show(r.brake_after_ms)} | {show(r.standstill_after_s)} | {show(r.standstill_distance_m)} "
+            f"| {r.top_speed_mps} | {r.collisions} | {'yes' if r.completed else 'no'} |"
         )
     return "\n".join(lines)
 
@@ -110,11 +132,18 @@ def test_the_fault_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     with capsys.disabled():
         print("\n" + table)
     for r in rows:
-        if r.fault == "detector_exception":
-            # A crash of a node: the app stops as after any crash (exit 1), braking.
-            assert r.exit_code == 1 and r.collisions == 0
+        if r.fault in ENDS_RUN:
+            # A crash (exit 1) or a stop signal (exit 0): braked within 100 ms, to a standstill, then the exit.
+            assert r.exit_code == ENDS_RUN[r.fault] and r.collisions == 0, r
+            assert r.brake_after_ms is not None and r.brake_after_ms <= 100.0, r
+            assert r.standstill_after_s is not None and r.standstill_after_s <= 1.0, r  # from 1.5 m/s
             continue
         assert r.exit_code == 0, r
+        if r.fault in LIMITED:
+            assert r.reaction_after_ms is not None and r.reaction_after_ms <= 100.0, r
+            assert r.top_speed_mps <= 1.15 * TOP_SPEED_MPS + 0.05, r
+            assert r.collisions == 0 and r.completed, r
+            continue
         if r.fault in NO_REACTION:
             assert r.collisions == 0 and r.completed, r
             continue

@@ -57,8 +57,24 @@ def _in_window(item: Any) -> bool:
     return bool(START_S <= item.log_time_s < START_S + DURATION_S)
 
 
-# A detector exception ends the run at its start (test_a_detector_exception_stops_the_car_...).
-@pytest.mark.parametrize("name", sorted(set(FAULTS) - {"detector_exception"}))
+# Faults that end the run at their start: a crash (exit 1) or a stop signal (exit 0), braked first.
+ENDING = {"detector_exception": 1, "gate_cancelled": 1, "stop_signal": 0}
+
+
+@pytest.mark.parametrize("name", sorted(ENDING))
+def test_a_fault_that_ends_the_run_shows_its_start_and_the_braked_stop(tmp_path: Path, name: str) -> None:
+    app = sim_app(tmp_path, duration_s=5.0, faults=(f"{name}@{START_S}+{DURATION_S}",))
+    assert asyncio.run(app.run()) == ENDING[name]
+    log = list(read_messages(tmp_path / "log.mcap"))
+    faults = _events(log, "fault")
+    assert [(e.source, e.detail.split(":")[0], e.stamp_s) for e in faults] == [(name, "injected", START_S)]
+    (stop,) = _events(log, "stop")
+    truth = [m.message for m in log if m.topic == "sim_truth"]
+    # Standing still at the end, within a second of the fault (from 1.5 m/s).
+    assert START_S < stop.stamp_s < START_S + 1.0 and abs(truth[-1].vx_mps) < 0.05
+
+
+@pytest.mark.parametrize("name", sorted(set(FAULTS) - set(ENDING)))
 def test_every_fault_shows_its_start_and_end_in_the_run_log(tmp_path: Path, name: str) -> None:
     log = _run(tmp_path, f"{name}@{START_S}+{DURATION_S}")
     faults = _events(log, "fault")

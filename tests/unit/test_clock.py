@@ -137,7 +137,8 @@ def test_inline_steps_keep_the_order_and_the_instants() -> None:
     assert inline[:4] == [("fast", 0.0), ("awaits", 0.0), ("slow", 0.0), ("fast", 0.01)]
 
 
-def test_an_inline_step_that_raises_ends_its_task_and_stops_the_clock() -> None:
+def test_an_inline_step_that_raises_ends_its_task_and_the_others_step_on() -> None:
+    """After a crash the app brakes the car to a standstill on this clock, so time must go on."""
     ticks: list[float] = []
 
     async def scenario() -> BaseException | None:
@@ -159,8 +160,9 @@ def test_an_inline_step_that_raises_ends_its_task_and_stops_the_clock() -> None:
 
     error = asyncio.run(scenario())
     assert isinstance(error, RuntimeError) and str(error) == "boom"
-    # Nothing steps after the failed step: "other" ran up to the instant before.
-    assert ticks == pytest.approx([0.0, 0.01, 0.02])
+    # "other" steps on past the failed instant, on its own schedule.
+    assert len(ticks) > 4
+    assert ticks == pytest.approx([round(0.01 * i, 9) for i in range(len(ticks))])
 
 
 def test_a_lone_inline_participant_yields_to_the_loop_each_instant() -> None:

@@ -129,6 +129,7 @@ TRIGGERS: dict[Reason, Callable[[SafetyGate, float], dict[str, Any]]] = {
     Reason.STATE_STALE: lambda g, t: {"state_fresh": False},
     Reason.TELEMETRY_STALE: lambda g, t: {"telemetry": None},
     Reason.NON_FINITE_COMMAND: lambda g, t: {"command": _command(t, steer=math.nan)},
+    Reason.COMMAND_OUT_OF_RANGE: lambda g, t: {"command": _command(t, duty=-5.0)},
     Reason.MOTOR_FAULT: lambda g, t: {"telemetry": _telemetry(t, fault=4)},
     Reason.NON_FINITE_TELEMETRY: lambda g, t: {"telemetry": MotorTelemetry(t, math.nan, math.nan, 0.0, 11.1, 0)},
     Reason.SHUTDOWN: lambda g, t: _shutdown(g),
@@ -219,10 +220,19 @@ def test_state_by_event(state: GateState, reason: Reason, moving: bool) -> None:
 
 def test_limits_are_clipped_while_engaged() -> None:
     gate, _ = _gate_in(GateState.ENGAGED)
-    out = _tick(gate, 0.01, command=_command(0.01, steer=-2.0, duty=3.0))
+    out = _tick(gate, 0.01, command=_command(0.01, steer=-1.2, duty=0.95))
     assert out.gate_state is GateState.ENGAGED
     assert out.steer_angle_rad == -MAX_STEER_RAD and out.duty == CONFIG.max_duty
     assert set(out.reasons) == {"steer_limited", "duty_limited"}
+
+
+@pytest.mark.parametrize(("steer", "duty"), [(0.0, 3.0), (0.0, -5.0), (2.0, 0.2), (-1e9, 0.2)])
+def test_a_command_no_device_can_carry_out_stops_the_car(steer: float, duty: float) -> None:
+    """Duty -5 at speed was clipped to full reverse and reversed the car to -2.7 m/s: now a stop, nothing sent."""
+    gate, _ = _gate_in(GateState.ENGAGED)
+    out = _tick(gate, 0.01, command=_command(0.01, steer=steer, duty=duty))
+    assert out.gate_state is GateState.STOPPING and out.duty == 0.0 and out.brake_current_a > 0.0
+    assert "command_out_of_range" in out.reasons
 
 
 def test_soft_stop_holds_the_last_sane_steering() -> None:
