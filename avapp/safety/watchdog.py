@@ -209,44 +209,272 @@ def contact_distance_m(
     now. The result is rounded down to a step: the contact lies within one
     step after it.
     """
-    n = len(curvatures_1pm)
-    if len(points_xy) == 0 or n == 0:
+    targets = SweepTargets.of(points_xy, radii_m, steps=len(curvatures_1pm), footprint=footprint, step_m=step_m)
+    if targets is None:
         return math.inf
-    px, py = points_xy[:, 0], points_xy[:, 1]
-    x_lo, x_hi, hw = footprint.x_min_m, footprint.x_max_m, footprint.half_width_m
-    reach_m = math.hypot(max(abs(x_lo), abs(x_hi)), hw)
-    # Cheap filter: what the body can reach within the arc's length.
-    keep = np.hypot(px, py) <= n * step_m + reach_m + radii_m
-    if not keep.any():
-        return math.inf
-    px, py, r = px[keep], py[keep], radii_m[keep]
-    # What is already within its margin of the body (the car slid or was placed there) must not
-    # pin the car, nor let it creep in tick by tick: within the margin its margin shrinks to
-    # ``_FLOOR_M`` (the car may close in that far, no farther); within the floor, any motion that
-    # does not take the body away from it is blocked.
-    gap = np.maximum(np.maximum(x_lo - px, px - x_hi), np.abs(py) - hw)  # the inflation test's metric
-    close = gap <= r
-    floor = gap <= _FLOOR_M
-    r = np.where(close, np.minimum(r, _FLOOR_M), r)
-    r = np.where(floor, gap + 1e-4, r)
-    # Poses at the start of each step and at the end of the last (midpoint rule on the heading).
-    dsigma = direction * step_m
-    dtheta = np.asarray(curvatures_1pm, dtype=np.float64) * dsigma
-    theta = np.concatenate([[0.0], np.cumsum(dtheta)])
-    mid = theta[:-1] + 0.5 * dtheta
-    tx = np.concatenate([[0.0], np.cumsum(np.cos(mid) * dsigma)])[:, None]
-    ty = np.concatenate([[0.0], np.cumsum(np.sin(mid) * dsigma)])[:, None]
-    c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
-    dx, dy = px[None, :] - tx, py[None, :] - ty
-    qx = c * dx + s * dy
-    qy = -s * dx + c * dy
-    inside = (qx >= x_lo - r) & (qx <= x_hi + r) & (np.abs(qy) <= hw + r)
-    inside[0, floor] = False  # judged by where the motion takes them, not where they are
-    hit = inside.any(axis=1)
-    if not hit.any():
-        return math.inf
-    first = int(np.argmax(hit))
-    return max(first - 1, 0) * step_m
+    return targets.contact_distance_m(curvatures_1pm, direction)
+
+
+# The cheap bounds of a sweep are widened by this (m), far beyond any rounding: what they leave
+# out is out of reach in the exact test too, so the result is the exact test's.
+_BOUND_MARGIN_M = 1e-4
+# Below this heading change over the arc's constant part, that part is taken as straight.
+_STRAIGHT_BELOW_RAD = 1e-3
+
+
+class SweepTargets:
+    """The points one tick's sweeps can meet, with their inflated boxes: the same for every arc tried.
+
+    ``contact_distance_m`` gives what the test of every point against the
+    footprint at every pose of the arc gives (``_first_contact_full``), with
+    the same arithmetic on the pairs it tests: it tests only the pairs that
+    cheap bounds do not rule out. The arc's poses are those of the midpoint
+    rule; its constant-curvature part (all of it when the steering is where
+    the command wants it) is a rotation about one centre (a translation when
+    straight), so a point can meet only the poses in one window of angles,
+    and only if its distance from the centre is within the box's.
+    """
+
+    __slots__ = (
+        "box_bounds",
+        "corner_m",
+        "dist_m",
+        "finite",
+        "floor",
+        "half_y",
+        "hi_x",
+        "lo_x",
+        "px",
+        "py",
+        "step_m",
+        "steps",
+    )
+
+    def __init__(
+        self,
+        px: FloatArray,
+        py: FloatArray,
+        dist_m: FloatArray,
+        lo_x: FloatArray,
+        hi_x: FloatArray,
+        half_y: FloatArray,
+        floor: npt.NDArray[np.bool_],
+        *,
+        steps: int,
+        step_m: float,
+    ) -> None:
+        self.px, self.py = px, py
+        self.dist_m = dist_m  # from the rear axle now
+        # The inflated box of each point in the pose's frame: lo_x <= x <= hi_x, |y| <= half_y.
+        self.lo_x, self.hi_x, self.half_y = lo_x, hi_x, half_y
+        self.floor = floor  # already within the floor: not judged at the first pose
+        self.steps = steps
+        self.step_m = step_m
+        # The largest of the boxes (the bounds' box), and whether the bounds hold at all.
+        self.box_bounds = float(lo_x.min()), float(hi_x.max()), float(half_y.max())
+        lo, hi, half = self.box_bounds
+        self.corner_m = math.hypot(max(-lo, hi), half)  # the bounds' box's farthest corner from the rear axle
+        self.finite = (
+            math.isfinite(lo) and math.isfinite(hi) and math.isfinite(half) and lo <= 0.0 <= hi and half >= 0.0
+        )
+
+    @classmethod
+    def of(
+        cls, points_xy: FloatArray, radii_m: FloatArray, *, steps: int, footprint: Footprint, step_m: float
+    ) -> SweepTargets | None:
+        """The points within reach of an arc of ``steps`` steps (None: none, or no arc)."""
+        if len(points_xy) == 0 or steps == 0:
+            return None
+        px, py = points_xy[:, 0], points_xy[:, 1]
+        x_lo, x_hi, hw = footprint.x_min_m, footprint.x_max_m, footprint.half_width_m
+        reach_m = math.hypot(max(abs(x_lo), abs(x_hi)), hw)
+        # Cheap filter: what the body can reach within the arc's length.
+        dist_m = np.hypot(px, py)
+        keep = dist_m <= steps * step_m + reach_m + radii_m
+        if not keep.any():
+            return None
+        px, py, r, dist_m = px[keep], py[keep], radii_m[keep], dist_m[keep]
+        # What is already within its margin of the body (the car slid or was placed there) must not
+        # pin the car, nor let it creep in tick by tick: within the margin its margin shrinks to
+        # ``_FLOOR_M`` (the car may close in that far, no farther); within the floor, any motion that
+        # does not take the body away from it is blocked.
+        gap = np.maximum(np.maximum(x_lo - px, px - x_hi), np.abs(py) - hw)  # the inflation test's metric
+        close = gap <= r
+        floor = gap <= _FLOOR_M
+        r = np.where(close, np.minimum(r, _FLOOR_M), r)
+        r = np.where(floor, gap + 1e-4, r)
+        return cls(px, py, dist_m, x_lo - r, x_hi + r, hw + r, floor, steps=steps, step_m=step_m)
+
+    def contact_distance_m(self, curvatures_1pm: FloatArray, direction: int) -> float:
+        """As ``contact_distance_m`` for these points, along an arc of ``self.steps`` steps."""
+        curvatures = np.asarray(curvatures_1pm, dtype=np.float64)
+        n = len(curvatures)
+        if n != self.steps:
+            raise ValueError(f"an arc of {n} steps for targets prepared for {self.steps}")
+        # Poses at the start of each step and at the end of the last (midpoint rule on the heading).
+        dsigma = direction * self.step_m
+        dtheta = curvatures * dsigma
+        theta = np.concatenate([[0.0], np.cumsum(dtheta)])
+        mid = theta[:-1] + 0.5 * dtheta
+        tx = np.concatenate([[0.0], np.cumsum(np.cos(mid) * dsigma)])
+        ty = np.concatenate([[0.0], np.cumsum(np.sin(mid) * dsigma)])
+        c, s = np.cos(theta), np.sin(theta)
+        # The constant part: steps ``start`` .. n - 1, poses ``start`` .. n.
+        changes = np.flatnonzero(curvatures[1:] != curvatures[:-1])
+        start = int(changes[-1]) + 1 if len(changes) else 0
+        first = math.inf
+        if n - start < 2 or not (self.finite and math.isfinite(tx[-1] + ty[-1] + theta[-1])):
+            first = self._first_contact_full(tx, ty, c, s, 0, n + 1)
+        else:
+            if start > 0:
+                # The poses before it are within (start - 1) steps of the first: only what is that near.
+                near = self.dist_m <= (start - 1) * self.step_m + self.corner_m + _BOUND_MARGIN_M
+                if near.any():
+                    first = self._first_contact_full(tx, ty, c, s, 0, start, np.flatnonzero(near))
+            if not math.isfinite(first):
+                first = self._first_contact_arc(tx, ty, c, s, float(dtheta[start]), dsigma, start)
+        if not math.isfinite(first):
+            return math.inf
+        return max(int(first) - 1, 0) * self.step_m
+
+    def _first_contact_full(
+        self,
+        tx: FloatArray,
+        ty: FloatArray,
+        c: FloatArray,
+        s: FloatArray,
+        k0: int,
+        k1: int,
+        points: npt.NDArray[np.intp] | None = None,
+    ) -> float:
+        """The first pose in ``k0 .. k1 - 1`` whose box holds one of ``points`` (default all): every pair tested."""
+        px, py, lo_x, hi_x, half_y, floor = self.px, self.py, self.lo_x, self.hi_x, self.half_y, self.floor
+        if points is not None:
+            px, py, lo_x, hi_x, half_y, floor = (
+                px[points],
+                py[points],
+                lo_x[points],
+                hi_x[points],
+                half_y[points],
+                floor[points],
+            )
+        cx, sx = c[k0:k1, None], s[k0:k1, None]
+        dx, dy = px[None, :] - tx[k0:k1, None], py[None, :] - ty[k0:k1, None]
+        qx = cx * dx + sx * dy
+        qy = -sx * dx + cx * dy
+        inside = (qx >= lo_x) & (qx <= hi_x) & (np.abs(qy) <= half_y)
+        if k0 == 0:
+            inside[0, floor] = False  # judged by where the motion takes them, not where they are
+        hit = inside.any(axis=1)
+        if not hit.any():
+            return math.inf
+        return float(k0 + int(np.argmax(hit)))
+
+    def _first_contact_arc(
+        self,
+        tx: FloatArray,
+        ty: FloatArray,
+        c: FloatArray,
+        s: FloatArray,
+        dtheta: float,
+        dsigma: float,
+        start: int,
+    ) -> float:
+        """The first pose in ``start .. n`` whose box holds a point, the curvature constant over them (inf: none).
+
+        Each pose is the one at ``start`` turned about the arc's centre by
+        ``(k - start) * dtheta``. The bounds work in the frame of the pose at
+        ``start``, with the largest of the points' boxes; the pairs within
+        them are tested as ``_first_contact_full`` tests them, pose by pose
+        from the first the window allows.
+        """
+        n = self.steps
+        lo_x, hi_x, half_y = self.box_bounds
+        if start == 0:
+            ux, uy = self.px, self.py
+        else:
+            cb, sb = float(c[start]), float(s[start])
+            ex, ey = self.px - float(tx[start]), self.py - float(ty[start])
+            ux, uy = cb * ex + sb * ey, cb * ey - sb * ex
+        turn_rad = (n - start) * dtheta
+        if abs(turn_rad) < _STRAIGHT_BELOW_RAD:
+            # A translation along x: a point meets the box only beside it, at the shifts that bring it in.
+            arc_m = (n - start) * abs(dsigma)
+            margin_m = _BOUND_MARGIN_M + abs(turn_rad) * (arc_m + math.hypot(max(-lo_x, hi_x), half_y))
+            candidates = np.flatnonzero(np.abs(uy) <= half_y + margin_m)
+            if len(candidates) == 0:
+                return math.inf
+            windows = []
+            for j, x in zip(candidates.tolist(), ux[candidates].tolist(), strict=True):
+                shift_lo, shift_hi = x - hi_x - margin_m, x - lo_x + margin_m
+                k_lo, k_hi = (shift_lo, shift_hi) if dsigma > 0.0 else (shift_hi, shift_lo)
+                windows.append((j, k_lo / dsigma, k_hi / dsigma))
+        else:
+            # The centre in the frame of the pose at ``start``: (0, radius), the chords' circle.
+            radius_m = dsigma / (2.0 * math.sin(0.5 * dtheta))
+            box_y_lo, box_y_hi = -half_y - radius_m, half_y - radius_m
+            rho_min = max(box_y_lo, -box_y_hi, 0.0)  # the box spans x = 0 (it holds the origin)
+            if abs(turn_rad) > 0.5 * math.pi or rho_min <= 0.0:
+                # A turn this sharp or this long: every pair.
+                return self._first_contact_full(tx, ty, c, s, start, n + 1)
+            rho_max = math.hypot(max(-lo_x, hi_x), max(abs(box_y_lo), abs(box_y_hi)))
+            vy = uy - radius_m
+            rho = np.hypot(ux, vy)
+            candidates = np.flatnonzero((rho >= rho_min - _BOUND_MARGIN_M) & (rho <= rho_max + _BOUND_MARGIN_M))
+            if len(candidates) == 0:
+                return math.inf
+            # Angles about the centre from the direction of the pose's origin, counterclockwise: the
+            # turn by phi adds phi. The box holds the origin and not the centre, so its angles lie
+            # between those of its corners.
+            sign = 1.0 if radius_m > 0.0 else -1.0
+            corners = [math.atan2(sign * x, -sign * y) for x in (lo_x, hi_x) for y in (box_y_lo, box_y_hi)]
+            margin_rad = _BOUND_MARGIN_M / rho_min
+            beta_lo, beta_hi = min(corners) - margin_rad, max(corners) + margin_rad
+            if beta_hi - beta_lo >= math.pi:
+                return self._first_contact_full(tx, ty, c, s, start, n + 1)
+            two_pi = 2.0 * math.pi
+            windows = []
+            for j, x, y in zip(candidates.tolist(), ux[candidates].tolist(), vy[candidates].tolist(), strict=True):
+                alpha = math.atan2(sign * x, -sign * y)
+                w_lo, w_hi = alpha - beta_hi, alpha - beta_lo
+                # The one turn of the window (+- 2 pi) nearest the arc's turns.
+                wrap = round((0.5 * turn_rad - 0.5 * (w_lo + w_hi)) / two_pi) * two_pi
+                w_lo, w_hi = w_lo + wrap, w_hi + wrap
+                k_lo, k_hi = (w_lo, w_hi) if dtheta > 0.0 else (w_hi, w_lo)
+                windows.append((j, k_lo / dtheta, k_hi / dtheta))
+        ranges = []
+        for j, k_lo, k_hi in windows:
+            k_first = max(math.floor(k_lo), 0) + start
+            k_last = min(math.ceil(k_hi) + start, n)
+            if k_first <= k_last:
+                ranges.append((k_first, k_last, j))
+        return self._first_contact_pairs(ranges, tx, ty, c, s)
+
+    def _first_contact_pairs(
+        self, ranges: list[tuple[int, int, int]], tx: FloatArray, ty: FloatArray, c: FloatArray, s: FloatArray
+    ) -> float:
+        """The first pose whose box holds a point, among each point's ``(first, last, point)``; pair by pair."""
+        if not ranges:
+            return math.inf
+        ranges.sort()
+        txs, tys, cs, ss = tx.tolist(), ty.tolist(), c.tolist(), s.tolist()
+        px, py, lo_x, hi_x, half_y, floor = self.px, self.py, self.lo_x, self.hi_x, self.half_y, self.floor
+        best = math.inf
+        for k0, k1, j in ranges:
+            if k0 >= best:
+                break
+            x, y, lo, hi, half = float(px[j]), float(py[j]), float(lo_x[j]), float(hi_x[j]), float(half_y[j])
+            skip_first = bool(floor[j])
+            for k in range(k0, (k1 if k1 < best else int(best) - 1) + 1):
+                if k == 0 and skip_first:
+                    continue
+                dx, dy = x - txs[k], y - tys[k]
+                ck, sk = cs[k], ss[k]
+                qx = ck * dx + sk * dy
+                if qx >= lo and qx <= hi and abs(-sk * dx + ck * dy) <= half:
+                    best = k
+                    break
+        return float(best)
 
 
 def outline_samples(outline_xy: FloatArray, spacing_m: float) -> FloatArray:
@@ -596,7 +824,12 @@ class CollisionWatchdog(Node):
             now_rad = steer_now_rad if math.isfinite(steer_now_rad) else steer_rad
             now_rad = max(-self._max_steer_rad, min(self._max_steer_rad, now_rad))
 
+            # The points within reach, prepared once for every arc tried.
+            targets = SweepTargets.of(points, radii, steps=steps, footprint=self.footprint, step_m=self.arc_step_m)
+
             def free_along(target_rad: float) -> float:
+                if targets is None:
+                    return math.inf
                 profile = steering_profile(
                     now_rad,
                     target_rad,
@@ -605,14 +838,7 @@ class CollisionWatchdog(Node):
                     steps=steps,
                     step_m=self.arc_step_m,
                 )
-                return contact_distance_m(
-                    points,
-                    radii,
-                    curvatures_1pm=np.tan(profile) / self.vehicle.wheelbase_m,
-                    direction=direction,
-                    footprint=self.footprint,
-                    step_m=self.arc_step_m,
-                )
+                return targets.contact_distance_m(np.tan(profile) / self.vehicle.wheelbase_m, direction)
 
             free_m = free_along(steer_rad)
             if not stopped and speed > self._allowed(free_m, latency_s):

@@ -1,0 +1,78 @@
+"""The watchdog's bounded sweep gives what the test of every point at every pose gives, to the bit."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from avapp.profiles import MODEL3, R2G
+from avapp.safety.watchdog import Footprint, SweepTargets, steering_profile
+
+FOOTPRINTS = (Footprint.of(R2G), Footprint.of(MODEL3), Footprint(0.05, 0.3, 0.1))  # the last: axle ahead of the box
+
+
+def _poses(curvatures: np.ndarray, direction: int, step_m: float) -> tuple[np.ndarray, ...]:
+    dsigma = direction * step_m
+    dtheta = curvatures * dsigma
+    theta = np.concatenate([[0.0], np.cumsum(dtheta)])
+    mid = theta[:-1] + 0.5 * dtheta
+    tx = np.concatenate([[0.0], np.cumsum(np.cos(mid) * dsigma)])
+    ty = np.concatenate([[0.0], np.cumsum(np.sin(mid) * dsigma)])
+    return tx, ty, theta
+
+
+def _every_pair_m(targets: SweepTargets, curvatures: np.ndarray, direction: int) -> float:
+    tx, ty, theta = _poses(curvatures, direction, targets.step_m)
+    first = targets._first_contact_full(tx, ty, np.cos(theta), np.sin(theta), 0, targets.steps + 1)
+    return math.inf if not math.isfinite(first) else max(int(first) - 1, 0) * targets.step_m
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_bounded_sweep_is_the_full_test(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    met = 0
+    cases = 1500
+    for case in range(cases):
+        footprint = FOOTPRINTS[case % 3]
+        scale = 10.0 if case % 3 == 1 else 1.0
+        step_m, steps = 0.02 * scale, int(rng.integers(2, 80))
+        count = int(rng.integers(1, 60))
+        span_m = steps * step_m + 0.5 * scale
+        points = rng.uniform(-span_m, span_m, (count, 2))
+        radii = rng.uniform(0.0, 0.1 * scale, count)
+        start = float(rng.choice([0.0, rng.uniform(-0.6, 0.6), 1e-9]))
+        target = float(rng.choice([start, rng.uniform(-0.6, 0.6), 0.0, 1e-5]))
+        speed = float(rng.choice([0.0, 0.5, 1.5, 3.0, math.inf]))
+        profile = steering_profile(start, target, speed_mps=speed, rate_radps=6.0, steps=steps, step_m=step_m)
+        curvatures = np.tan(profile) / (0.257 * scale)
+        direction = int(rng.choice([1, -1]))
+        if case % 2:
+            # Points on the edges of the box at some pose (and a hair either side): where the bounds are tight.
+            tx, ty, theta = _poses(curvatures, direction, step_m)
+            for j in range(count):
+                k, r = int(rng.integers(0, steps + 1)), radii[j]
+                qx = float(rng.choice([footprint.x_min_m - r, footprint.x_max_m + r]))
+                qy = float(rng.choice([1.0, -1.0])) * float(rng.uniform(0.0, footprint.half_width_m + r))
+                qx += float(rng.choice([0.0, 1e-13, -1e-13, 1e-9, -1e-9]))
+                c, s = math.cos(theta[k]), math.sin(theta[k])
+                points[j] = (tx[k] + c * qx - s * qy, ty[k] + s * qx + c * qy)
+        targets = SweepTargets.of(points, radii, steps=steps, footprint=footprint, step_m=step_m)
+        if targets is None:
+            continue
+        expected = _every_pair_m(targets, curvatures, direction)
+        assert targets.contact_distance_m(curvatures, direction) == expected, case
+        met += math.isfinite(expected)
+    # Both outcomes are well represented.
+    assert 0.3 * cases < met < 0.95 * cases
+
+
+def test_a_point_inside_the_body_now_blocks_only_motion_towards_it() -> None:
+    footprint = Footprint.of(R2G)
+    inside = np.array([[0.3, 0.0]])  # in the box now
+    targets = SweepTargets.of(inside, np.array([0.055]), steps=50, footprint=footprint, step_m=0.02)
+    assert targets is not None
+    straight = np.zeros(50)
+    assert targets.contact_distance_m(straight, 1) == 0.0
+    assert targets.contact_distance_m(straight, -1) == math.inf
