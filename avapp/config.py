@@ -18,6 +18,7 @@ from avapp.configload import Settings, apply_overrides, build, invalid, read_tom
 from avapp.drivers.cameras import CamerasConfig
 from avapp.drivers.gamepad import GamepadSettings
 from avapp.errors import ConfigError
+from avapp.pipeline.cone_path import ConePathConfig
 from avapp.pipeline.detector import DetectorConfig
 from avapp.pipeline.localization import LocalizationConfig
 from avapp.pipeline.prediction import PredictionConfig
@@ -304,6 +305,10 @@ class Config(Settings):
     localization: LocalizationConfig = field(
         default_factory=LocalizationConfig,
         metadata=section('the "ekf" estimator: pose and velocities from wheel speed, steering and cones'),
+    )
+    cone_path: ConePathConfig = field(
+        default_factory=ConePathConfig,
+        metadata=section('the path from the cones: the centre line between the rows (scenario route = "cones")'),
     )
     prediction: PredictionConfig = field(
         default_factory=PredictionConfig,

@@ -36,7 +36,10 @@ cone. The counts are published.
 - ``slam``: the map is built while driving, EKF-SLAM: each mapped cone is two
   more states ``(m_x, m_y)`` in ``map``, correlated with the pose, so that
   seeing the first cones again at the end of a lap corrects the whole map.
-  The map frame is the course's: the car starts at its known start pose.
+  The map frame is the course's, defined by the start pose: the car starts
+  there, known to ``slam.initial_*_std`` (with a start as uncertain as in
+  known-map mode, map and car could turn together unobserved, and the map
+  drifts as a whole: 0.6 deg in three laps of cone-track).
   Policy for what does not match:
 
   * an observation that matches no mapped cone and lies farther than
@@ -126,6 +129,11 @@ class SlamConfig(Settings):
         " match, is retired (knocked or moved)",
     )
     max_landmarks: int = setting(400, min=1, max=5000, help="most cones in the filter's state (two states each)")
+    # The map frame is where the car starts: an uncertain start would let map and car turn together, unobserved.
+    initial_position_std_m: float = setting(
+        0.001, unit="m", above=0.0, help="start pose uncertainty in SLAM (the start defines the map frame)"
+    )
+    initial_yaw_std_rad: float = setting(0.001, unit="rad", above=0.0, help="start heading uncertainty in SLAM")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -269,11 +277,13 @@ class ConeEkf:
                 raise ValueError(f"{len(self.cone_map_cov)} covariances for {len(self.cone_map_xy)} map cones")
         state = np.zeros(N_STATE)
         state[X], state[Y], state[YAW] = start_xy_yaw
+        position_std_m = config.slam.initial_position_std_m if slam else config.initial_position_std_m
+        yaw_std_rad = config.slam.initial_yaw_std_rad if slam else config.initial_yaw_std_rad
         cov = np.diag(
             [
-                config.initial_position_std_m**2,
-                config.initial_position_std_m**2,
-                config.initial_yaw_std_rad**2,
+                position_std_m**2,
+                position_std_m**2,
+                yaw_std_rad**2,
                 0.05**2,
                 0.02**2,
                 0.05**2,

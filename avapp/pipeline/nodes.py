@@ -46,6 +46,8 @@ class Mission:
     lap_length_m: float = 0.0  # one lap, closing stretch included (0: not a lap course)
     # Mapped obstacles (boxes, walls): closed outlines, each (K, 2) in map, m; the collision watchdog's map.
     obstacle_outlines: Any = ()
+    # The car follows the centre line of the cones it knows, not route_xy (the scenario's route = "cones").
+    route_from_cones: bool = False
 
 
 @dataclass(frozen=True)
@@ -184,4 +186,9 @@ def make_controller(ctx: BuildContext) -> Node:
     )
     prediction = ctx.config.prediction
     predictor = StatePredictor(ctx.vehicle, prediction) if prediction.enabled else None
-    return ControllerNode(follower, ctx.controller, predictor)
+    node = ControllerNode(follower, ctx.controller, predictor)
+    if ctx.mission.route_from_cones or ctx.config.cone_path.enabled:
+        from avapp.pipeline.cone_path import make_cone_path_controller
+
+        return make_cone_path_controller(ctx, node)
+    return node
