@@ -23,6 +23,15 @@ File format (keys not listed here are errors)::
     y_m = 0.0
     yaw_deg = 0.0
 
+    route = "cones"                   # instead of the [route] table: the route is the centre
+                                      # line between the left and right rows of [[cones]],
+                                      # marched from [start] (required) over the cones
+                                      # (avapp/pipeline/cone_path.py, the [cone_path] defaults);
+                                      # closed when it comes back to the start; the car follows
+                                      # the centre line of the cones it knows, replanned as its
+                                      # map grows, and the route scores it ([[cone_rows]], laid
+                                      # along a route, cannot be used then)
+
     [route]                           # exactly one of waypoints / segments
     waypoints = [[0.0, 0.0], [1.0, 0.5]]   # m, polyline through the points
     interpolation = "linear"          # waypoints only: "linear" or "catmull-rom"
@@ -207,6 +216,8 @@ class Scenario:
     # The scripted driver and the mode it selects, over sim.driver / sim.driver_mode (a family's own driver).
     driver: str | None = None
     driver_mode: str | None = None
+    # route = "cones": the route is the cones' centre line, and the car follows the one of the cones it knows.
+    route_from_cones: bool = False
 
     @property
     def route_length_m(self) -> float:
@@ -520,14 +531,21 @@ def _load(path: Path) -> Scenario:
     goal_tolerance_m = top.number("goal_tolerance_m", positive=True)
     spacing_m = top.number("route_spacing_m", _DEFAULT_ROUTE_SPACING_M.get(vehicle, 0.05), at_least=MIN_ROUTE_SPACING_M)
     margin_m = top.number("margin_m", positive=True, magnitude=MAX_COORDINATE_M) if top.has("margin_m") else None
-    closed = top.flag("closed", False)
-
-    route = top.subtable("route")
-    # Arcs and splines are sampled finer than the output so that resampling
-    # cuts corners by a negligible amount.
-    fine_m = spacing_m * _FINE_FRACTION
-    fine_xy, route_key = _route(route, fine_m, spacing_m)
-    route.check_unknown()
+    route_from_cones = top.has("route") and isinstance(top.table["route"], str)
+    single_cones = _single_cones(top)
+    if route_from_cones:
+        fine_xy, closed = _route_from_cones(top, single_cones)
+        route: _Reader = top
+        route_key = "route"
+        fine_m = spacing_m * _FINE_FRACTION
+    else:
+        closed = top.flag("closed", False)
+        route = top.subtable("route")
+        # Arcs and splines are sampled finer than the output so that resampling
+        # cuts corners by a negligible amount.
+        fine_m = spacing_m * _FINE_FRACTION
+        fine_xy, route_key = _route(route, fine_m, spacing_m)
+        route.check_unknown()
     if len(fine_xy) < 2:
         raise route.fail(route_key, "route needs at least 2 distinct points")
     route_length_m = float(_polyline_lengths(fine_xy)[-1])
@@ -572,6 +590,8 @@ def _load(path: Path) -> Scenario:
 
     cones: list[FloatArray] = []
     cone_count = 0
+    if route_from_cones and top.has("cone_rows"):
+        raise top.fail("cone_rows", 'cone rows are laid along a route: with route = "cones" give [[cones]]')
     for row in top.tables("cone_rows"):
         offset_m = row.number("offset_m")
         row_spacing_m = row.number("spacing_m", positive=True)
@@ -592,13 +612,10 @@ def _load(path: Path) -> Scenario:
         cone_count += int(row_cones)
         stations = np.arange(from_m, to_m + 1e-9, row_spacing_m)
         cones.append(_place_along(fine_xy, stations, offset_m))
-    for cone in top.tables("cones"):
-        cone_count += 1
-        if cone_count > MAX_CONES:
-            raise cone.fail("x_m", f"more than MAX_CONES = {MAX_CONES} cones")
-        cones.append(np.array([[cone.number("x_m"), cone.number("y_m")]]))
-        cone.check_unknown()
-    cones_xy = np.vstack(cones) if cones else np.zeros((0, 2))
+    if cone_count + len(single_cones) > MAX_CONES:
+        raise top.fail("cones", f"more than MAX_CONES = {MAX_CONES} cones")
+    cones.append(single_cones)
+    cones_xy = np.vstack(cones)
 
     obstacles = []
     for ob in top.tables("obstacles"):
@@ -652,6 +669,7 @@ def _load(path: Path) -> Scenario:
         margin_m=margin_m,
         closed=closed,
         faults=tuple(faults),
+        route_from_cones=route_from_cones,
     )
     conflict = start_conflicts(scenario, body.body_length_m, body.body_width_m)
     if conflict is not None and top.has("start"):
@@ -659,6 +677,44 @@ def _load(path: Path) -> Scenario:
     if conflict is not None:
         raise ScenarioError(f"{file}: {conflict} (no [start]: the start pose is the route start)")
     return scenario
+
+
+def _single_cones(top: _Reader) -> FloatArray:
+    """The ``[[cones]]`` (K, 2), m."""
+    points = []
+    for cone in top.tables("cones"):
+        if len(points) >= MAX_CONES:
+            raise cone.fail("x_m", f"more than MAX_CONES = {MAX_CONES} cones")
+        points.append((cone.number("x_m"), cone.number("y_m")))
+        cone.check_unknown()
+    return np.array(points, dtype=np.float64).reshape(-1, 2)
+
+
+def _route_from_cones(top: _Reader, cones_xy: FloatArray) -> tuple[FloatArray, bool]:
+    """``route = "cones"``: the centre line of the cones from the start pose, and whether it closes."""
+    from avapp.pipeline.cone_path import ConePathConfig, centre_line_route
+
+    value = top.string("route")
+    if value != "cones":
+        raise top.fail("route", f'expected a [route] table or "cones", got {_show(value)}')
+    if not top.has("start"):
+        raise top.fail("start", 'route = "cones" marches from the start pose: give [start]')
+    start = top.table["start"]
+    if not isinstance(start, dict):
+        raise top.fail("start", f"expected a table, got {type(start).__name__}")
+    reader = _Reader(top.file, start, "start.")
+    x_m, y_m, yaw_rad = reader.number("x_m"), reader.number("y_m"), reader.angle_rad("yaw_deg")
+    if len(cones_xy) < 2:
+        raise top.fail("cones", 'route = "cones" needs the cones of a track: give [[cones]]')
+    line = centre_line_route(cones_xy, (x_m, y_m), yaw_rad, ConePathConfig(), max_length_m=MAX_ROUTE_LENGTH_M)
+    if line.length_m <= 0.0:
+        raise top.fail("cones", f"no row of cones beside the start pose ({x_m:g}, {y_m:g}): no centre line")
+    closed = top.flag("closed", line.closed)
+    if closed and not line.closed:
+        raise top.fail(
+            "closed", f"the centre line of the cones ends after {line.length_m:.3g} m, not back at the start"
+        )
+    return _drop_duplicates(line.points), closed
 
 
 def start_conflicts(scenario: Scenario, body_length_m: float, body_width_m: float) -> str | None:
