@@ -681,7 +681,7 @@ def _load(path: Path) -> Scenario:
 
 def _single_cones(top: _Reader) -> FloatArray:
     """The ``[[cones]]`` (K, 2), m."""
-    points = []
+    points: list[tuple[float, float]] = []
     for cone in top.tables("cones"):
         if len(points) >= MAX_CONES:
             raise cone.fail("x_m", f"more than MAX_CONES = {MAX_CONES} cones")
