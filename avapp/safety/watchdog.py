@@ -222,6 +222,20 @@ _BOUND_MARGIN_M = 1e-4
 _STRAIGHT_BELOW_RAD = 1e-3
 
 
+# An arc's poses: the rear axle's x, y, the heading's cosine and sine, the heading; a row per pose.
+Poses = tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]
+
+
+def arc_poses(curvatures_1pm: FloatArray, dsigma_m: float) -> Poses:
+    """The poses at the start of each step and at the end of the last (midpoint rule on the heading)."""
+    dtheta = curvatures_1pm * dsigma_m
+    theta = np.concatenate([[0.0], np.cumsum(dtheta)])
+    mid = theta[:-1] + 0.5 * dtheta
+    tx = np.concatenate([[0.0], np.cumsum(np.cos(mid) * dsigma_m)])
+    ty = np.concatenate([[0.0], np.cumsum(np.sin(mid) * dsigma_m)])
+    return tx, ty, np.cos(theta), np.sin(theta), theta
+
+
 class SweepTargets:
     """The points one tick's sweeps can meet, with their inflated boxes: the same for every arc tried.
 
@@ -283,9 +297,15 @@ class SweepTargets:
         cls, points_xy: FloatArray, radii_m: FloatArray, *, steps: int, footprint: Footprint, step_m: float
     ) -> SweepTargets | None:
         """The points within reach of an arc of ``steps`` steps (None: none, or no arc)."""
-        if len(points_xy) == 0 or steps == 0:
+        return cls.of_xy(points_xy[:, 0], points_xy[:, 1], radii_m, steps=steps, footprint=footprint, step_m=step_m)
+
+    @classmethod
+    def of_xy(
+        cls, px: FloatArray, py: FloatArray, radii_m: FloatArray, *, steps: int, footprint: Footprint, step_m: float
+    ) -> SweepTargets | None:
+        """``of`` with the points' x and y apart."""
+        if len(px) == 0 or steps == 0:
             return None
-        px, py = points_xy[:, 0], points_xy[:, 1]
         x_lo, x_hi, hw = footprint.x_min_m, footprint.x_max_m, footprint.half_width_m
         reach_m = math.hypot(max(abs(x_lo), abs(x_hi)), hw)
         # Cheap filter: what the body can reach within the arc's length.
@@ -311,43 +331,40 @@ class SweepTargets:
         n = len(curvatures)
         if n != self.steps:
             raise ValueError(f"an arc of {n} steps for targets prepared for {self.steps}")
-        # Poses at the start of each step and at the end of the last (midpoint rule on the heading).
         dsigma = direction * self.step_m
-        dtheta = curvatures * dsigma
-        theta = np.concatenate([[0.0], np.cumsum(dtheta)])
-        mid = theta[:-1] + 0.5 * dtheta
-        tx = np.concatenate([[0.0], np.cumsum(np.cos(mid) * dsigma)])
-        ty = np.concatenate([[0.0], np.cumsum(np.sin(mid) * dsigma)])
-        c, s = np.cos(theta), np.sin(theta)
         # The constant part: steps ``start`` .. n - 1, poses ``start`` .. n.
         changes = np.flatnonzero(curvatures[1:] != curvatures[:-1])
         start = int(changes[-1]) + 1 if len(changes) else 0
-        first = math.inf
-        if n - start < 2 or not (self.finite and math.isfinite(tx[-1] + ty[-1] + theta[-1])):
-            first = self._first_contact_full(tx, ty, c, s, 0, n + 1)
+        if start == 0 and n >= 2 and self.finite:
+            # One curvature all along: the bounds need no pose, the poses are worked out only for a candidate.
+            first = self._first_contact_arc(curvatures, None, float(curvatures[0]) * dsigma, dsigma, 0)
         else:
-            if start > 0:
-                # The poses before it are within (start - 1) steps of the first: only what is that near.
-                near = self.dist_m <= (start - 1) * self.step_m + self.corner_m + _BOUND_MARGIN_M
-                if near.any():
-                    first = self._first_contact_full(tx, ty, c, s, 0, start, np.flatnonzero(near))
-            if not math.isfinite(first):
-                first = self._first_contact_arc(tx, ty, c, s, float(dtheta[start]), dsigma, start)
+            poses = arc_poses(curvatures, dsigma)
+            tx, ty, theta = poses[0], poses[1], poses[4]
+            first = math.inf
+            if n - start < 2 or not (self.finite and math.isfinite(tx[-1] + ty[-1] + theta[-1])):
+                first = self._first_contact_full(poses, 0, n + 1)
+            else:
+                if start > 0:
+                    # The poses before it are within (start - 1) steps of the first: only what is that near.
+                    near = self.dist_m <= (start - 1) * self.step_m + self.corner_m + _BOUND_MARGIN_M
+                    if near.any():
+                        first = self._first_contact_full(poses, 0, start, np.flatnonzero(near))
+                if not math.isfinite(first):
+                    first = self._first_contact_arc(curvatures, poses, float(curvatures[start]) * dsigma, dsigma, start)
         if not math.isfinite(first):
             return math.inf
         return max(int(first) - 1, 0) * self.step_m
 
     def _first_contact_full(
         self,
-        tx: FloatArray,
-        ty: FloatArray,
-        c: FloatArray,
-        s: FloatArray,
+        poses: Poses,
         k0: int,
         k1: int,
         points: npt.NDArray[np.intp] | None = None,
     ) -> float:
         """The first pose in ``k0 .. k1 - 1`` whose box holds one of ``points`` (default all): every pair tested."""
+        tx, ty, c, s, _ = poses
         px, py, lo_x, hi_x, half_y, floor = self.px, self.py, self.lo_x, self.hi_x, self.half_y, self.floor
         if points is not None:
             px, py, lo_x, hi_x, half_y, floor = (
@@ -372,10 +389,8 @@ class SweepTargets:
 
     def _first_contact_arc(
         self,
-        tx: FloatArray,
-        ty: FloatArray,
-        c: FloatArray,
-        s: FloatArray,
+        curvatures: FloatArray,
+        poses: Poses | None,
         dtheta: float,
         dsigma: float,
         start: int,
@@ -390,9 +405,10 @@ class SweepTargets:
         """
         n = self.steps
         lo_x, hi_x, half_y = self.box_bounds
-        if start == 0:
+        if poses is None or start == 0:
             ux, uy = self.px, self.py
         else:
+            tx, ty, c, s, _ = poses
             cb, sb = float(c[start]), float(s[start])
             ex, ey = self.px - float(tx[start]), self.py - float(ty[start])
             ux, uy = cb * ex + sb * ey, cb * ey - sb * ex
@@ -416,7 +432,7 @@ class SweepTargets:
             rho_min = max(box_y_lo, -box_y_hi, 0.0)  # the box spans x = 0 (it holds the origin)
             if abs(turn_rad) > 0.5 * math.pi or rho_min <= 0.0:
                 # A turn this sharp or this long: every pair.
-                return self._first_contact_full(tx, ty, c, s, start, n + 1)
+                return self._first_contact_full(poses or arc_poses(curvatures, dsigma), start, n + 1)
             rho_max = math.hypot(max(-lo_x, hi_x), max(abs(box_y_lo), abs(box_y_hi)))
             vy = uy - radius_m
             rho = np.hypot(ux, vy)
@@ -431,7 +447,7 @@ class SweepTargets:
             margin_rad = _BOUND_MARGIN_M / rho_min
             beta_lo, beta_hi = min(corners) - margin_rad, max(corners) + margin_rad
             if beta_hi - beta_lo >= math.pi:
-                return self._first_contact_full(tx, ty, c, s, start, n + 1)
+                return self._first_contact_full(poses or arc_poses(curvatures, dsigma), start, n + 1)
             two_pi = 2.0 * math.pi
             windows = []
             for j, x, y in zip(candidates.tolist(), ux[candidates].tolist(), vy[candidates].tolist(), strict=True):
@@ -448,16 +464,14 @@ class SweepTargets:
             k_last = min(math.ceil(k_hi) + start, n)
             if k_first <= k_last:
                 ranges.append((k_first, k_last, j))
-        return self._first_contact_pairs(ranges, tx, ty, c, s)
-
-    def _first_contact_pairs(
-        self, ranges: list[tuple[int, int, int]], tx: FloatArray, ty: FloatArray, c: FloatArray, s: FloatArray
-    ) -> float:
-        """The first pose whose box holds a point, among each point's ``(first, last, point)``; pair by pair."""
         if not ranges:
             return math.inf
+        return self._first_contact_pairs(ranges, poses or arc_poses(curvatures, dsigma))
+
+    def _first_contact_pairs(self, ranges: list[tuple[int, int, int]], poses: Poses) -> float:
+        """The first pose whose box holds a point, among each point's ``(first, last, point)``; pair by pair."""
         ranges.sort()
-        txs, tys, cs, ss = tx.tolist(), ty.tolist(), c.tolist(), s.tolist()
+        txs, tys, cs, ss = (a.tolist() for a in poses[:4])
         px, py, lo_x, hi_x, half_y, floor = self.px, self.py, self.lo_x, self.hi_x, self.half_y, self.floor
         best = math.inf
         for k0, k1, j in ranges:
@@ -510,42 +524,83 @@ class ConeMemory:
         self._var = np.zeros(0)  # m^2, per axis
         self._seen_s = np.zeros(0)
         self._count = np.zeros(0, dtype=np.int64)
+        # ``points`` as last worked out: its time, its result, the oldest sighting in it; and a count
+        # that changes whenever it is worked out anew (for what is built on it).
+        self._points: tuple[float, FloatArray, FloatArray, float] | None = None
+        self.version = 0
 
     def add(self, xy: FloatArray, var_m2: FloatArray, now_s: float) -> None:
+        self._points = None
+        self.version += 1
         keep = now_s - self._seen_s <= self.memory_s
         # A sighting not confirmed by the next ones soon is dropped.
         keep &= (self._count >= self.confirm_after) | (now_s - self._seen_s <= 0.5)
-        self._xy, self._var, self._seen_s, self._count = (
-            self._xy[keep],
-            self._var[keep],
-            self._seen_s[keep],
-            self._count[keep],
-        )
+        if not keep.all():
+            self._xy, self._var, self._seen_s, self._count = (
+                self._xy[keep],
+                self._var[keep],
+                self._seen_s[keep],
+                self._count[keep],
+            )
         new = np.ones(len(xy), dtype=bool)
         if len(self._xy) and len(xy):
             d = np.hypot(self._xy[:, None, 0] - xy[None, :, 0], self._xy[:, None, 1] - xy[None, :, 1])
             gate = self.gate_sigmas * np.sqrt(self._var[:, None] + var_m2[None, :])
-            d = np.where(d <= gate, d, np.inf)
-            for j in range(len(xy)):
-                i = int(np.argmin(d[:, j]))
-                if not math.isfinite(d[i, j]):
-                    continue
-                w_old, w_new = 1.0 / self._var[i], 1.0 / var_m2[j]
-                self._xy[i] = (w_old * self._xy[i] + w_new * xy[j]) / (w_old + w_new)
-                self._var[i] = 1.0 / (w_old + w_new)
-                self._seen_s[i] = now_s
-                self._count[i] += 1
-                d[i, :] = np.inf  # one report per remembered cone
-                new[j] = False
+            rows, cols = np.nonzero(d <= gate)
+            if len(rows):
+                self._match(rows, cols, d[rows, cols], xy, var_m2, now_s, new)
         self._xy = np.vstack([self._xy, xy[new]])
         self._var = np.concatenate([self._var, var_m2[new]])
         self._seen_s = np.concatenate([self._seen_s, np.full(int(new.sum()), now_s)])
         self._count = np.concatenate([self._count, np.ones(int(new.sum()), dtype=np.int64)])
 
+    def _match(
+        self,
+        rows: npt.NDArray[np.intp],
+        cols: npt.NDArray[np.intp],
+        d_m: FloatArray,
+        xy: FloatArray,
+        var_m2: FloatArray,
+        now_s: float,
+        new: npt.NDArray[np.bool_],
+    ) -> None:
+        """Each report, in order, to the nearest remembered cone within its gate not yet taken (the first of equals)."""
+        gated: dict[int, list[tuple[int, float]]] = {}
+        for i, j, dij in zip(rows.tolist(), cols.tolist(), d_m.tolist(), strict=True):
+            gated.setdefault(j, []).append((i, dij))  # rows ascending within a report
+        taken: set[int] = set()
+        for j in sorted(gated):
+            best, best_d = -1, math.inf
+            for i, dij in gated[j]:
+                if dij < best_d and i not in taken:
+                    best, best_d = i, dij
+            if best < 0:
+                continue
+            i = best
+            w_old, w_new = 1.0 / float(self._var[i]), 1.0 / float(var_m2[j])
+            (x_old, y_old), (x_new, y_new) = self._xy[i].tolist(), xy[j].tolist()
+            self._xy[i] = (
+                (w_old * x_old + w_new * x_new) / (w_old + w_new),
+                (w_old * y_old + w_new * y_new) / (w_old + w_new),
+            )
+            self._var[i] = 1.0 / (w_old + w_new)
+            self._seen_s[i] = now_s
+            self._count[i] += 1
+            taken.add(i)  # one report per remembered cone
+            new[j] = False
+
     def points(self, now_s: float) -> tuple[FloatArray, FloatArray]:
         """The confirmed cones and their position standard deviations (m)."""
+        cached = self._points
+        # Until the next report, the result changes only when its oldest sighting is forgotten (or time goes back).
+        if cached is not None and now_s >= cached[0] and now_s - cached[3] <= self.memory_s:
+            return cached[1], cached[2]
         keep = (now_s - self._seen_s <= self.memory_s) & (self._count >= self.confirm_after)
-        return self._xy[keep], np.sqrt(self._var[keep])
+        xy, sigma = self._xy[keep], np.sqrt(self._var[keep])
+        oldest_s = float(self._seen_s[keep].min()) if len(xy) else math.inf
+        self.version += 1
+        self._points = (now_s, xy, sigma, oldest_s)
+        return xy, sigma
 
 
 class PoseHistory:
@@ -578,15 +633,6 @@ def _to_frame(xy: FloatArray, pose: tuple[float, float, float]) -> FloatArray:
     x, y, yaw = pose
     c, s = math.cos(yaw), math.sin(yaw)
     out: FloatArray = np.column_stack([x + c * xy[:, 0] - s * xy[:, 1], y + s * xy[:, 0] + c * xy[:, 1]])
-    return out
-
-
-def _from_frame(xy: FloatArray, pose: tuple[float, float, float]) -> FloatArray:
-    """Points in the pose's frame into the body frame of ``pose``."""
-    x, y, yaw = pose
-    c, s = math.cos(yaw), math.sin(yaw)
-    dx, dy = xy[:, 0] - x, xy[:, 1] - y
-    out: FloatArray = np.column_stack([c * dx + s * dy, -s * dx + c * dy])
     return out
 
 
@@ -668,6 +714,11 @@ class CollisionWatchdog(Node):
         self._stereo_xy = np.zeros((0, 2))
         self._stereo_r = np.zeros(0)
         self._stereo_s = -math.inf
+        self._stereo_version = 0
+        # The known obstacles in the map frame as last gathered, and what they were gathered for.
+        self._near_cells: dict[tuple[int, int], tuple[FloatArray, FloatArray, FloatArray]] = {}
+        self._obstacles_key: tuple[int, int, int, int] | None = None
+        self._obstacles: tuple[FloatArray, FloatArray, FloatArray] = (np.zeros(0), np.zeros(0), np.zeros(0))
         self._last_obstacles_stamp_s = -math.inf
         if arming:
             from avapp.safety.modes_node import DRIVE_MODE
@@ -734,6 +785,7 @@ class CollisionWatchdog(Node):
             if pose is not None:
                 self._stereo_xy, self._stereo_r = _to_frame(arr[:, :2], pose), np.maximum(arr[:, 2], 0.0)
                 self._stereo_s = now_s
+                self._stereo_version += 1
 
     def _pose_now(self, state: VehicleState | None, now_s: float) -> tuple[float, float, float] | None:
         """The estimate carried forward from its stamp to now (constant speed and yaw rate)."""
@@ -754,23 +806,63 @@ class CollisionWatchdog(Node):
 
     def known_obstacles(self, pose: tuple[float, float, float], now_s: float) -> tuple[FloatArray, FloatArray]:
         """Every known obstacle point in the rear axle's frame now, with its radius (m)."""
+        x, y, radii = self._known_obstacles_xy(pose, now_s)
+        return np.column_stack([x, y]), radii
+
+    def _known_obstacles_xy(
+        self, pose: tuple[float, float, float], now_s: float
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``known_obstacles`` as x, y and radius arrays (the same values)."""
+        map_x, map_y, radii = self._known_obstacles_map(pose, now_s)
+        x, y, yaw = pose
+        c, s = math.cos(yaw), math.sin(yaw)
+        dx, dy = map_x - x, map_y - y
+        # Into the body frame of the pose, then base_link (CG) -> rear axle.
+        return (c * dx + s * dy) + self.vehicle.cg_to_rear_m, -s * dx + c * dy, radii
+
+    def _known_obstacles_map(
+        self, pose: tuple[float, float, float], now_s: float
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The known obstacle points near ``pose`` in the map frame: x, y, radius with the lateral margin.
+
+        Kept from tick to tick while the car stays in its cell and the cones and stereo obstacles
+        known stay the same.
+        """
         cfg = self.config
         cones, sigma = self._cones.points(now_s)
         ix, iy = math.floor(pose[0] / self._cell_m), math.floor(pose[1] / self._cell_m)
-        near = [
-            self._grid[key] for key in ((ix + i, iy + j) for i in (-1, 0, 1) for j in (-1, 0, 1)) if key in self._grid
-        ]
-        index = np.concatenate(near) if near else np.zeros(0, dtype=np.intp)
-        parts_xy = [self._map_xy[index], cones]
+        stereo = now_s - self._stereo_s <= cfg.obstacle_memory_s
+        key = (ix, iy, self._cones.version, self._stereo_version if stereo else -1)
+        if self._obstacles_key == key:
+            return self._obstacles
+        map_x, map_y, map_r = self._near_map(ix, iy)
+        parts_x, parts_y = [map_x, cones[:, 0]], [map_y, cones[:, 1]]
         # A perceived cone is widened by two standard deviations of its position.
-        parts_r = [self._map_r[index], cfg.cone_radius_m + 2.0 * sigma]
-        if now_s - self._stereo_s <= cfg.obstacle_memory_s:
-            parts_xy.append(self._stereo_xy)
-            parts_r.append(self._stereo_r)
-        xy = np.vstack(parts_xy)
-        body = _from_frame(xy, pose)
-        body[:, 0] += self.vehicle.cg_to_rear_m  # base_link (CG) -> rear axle
-        return body, np.concatenate(parts_r) + self.lateral_margin_m
+        parts_r = [map_r, (cfg.cone_radius_m + 2.0 * sigma) + self.lateral_margin_m]
+        if stereo:
+            parts_x.append(self._stereo_xy[:, 0])
+            parts_y.append(self._stereo_xy[:, 1])
+            parts_r.append(self._stereo_r + self.lateral_margin_m)
+        self._obstacles_key = key
+        self._obstacles = np.concatenate(parts_x), np.concatenate(parts_y), np.concatenate(parts_r)
+        return self._obstacles
+
+    def _near_map(self, ix: int, iy: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The map's points in the 3 x 3 cells round cell (ix, iy): x, y, radius with the lateral margin."""
+        cached = self._near_cells.get((ix, iy))
+        if cached is None:
+            near = [
+                self._grid[key]
+                for key in ((ix + i, iy + j) for i in (-1, 0, 1) for j in (-1, 0, 1))
+                if key in self._grid
+            ]
+            index = np.concatenate(near) if near else np.zeros(0, dtype=np.intp)
+            xy = self._map_xy[index]
+            cached = xy[:, 0].copy(), xy[:, 1].copy(), self._map_r[index] + self.lateral_margin_m
+            if len(self._near_cells) >= 256:
+                self._near_cells.clear()
+            self._near_cells[(ix, iy)] = cached
+        return cached
 
     def judge(
         self,
@@ -817,15 +909,17 @@ class CollisionWatchdog(Node):
             if wants_motion or not stopped:
                 reasons.append(POSE_UNKNOWN)
         else:
-            points, radii = self.known_obstacles(pose, now_s)
-            considered = len(points)
+            points_x, points_y, radii = self._known_obstacles_xy(pose, now_s)
+            considered = len(points_x)
             # As far as a stop from the fastest the car may go needs; a faster car brakes on a shorter sweep.
             steps = math.ceil(self.max_range_m / self.arc_step_m)
             now_rad = steer_now_rad if math.isfinite(steer_now_rad) else steer_rad
             now_rad = max(-self._max_steer_rad, min(self._max_steer_rad, now_rad))
 
             # The points within reach, prepared once for every arc tried.
-            targets = SweepTargets.of(points, radii, steps=steps, footprint=self.footprint, step_m=self.arc_step_m)
+            targets = SweepTargets.of_xy(
+                points_x, points_y, radii, steps=steps, footprint=self.footprint, step_m=self.arc_step_m
+            )
 
             def free_along(target_rad: float) -> float:
                 if targets is None:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from avapp.profiles import MODEL3, R2G
-from avapp.safety.watchdog import Footprint, SweepTargets, steering_profile
+from avapp.safety.watchdog import Footprint, SweepTargets, arc_poses, steering_profile
 
 FOOTPRINTS = (Footprint.of(R2G), Footprint.of(MODEL3), Footprint(0.05, 0.3, 0.1))  # the last: axle ahead of the box
 
@@ -24,8 +24,7 @@ def _poses(curvatures: np.ndarray, direction: int, step_m: float) -> tuple[np.nd
 
 
 def _every_pair_m(targets: SweepTargets, curvatures: np.ndarray, direction: int) -> float:
-    tx, ty, theta = _poses(curvatures, direction, targets.step_m)
-    first = targets._first_contact_full(tx, ty, np.cos(theta), np.sin(theta), 0, targets.steps + 1)
+    first = targets._first_contact_full(arc_poses(curvatures, direction * targets.step_m), 0, targets.steps + 1)
     return math.inf if not math.isfinite(first) else max(int(first) - 1, 0) * targets.step_m
 
 
