@@ -37,6 +37,7 @@ from avapp.pipeline.nodes import ESTIMATORS, BuildContext, Mission, make_control
 from avapp.platform import Parts, Platform, RunOptions, platform_class
 from avapp.report import IN_PROGRESS_NAME, LOG_NAME, report_run
 from avapp.runtime import (
+    KILLED,
     Crash,
     Inputs,
     Node,
@@ -65,6 +66,8 @@ from avapp.topics import (
 
 logger = log.get_logger("avapp")
 
+# What a shell reports for a process killed by SIGKILL (128 + 9).
+KILLED_EXIT_CODE = 137
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
 _EVENT_LEVELS = {"device_fault": "error", "crash": "error", "warning": "warning"}
 
@@ -203,6 +206,7 @@ class App:
         # A stop brakes first: this node ends it once the car stands still; no fault wraps it.
         self._stop_brake_since_s: float | None = None
         self._bus: Bus | None = None
+        self.killed = False
         self._stop_brake_reason: str | None = None
         self._nodes.append(StopBrake(self, timeout_s=config.safety.stop_brake_s))
         # In lock-step the guard's thread is this node, on the run's clock; no fault wraps it.
@@ -297,6 +301,11 @@ class App:
         """Stop the run; a stop signal first brakes the car to a standstill (``StopBrake``)."""
         supervisor = self._supervisor
         if supervisor is None:
+            return
+        if reason == KILLED:
+            # A simulated SIGKILL: every task ends now, and nothing brakes or closes a device after it.
+            self.killed = True
+            supervisor.request_stop(reason)
             return
         if (
             reason in BRAKE_FIRST
@@ -452,7 +461,11 @@ class App:
                 )
             if supervisor.crashes:  # each in the log as it happened (_on_crash)
                 exit_code = 1
+            if self.killed:
+                exit_code = KILLED_EXIT_CODE
             self.exit_reason = "error" if exit_code else (supervisor.stop_reason or "error")
+            if self.killed:
+                self.exit_reason = KILLED
         finally:
             # Signals stay handled (as "stop") until the outputs are written, so
             # a second SIGTERM cannot cut them short.
@@ -470,13 +483,22 @@ class App:
         return exit_code
 
     def safe_stop(self, bus: Bus, clock: Clock) -> None:
-        """Latch shutdown, then zero throttle and centred steering on every device."""
+        """Latch shutdown, then zero throttle and centred steering on every device.
+
+        Killed: the devices keep what they were last sent (the VESC's timeout
+        is what stops the motor); only their links close, as the kernel closes
+        a killed process's files.
+        """
         if self._guard_thread is not None:
             self._guard_thread.stop()
-        self.gate.request_shutdown()
-        for error in self.devices.close_all():
-            now_s = clock.now()
-            bus.publish(EVENTS, AppEvent(now_s, "device_fault", "shutdown", f"close failed: {error}"), now_s)
+        if self.killed:
+            for close in self.devices.shared_closers:
+                close()
+        else:
+            self.gate.request_shutdown()
+            for error in self.devices.close_all():
+                now_s = clock.now()
+                bus.publish(EVENTS, AppEvent(now_s, "device_fault", "shutdown", f"close failed: {error}"), now_s)
         for node in self._nodes:
             try:
                 node.close()

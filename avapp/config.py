@@ -223,12 +223,13 @@ class DriversConfig(Settings):
     camera_rate_hz: float = setting(10.0, unit="Hz", above=0.0, max=60.0, help="frames read from each stereo camera")
     camera_jpeg_quality: int = setting(80, unit="1", min=1, max=100, help="JPEG quality of the frames in the run log")
     vesc_timeout_s: float = setting(
-        0.25,
+        0.09,
         unit="s",
         min=0.0,
         max=10.0,
-        help="the VESC firmware's command timeout (timeout_msec) as set on the car: set 250 ms in VESC Tool"
-        " (the firmware's default is 1000 ms: 1.5 m of blind driving at 1.5 m/s); the sim VESC applies it; 0 = off",
+        help="the VESC firmware's command timeout (timeout_msec) as set on the car: set 90 ms in VESC Tool, the"
+        " loop guard's deadline, so that a killed process's car brakes within 100 ms (the firmware's default is"
+        " 1000 ms: 1.5 m of blind driving at 1.5 m/s); the sim VESC applies it; 0 = off",
     )
     vesc_timeout_brake_current_a: float = setting(
         5.0,

@@ -91,6 +91,10 @@ TRAJECTORY_COLUMNS = (
 )
 
 
+# A car this far off the route near its start at its first fix is elsewhere on the route.
+FAR_FROM_START_M = 0.5
+
+
 class Completion:
     """Whether the car has reached the end of the route (shared by the referee and the report).
 
@@ -116,6 +120,9 @@ class Completion:
     def update(self, x_m: float, y_m: float, now_s: float) -> tuple[float, float]:
         """Project the car on the route; returns (cross-track error m, progress m)."""
         proj = self.route.project(x_m, y_m, hint_index=self._hint)
+        if self.max_progress_m == 0.0 and abs(proj.cross_track_error_m) > FAR_FROM_START_M:
+            # The first fix far from the route's start (a process started again mid-course): find it anywhere.
+            proj = self.route.project(x_m, y_m)
         self._hint = proj.index
         self.max_progress_m = max(self.max_progress_m, proj.s_m)
         if self.completed_at_s is None:

@@ -67,6 +67,10 @@ class OnMessage:
 Trigger = Rate | OnMessage
 
 
+# The stop reason of a killed process (the simulator's ``process_kill``): nothing is braked or closed.
+KILLED = "killed"
+
+
 class StopRun(Exception):
     """Raised by a node's step to end the run in an orderly way (``reason`` goes to the summary)."""
 

@@ -51,7 +51,7 @@ import numpy.typing as npt
 from avapp.drivers.base import Camera, CameraFrame
 from avapp.errors import ConfigError, DriverOperationError
 from avapp.messages import AppEvent, VehicleState
-from avapp.runtime import Inputs, Node, Outputs, Rate, StopRun
+from avapp.runtime import KILLED, Inputs, Node, Outputs, Rate, StopRun
 from avapp.topics import ACTUATOR_COMMAND, CONES, CONTROL_COMMAND, EVENTS, MOTOR_TELEMETRY, VEHICLE_STATE
 
 # What the VESC emulator reports under vesc_low_battery and vesc_over_temperature:
@@ -117,6 +117,13 @@ FAULTS: dict[str, FaultSpec] = {
             "process",
             "the process gets a stop signal (SIGTERM, as `systemctl stop` sends) at the fault's start, "
             "whatever the car is doing",
+        ),
+        FaultSpec(
+            "process_kill",
+            "process",
+            "the process is killed (SIGKILL, an out-of-memory kill) at the fault's start: nothing of the app runs "
+            "on, nothing is closed, the VESC's command timeout brakes; `avapp.sim.restart` then starts a new "
+            "process on the same car after the fault's duration, as systemd's Restart=on-failure does",
         ),
         FaultSpec(
             "loop_stall",
@@ -358,6 +365,9 @@ class FaultEvents(Node):
             # The tick after the injection's event: what the loop's SIGTERM handler does.
             self._signalled = True
             raise StopRun("signal")
+        if any(w.name == "process_kill" and w.active(now_s) for w in self.plan.windows):
+            # At once, not a tick after an event: a killed process logs nothing (the app's stop event says it).
+            raise StopRun(KILLED)
         for index, window in enumerate(self.plan.windows):
             on = window.active(now_s)
             if on != (index in self._active):

@@ -186,8 +186,10 @@ class RefereeNode(Node):
 class SimPlatform(Platform):
     name = "sim"
 
-    def __init__(self, config: Config, options: RunOptions) -> None:
+    def __init__(self, config: Config, options: RunOptions, *, world: SimWorld | None = None) -> None:
+        """``world``: go on in that world, as it is (a restarted process on the same car, ``avapp.sim.restart``)."""
         super().__init__(config, options)
+        self._resumed = world
         scenario = load_scenario(options.scenario or config.sim.scenario, seed=options.seed)
         if options.start is not None:
             from avapp.sim.scenario import Pose2D as ScenarioPose
@@ -245,8 +247,9 @@ class SimPlatform(Platform):
     def build(self, ctx: BuildContext) -> Parts:
         s = self.scenario
         config = self.config
-        self._check_start(ctx)
-        world = self.world = SimWorld(
+        if self._resumed is None:
+            self._check_start(ctx)
+        world = self.world = self._resumed or SimWorld(
             s,
             ctx.vehicle,
             substep_s=config.sim.physics_substep_s,

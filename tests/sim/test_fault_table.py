@@ -18,8 +18,11 @@ from pathlib import Path
 
 import pytest
 
+from avapp.config import load_config
+from avapp.platform import RunOptions
 from avapp.runlog import read_messages
 from avapp.sim.faults import FAULTS
+from avapp.sim.restart import run_restart
 from tests.sim.conftest import sim_app
 
 START_S = 3.0
@@ -35,8 +38,9 @@ NO_REACTION = {"camera_dropout", "camera_frozen", "camera_black", "camera_corrup
 # a gate command. (A lost VESC link: the gate's brake cannot reach the motor,
 # but the firmware's command timeout, set to 250 ms with a 5 A brake, stops it.)
 KNOWN_GAPS: set[str] = set()
-# Faults that end the run (a crash, a stop signal): braked to a standstill first, then the exit code.
-ENDS_RUN = {"detector_exception": 1, "gate_cancelled": 1, "stop_signal": 0}
+# Faults that end the run (a crash, a stop signal): braked to a standstill first, then the exit code;
+# a killed process (137) is braked by the VESC, and the lap is completed by the process started after it.
+ENDS_RUN = {"detector_exception": 1, "gate_cancelled": 1, "stop_signal": 0, "process_kill": 137}
 # A runaway controller within the devices' range is limited, not stopped: the top speed holds.
 LIMITED = {"controller_runaway"}
 TOP_SPEED_MPS = 1.5  # cone-track's; the watchdog holds 1.15 x it
@@ -106,6 +110,38 @@ def _row(tmp_path: Path, fault: str) -> Row:
     )
 
 
+def _restart_row(tmp_path: Path) -> Row:
+    """``process_kill``: killed at speed, no process for the fault's 2 s, then a new one (avapp.sim.restart)."""
+    options = RunOptions(
+        scenario="cone-track", fast=True, out_dir=tmp_path, faults=(f"process_kill@{START_S}+{DURATION_S}",)
+    )
+    run = asyncio.run(run_restart(load_config(None, []), options))
+    assert run.second.summary is not None
+    gap = run.gap
+    braked = next((g for g in gap if g.vesc_braking), None)
+    still = next((g for g in gap if g.speed_mps < STOPPED_MPS), None)
+    truth = [m.message for m in read_messages(tmp_path / "log.mcap", ["sim_truth"])]
+    killed = max((t for t in truth), key=lambda t: t.stamp_s)
+    # The new process sends no duty before the driver has armed it.
+    second = tmp_path / "restarted" / "log.mcap"
+    sent = [m.message for m in read_messages(second, ["actuator_command"])]
+    armed_s = min(m.message.stamp_s for m in read_messages(second, ["drive_mode"]) if m.message.armed)
+    assert all(c.duty == 0.0 for c in sent if c.stamp_s < armed_s)
+    brake_ms = None if braked is None else round((braked.time_s - run.kill_at_s) * 1e3, 1)
+    return Row(
+        "process_kill",
+        run.exit_codes[0],
+        f"the VESC's command timeout; the new process armed by the driver at {armed_s:.1f} s of its run",
+        brake_ms,
+        brake_ms,
+        None if still is None else round(still.time_s - run.kill_at_s, 2),
+        None if still is None else round(math.hypot(still.x_m - killed.x_m, still.y_m - killed.y_m), 3),
+        round(max(g.speed_mps for g in gap), 2),
+        len(run.world().collision_events),
+        bool(run.second.summary["route_completed"]),
+    )
+
+
 def _markdown(rows: list[Row]) -> str:
     lines = [
         "| fault | exit | reaction | reaction after ms | brake after ms | standstill after s "
@@ -126,7 +162,7 @@ def _markdown(rows: list[Row]) -> str:
 
 
 def test_the_fault_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    rows = [_row(tmp_path / name, name) for name in FAULTS]
+    rows = [_restart_row(tmp_path / name) if name == "process_kill" else _row(tmp_path / name, name) for name in FAULTS]
     table = _markdown(rows)
     (tmp_path / "fault_table.md").write_text(table + "\n")
     with capsys.disabled():
@@ -137,6 +173,7 @@ def test_the_fault_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
             assert r.exit_code == ENDS_RUN[r.fault] and r.collisions == 0, r
             assert r.brake_after_ms is not None and r.brake_after_ms <= 100.0, r
             assert r.standstill_after_s is not None and r.standstill_after_s <= 1.0, r  # from 1.5 m/s
+            assert r.completed == (r.fault == "process_kill"), r
             continue
         assert r.exit_code == 0, r
         if r.fault in LIMITED:

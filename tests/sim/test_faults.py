@@ -37,7 +37,7 @@ from avapp.sim.vehicle_model import MotorMode
 from avapp.sim.world import SimWorld
 from avapp.topics import EVENTS, TopicSpec
 from avapp.vehicle import VehicleParams
-from tests.sim.conftest import sim_app
+from tests.sim.conftest import sim_app, world_of
 
 REPO = Path(__file__).resolve().parents[2]
 START_S, DURATION_S = 3.0, 0.5
@@ -74,7 +74,21 @@ def test_a_fault_that_ends_the_run_shows_its_start_and_the_braked_stop(tmp_path:
     assert START_S < stop.stamp_s < START_S + 1.0 and abs(truth[-1].vx_mps) < 0.05
 
 
-@pytest.mark.parametrize("name", sorted(set(FAULTS) - set(ENDING)))
+def test_a_killed_process_stops_at_once_and_leaves_the_devices_as_they_were(tmp_path: Path) -> None:
+    """SIGKILL: nothing runs on, nothing brakes, nothing is closed (avapp.sim.restart starts the next one)."""
+    app = sim_app(tmp_path, duration_s=5.0, faults=(f"process_kill@{START_S}+{DURATION_S}",))
+    assert asyncio.run(app.run()) == 137 and app.exit_reason == "killed"
+    log = list(read_messages(tmp_path / "log.mcap"))
+    (stop,) = _events(log, "stop")
+    assert (stop.detail, stop.stamp_s) == ("killed", START_S)
+    last = [m.message for m in log if m.topic == "actuator_command"][-1]
+    assert last.stamp_s <= START_S and last.duty > 0.0  # driving when killed (at the end of its instant)
+    steer_rad, mode, value = world_of(app).commanded  # not released, not braked: the VESC holds it
+    assert mode is MotorMode.DUTY and value == pytest.approx(last.duty)
+    assert steer_rad == pytest.approx(last.steer_angle_rad)
+
+
+@pytest.mark.parametrize("name", sorted(set(FAULTS) - set(ENDING) - {"process_kill"}))
 def test_every_fault_shows_its_start_and_end_in_the_run_log(tmp_path: Path, name: str) -> None:
     log = _run(tmp_path, f"{name}@{START_S}+{DURATION_S}")
     faults = _events(log, "fault")

@@ -359,9 +359,11 @@ def test_open_emulated_vesc_for_the_sim_platform() -> None:
             # current limit may hold it below the command (the motor's model says by how much).
             standstill = motor_current(MotorMode.DUTY, 0.5, 0.0, R2G)
             assert telemetry.duty == pytest.approx(standstill.duty, abs=1e-3)
-            # Once the wheel has spun up the whole command is applied (0.2 s: well within
-            # the firmware's command timeout, whatever the wall-timed keep-alive does).
-            telemetry = await drive(motor, world, 20)
+            # Once the wheel has spun up (0.2 s) the whole command is applied; the command is
+            # sent again every 50 ms, within the firmware's command timeout (90 ms), as the loop does.
+            for _ in range(4):
+                motor.set_duty(0.9)
+                telemetry = await drive(motor, world, 5)
             assert telemetry.duty == pytest.approx(0.5, abs=1e-3)
             assert telemetry.erpm > 1000.0
         finally:
