@@ -3,32 +3,43 @@
 
 The four pairs of the r2g rig are rendered once in the boxes scenario at the sim cameras' size
 (640 x 360 per eye) and JPEG-encoded at the cameras' quality, as the node reads them; then
-``--cycles`` cycles decode, rectify, match, make points, fit the floor and cluster. The second
-part runs a 100 Hz task (as the controller) for ``--seconds`` alone, then with a stereo cycle
-every 100 ms in the loop's default executor, and prints how late its ticks were.
+``--cycles`` cycles decode, rectify, match, make points, fit the floor and cluster.
 
-    python -m benchmarks.stereo [--cycles N] [--seconds S]
+The second part is one real-time run of the app (``avapp --sim``, not ``--fast``) on the boxes
+scenario for ``--seconds``, with the cameras rendered and the stereo node in it all along; the
+node works in alternate windows of ``--window`` s and skips its cycles in the others (the
+cameras, the renderers and everything else run the same in both). Each control tick's lateness
+(its wake-up after its slot on the controller's 100 Hz schedule) is put in the window it fell
+in, so that stereo on and off are compared in the same run, the same scenario and the same
+machine load (which drifts over seconds, not over alternate windows); the first
+``SETTLE_S`` of each window, when the other side's last cycle may still run, is left out.
+
+    python -m benchmarks.stereo [--cycles N] [--seconds S] [--window W]
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import json
+import math
 import os
+import tempfile
 import time
+from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
-import uvloop
 
 from avapp.camera import load_rig
 from avapp.messages import CompressedImage
 from avapp.pipeline.stereo import StageTimes, StereoConfig, StereoObstacles, decode_pair
+from avapp.runtime import Inputs, Outputs
 from avapp.sim.cameras import RigRenderer
 from avapp.sim.render import SceneRenderer
 from avapp.sim.scenario import Pose2D, load_scenario
-
-PERIOD_S = 0.01
+from avapp.topics import CONTROL_COMMAND
 
 
 def frames() -> dict[str, CompressedImage]:
@@ -48,29 +59,89 @@ def cycle(work: StereoObstacles, jpegs: dict[str, CompressedImage], times: Stage
     return len(work.process(images, stamp_s, times=times))
 
 
-async def loop_lateness(seconds: float, work: StereoObstacles | None, jpegs: dict[str, CompressedImage]) -> list[float]:
-    """Lateness (s) of each tick of a 100 Hz task; with ``work``, a stereo cycle every 10th tick in the executor."""
-    loop = asyncio.get_running_loop()
-    late: list[float] = []
-    pending: asyncio.Future[int] | None = None
-    start = time.monotonic()
-    for tick in range(int(seconds / PERIOD_S)):
-        due = start + tick * PERIOD_S
-        delay = due - time.monotonic()
-        if delay > 0:
-            await asyncio.sleep(delay)
-        late.append(time.monotonic() - due)
-        if work is not None and tick % 10 == 0 and (pending is None or pending.done()):
-            pending = loop.run_in_executor(None, cycle, work, jpegs, StageTimes(), tick * PERIOD_S)
-    if pending is not None:
-        await pending
-    return late
+# Ticks this soon after a window's start are left out: a stereo cycle begun just before may still run.
+SETTLE_S = 0.3
+
+
+def tick_lateness_s(ticks_s: list[float], period_s: float) -> list[tuple[float, float]]:
+    """(tick time, lateness) of each tick of a periodic task, from its wake-up times.
+
+    The schedule is ``run_periodic``'s: slot n at ``t0 + n period``, the next slot after
+    a tick the following one, or the one the tick ran into when it was late (missed slots
+    are skipped, not burst). ``t0`` is the first tick's (so the first is 0 late).
+    """
+    if not ticks_s:
+        return []
+    t0 = ticks_s[0]
+    out = [(t0, 0.0)]
+    slot = 0
+    for t in ticks_s[1:]:
+        slot = max(slot + 1, math.floor((out[-1][0] - t0) / period_s + 1e-9))
+        out.append((t, t - (t0 + slot * period_s)))
+    return out
+
+
+def windowed_run(seconds: float, window_s: float, overrides: tuple[str, ...]) -> dict[str, Any]:
+    """One real-time run with the stereo node gated in alternate windows: each window's control lateness."""
+    from avapp import log
+    from avapp.app import build_app
+    from avapp.config import load_config
+    from avapp.pipeline.stereo import StereoNode
+    from avapp.platform import RunOptions
+
+    log.configure("warning")
+    config = load_config(None, ["sim.cameras.enabled=true", "stereo.enabled=true", *overrides])
+    with tempfile.TemporaryDirectory() as out:
+        app = build_app(config, RunOptions(scenario="boxes", duration_s=seconds, seed=0, out_dir=Path(out)))
+        node = app.node("stereo")
+        assert isinstance(node, StereoNode)
+        work = node.step
+        cycles = {True: 0, False: 0}
+
+        def stereo_on(now_s: float) -> bool:
+            return int(now_s // window_s) % 2 == 0
+
+        async def gated(inputs: Inputs, now_s: float) -> Outputs:
+            if not stereo_on(now_s):
+                return {}
+            cycles[True] += 1
+            return await work(inputs, now_s)
+
+        node.step = gated  # type: ignore[method-assign]
+        # The controller's ticks on the app's clock (the windows' clock): when each step began.
+        controller = app.node("controller")
+        control_step = controller.step
+        ticks_s: list[float] = []
+
+        def timed_step(inputs: Inputs, now_s: float) -> Outputs:
+            ticks_s.append(now_s)
+            return control_step(inputs, now_s)  # type: ignore[return-value]
+
+        controller.step = timed_step  # type: ignore[method-assign]
+        load_before = os.getloadavg()
+        code = asyncio.run(app.run())
+        if code != 0:
+            raise SystemExit(f"the run failed with exit code {code}")
+        summary = json.loads((Path(out) / "summary.json").read_text())
+    late: dict[bool, list[float]] = {True: [], False: []}
+    for t, lateness in tick_lateness_s(ticks_s, CONTROL_COMMAND.period_s):
+        if t % window_s >= SETTLE_S:
+            late[stereo_on(t)].append(lateness)
+    return {
+        "late": late,
+        "cycles": cycles[True],
+        "load": (load_before, os.getloadavg()),
+        "realtime_factor": summary["realtime_factor"],
+        "collisions": summary["collisions"],
+    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--cycles", type=int, default=30)
-    parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--seconds", type=float, default=20.0, help="the real-time run's length")
+    parser.add_argument("--window", type=float, default=2.0, help="stereo on and off in alternate windows this long")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="settings of the run")
     parser.add_argument(
         "--opencv-threads", type=int, default=None, help="cv2.setNumThreads (default: the node's, the cores less one)"
     )
@@ -107,10 +178,20 @@ def main() -> None:
     ):
         print(f"  {name:22s} {1e3 * seconds / n:7.1f} ms")
     print(f"  {'total':22s} {1e3 * total_s:7.1f} ms = {1.0 / total_s:.1f} Hz (goal 10 Hz)")
-    print(f"{'100 Hz loop lateness':30s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s}")
-    for label, with_work in (("alone", None), ("with stereo at 10 Hz beside", work)):
-        late = np.array(uvloop.run(loop_lateness(args.seconds, with_work, jpegs))) * 1e3
-        print(f"  {label:28s} {np.percentile(late, 50):8.2f} {np.percentile(late, 99):8.2f} {late.max():8.2f}")
+    result = windowed_run(args.seconds, args.window, tuple(args.set))
+    (b1, b5, _), (a1, a5, _) = result["load"]
+    print(
+        f"one real-time run, boxes scenario, {args.seconds:g} s, stereo in alternate {args.window:g} s windows"
+        f" ({result['cycles']} cycles = {result['cycles'] / (args.seconds / 2):.1f} Hz while on); realtime factor"
+        f" {result['realtime_factor']:.3f}; load average (1, 5 min) {b1:.2f} {b5:.2f} before, {a1:.2f} {a5:.2f} after"
+    )
+    print(f"{'control tick lateness':30s} {'ticks':>6s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s}")
+    for label, on in (("stereo off", False), ("stereo on (10 Hz)", True)):
+        late = np.array(result["late"][on]) * 1e3
+        print(
+            f"  {label:28s} {len(late):6d} {np.percentile(late, 50):8.2f} {np.percentile(late, 99):8.2f}"
+            f" {late.max():8.2f}"
+        )
 
 
 if __name__ == "__main__":

@@ -44,9 +44,14 @@ Per pair and frame (``StereoObstacles.process``):
    cone of ``cones`` inside its circle (or within ``cone_match_m`` of it) is dropped: the
    detector reports it. (A small box right at a cone goes with it.)
 7. **Tracks**: each obstacle is matched to the nearest track predicted by the car's motion
-   (``vehicle_state``: speed and yaw rate) within ``track_gate_m``; it keeps the track's id.
-   A track is published once seen in ``confirm_cycles`` cycles (a one-frame mismatch at an
-   occluding edge is not an obstacle).
+   (``vehicle_state``: its pose at the frames' capture, else its speed and yaw rate) within
+   ``track_gate_m``; it keeps the track's id. A track is published once seen in
+   ``confirm_cycles`` cycles (a one-frame mismatch at an occluding edge is not an obstacle).
+8. **Memory** (``ObstacleMemory``): the obstacles' points within ``memory_range_m`` mark
+   cells in the frame of the pose estimate, published (untracked, ``track_id`` -1) until
+   stereo sees through them: an obstacle the car has stopped at is nearer than the matcher
+   sees, or between two pairs' views, and must not vanish for the watchdog. The watchdog
+   keeps only a message's obstacles, so what it must still know is in every message.
 
 SGBM spreads over every core OpenCV has; beside the 100 Hz loop that lengthened the control
 period (``benchmarks/stereo.py``: p99 lateness 1.2 -> 11 ms on 2 cores), so the node
@@ -55,7 +60,8 @@ leaves a core free (``opencv_threads``, process-wide while it runs).
 The node (``StereoNode``) reads the cameras' latest frames (the side-by-side JPEG
 ``camera_<name>`` topics, decoded grey, at half size when the eyes are at least twice the
 matching size), works in an executor at ``rate_hz``, and publishes one ``ObstacleList``
-stamped with the frames' capture time.
+stamped with the frames' capture time: when done, or no sooner than ``min_latency_s``
+after the capture (a lock-step simulation's stand-in for the time the work takes on the car).
 """
 
 from __future__ import annotations
@@ -64,6 +70,7 @@ import asyncio
 import math
 import os
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -72,7 +79,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from avapp.camera import Rig, load_rig
+from avapp.camera import Rig, invert_pose, load_rig
 from avapp.configload import Settings, invalid, setting
 from avapp.messages import CompressedImage, ConeDetections, Obstacle, ObstacleList, VehicleState
 from avapp.pipeline.stereo_rectify import Rectifier, load_pair_calibration
@@ -92,6 +99,15 @@ class StereoConfig(Settings):
     enabled: bool = setting(False, help="stereo obstacles from the cameras' pairs (needs the cameras)")
     rig: str = setting("vehicle", help="camera rig with the pairs' stereo files; \"vehicle\" = the vehicle's rig")
     rate_hz: float = setting(10.0, unit="Hz", above=0.0, max=60.0, help="stereo cycles per second (all pairs)")
+    min_latency_s: float = setting(
+        0.0,
+        unit="s",
+        min=0.0,
+        max=2.0,
+        help="a cycle's obstacles are published no sooner than this after its frames' capture (at the node's next"
+        " tick after that): the lock-step simulator counts no computing time, so a run there gets the car's capture"
+        " to result time this way (camera latency plus a cycle's work, benchmarks/stereo.py); 0: when done",
+    )
     width_px: int = setting(320, unit="px", min=32, max=2048, help="width of the rectified images matched")
     height_px: int = setting(240, unit="px", min=32, max=2048, help="height of the rectified images matched")
     fov_deg: float = setting(90.0, unit="deg", above=10.0, below=170.0, help="horizontal field of the rectified view")
@@ -137,6 +153,35 @@ class StereoConfig(Settings):
         " the control loop (with all cores SGBM lengthened its p99 period 10x on 2 cores); 0 = OpenCV's default",
     )
     confirm_cycles: int = setting(2, unit="1", min=1, max=10, help="cycles a track is seen in before it is published")
+    memory_cell_m: float = setting(
+        0.05, unit="m", above=0.0, help="grid of the obstacle memory (in the estimate's frame); each cell a circle"
+    )
+    memory_s: float = setting(
+        10.0, unit="s", above=0.0, help="a remembered cell not seen for this long is forgotten, seen free or not"
+    )
+    memory_range_m: float = setting(
+        1.2,
+        unit="m",
+        above=0.0,
+        help="points farther than this from base_link are not remembered (their depth error, Z^2 / (f B) per px of"
+        " disparity, exceeds a cell); farther obstacles are published while seen",
+    )
+    clear_misses: int = setting(
+        2, unit="1", min=1, max=20, help="cycles a remembered cell is seen through (free) before it is forgotten"
+    )
+    clear_near_m: float = setting(
+        0.25,
+        unit="m",
+        above=0.0,
+        help="a remembered cell nearer than this to an eye is never seen free: the matcher does not see that near"
+        " (min_depth_m) and what it reports there is something else",
+    )
+    clear_tolerance_m: float = setting(
+        0.05, unit="m", min=0.0, help="a cell is seen through when the depth there is this (and 2 sigma) beyond it"
+    )
+    depth_noise_px: float = setting(
+        0.5, unit="px", min=0.0, help="disparity noise (std) the free-space test allows for: sigma_Z = Z^2 s / (f B)"
+    )
 
     def validate(self) -> None:
         if self.block_size_px % 2 == 0:
@@ -318,6 +363,8 @@ class Cluster:
     radius_m: float
     height_m: float
     points: int
+    # The points (x, y, height above the floor) it was made of, for the memory.
+    members: npt.NDArray[np.float32] | None = field(default=None, compare=False, repr=False)
 
 
 def cluster_points(
@@ -368,7 +415,8 @@ def cluster_points(
             if len(g) < config.min_cell_points:
                 continue
             x, y, radius = _footprint(point_xy[lo:hi][g])
-            out.append(Cluster(x, y, radius, float(np.percentile(hs[g], 95)), len(g)))
+            members = np.column_stack([point_xy[lo:hi][g], hs[g]])
+            out.append(Cluster(x, y, radius, float(np.percentile(hs[g], 95)), len(g), members))
     return out
 
 
@@ -427,15 +475,42 @@ def drop_cones(clusters: Sequence[Cluster], cones_xy: FloatArray, config: Stereo
 @dataclass
 class _Track:
     track_id: int
-    x_m: float
+    x_m: float  # in base_link at ``ObstacleTracker.last_s``
     y_m: float
-    last_s: float
+    last_s: float  # last seen
+    radius_m: float
+    height_m: float
     hits: int = 1
+
+
+def pose_at(state: VehicleState, stamp_s: float) -> tuple[float, float, float] | None:
+    """The estimate's pose carried from its stamp to ``stamp_s`` (constant speed and yaw rate), or None."""
+    values = (state.x_m, state.y_m, state.yaw_rad, state.vx_mps, state.vy_mps, state.yaw_rate_radps)
+    if not all(math.isfinite(v) for v in values):
+        return None
+    dt = stamp_s - state.stamp_s
+    if abs(dt) > 0.5:
+        return None
+    yaw_mid = state.yaw_rad + 0.5 * state.yaw_rate_radps * dt
+    c, s = math.cos(yaw_mid), math.sin(yaw_mid)
+    return (
+        state.x_m + (c * state.vx_mps - s * state.vy_mps) * dt,
+        state.y_m + (s * state.vx_mps + c * state.vy_mps) * dt,
+        state.yaw_rad + state.yaw_rate_radps * dt,
+    )
 
 
 @dataclass
 class ObstacleTracker:
-    """Ids over frames: nearest predicted track within the gate, greedily by distance."""
+    """Ids over frames: nearest predicted track within the gate, greedily by distance.
+
+    The tracks move in base_link as the car does: from the estimate's pose at each
+    cycle's capture stamp when it has one (the error does not add up from cycle to
+    cycle), else from its speed and yaw rate. A confirmed track no longer seen is
+    still published, where the car's motion puts it, for ``hold_s``: an obstacle
+    the car stopped before is closer than the nearest depth matched (or below the
+    view), and must not vanish for the watchdog while the car stands at it.
+    """
 
     gate_m: float
     timeout_s: float
@@ -443,17 +518,32 @@ class ObstacleTracker:
     tracks: list[_Track] = field(default_factory=list)
     next_id: int = 0
     last_s: float | None = None
+    last_pose: tuple[float, float, float] | None = None
+
+    def _predict(self, stamp_s: float, motion: VehicleState | None) -> None:
+        pose = pose_at(motion, stamp_s) if motion is not None else None
+        if self.last_s is not None and stamp_s > self.last_s:
+            if pose is not None and self.last_pose is not None:
+                # base_link then -> map -> base_link now.
+                x0, y0, yaw0 = self.last_pose
+                x1, y1, yaw1 = pose
+                c0, s0, c1, s1 = math.cos(yaw0), math.sin(yaw0), math.cos(yaw1), math.sin(yaw1)
+                for t in self.tracks:
+                    mx, my = x0 + c0 * t.x_m - s0 * t.y_m - x1, y0 + s0 * t.x_m + c0 * t.y_m - y1
+                    t.x_m, t.y_m = c1 * mx + s1 * my, -s1 * mx + c1 * my
+            elif motion is not None:
+                # A still obstacle moves in base_link opposite to the car: p' = R(-dpsi) (p - v dt).
+                dt = stamp_s - self.last_s
+                dpsi = motion.yaw_rate_radps * dt
+                c, s = math.cos(dpsi), math.sin(dpsi)
+                for t in self.tracks:
+                    px, py = t.x_m - motion.vx_mps * dt, t.y_m - motion.vy_mps * dt
+                    t.x_m, t.y_m = c * px + s * py, -s * px + c * py
+        self.last_s = stamp_s
+        self.last_pose = pose
 
     def update(self, clusters: Sequence[Cluster], stamp_s: float, motion: VehicleState | None) -> list[Obstacle]:
-        if self.last_s is not None and motion is not None and stamp_s > self.last_s:
-            # A still obstacle moves in base_link opposite to the car: p' = R(-dpsi) (p - v dt).
-            dt = stamp_s - self.last_s
-            dpsi = motion.yaw_rate_radps * dt
-            c, s = math.cos(dpsi), math.sin(dpsi)
-            for t in self.tracks:
-                px, py = t.x_m - motion.vx_mps * dt, t.y_m - motion.vy_mps * dt
-                t.x_m, t.y_m = c * px + s * py, -s * px + c * py
-        self.last_s = stamp_s
+        self._predict(stamp_s, motion)
         self.tracks = [t for t in self.tracks if stamp_s - t.last_s <= self.timeout_s]
         pairs = []
         for i, cl in enumerate(clusters):
@@ -471,15 +561,176 @@ class ObstacleTracker:
         out = []
         for i, cl in enumerate(clusters):
             if i not in of_cluster:
-                track = _Track(self.next_id, cl.x_m, cl.y_m, stamp_s)
+                track = _Track(self.next_id, cl.x_m, cl.y_m, stamp_s, cl.radius_m, cl.height_m)
                 self.next_id += 1
                 self.tracks.append(track)
             else:
                 track = self.tracks[of_cluster[i]]
                 track.x_m, track.y_m, track.last_s = cl.x_m, cl.y_m, stamp_s
+                track.radius_m, track.height_m = cl.radius_m, cl.height_m
                 track.hits += 1
             if track.hits >= self.confirm:
                 out.append(Obstacle(cl.x_m, cl.y_m, cl.radius_m, cl.height_m, track.track_id))
+        return out
+
+
+# --- the memory ----------------------------------------------------------------------------------
+
+
+class ObstacleMemory:
+    """Every cell stereo saw an obstacle in, kept in the estimate's frame until it is seen free.
+
+    An obstacle must not vanish for the watchdog when the stereo node stops seeing it:
+    the car that stopped 5 cm before a box has it nearer than the nearest depth matched
+    (``min_depth_m``), at a body corner it is between two pairs' views, and at close range
+    a box shows only a part of itself. So the points of each cycle's obstacles (after the
+    cones are dropped) within ``memory_range_m`` mark cells of ``cell_m`` in the frame of
+    the car's pose estimate (at the frames' capture stamp). A cell is published once seen
+    in ``confirm_cycles`` cycles (else it is dropped after ``track_timeout_s``: one
+    mismatch is not an obstacle), and stays until
+
+    - it is seen through ``clear_misses`` cycles in a row: projected into a pair's
+      rectified view (at half its height), farther than ``clear_near_m`` from the eye, the
+      nearest depth measured around it lies beyond it by ``clear_tolerance_m`` and two
+      standard deviations of the depth (``sigma_Z = Z^2 depth_noise_px / (f B)``): the space
+      is free. Behind something nearer, without depth there, or too near, it is not seen
+      free, only not seen;
+    - or it has not been seen for ``memory_s``, or is farther than the range plus 1 m.
+
+    Each cell is published as a circle around it (radius ``cell_m / sqrt 2``), untracked
+    (``track_id`` -1), with the highest point seen in it. Without a pose (no estimate yet)
+    only the cycle's own cells are published.
+    """
+
+    def __init__(self, config: StereoConfig) -> None:
+        self.config = config
+        self.cell_m = config.memory_cell_m
+        self.confirm = config.confirm_cycles
+        self._reset()
+        self._frameless = False
+        self.cleared = 0  # cells forgotten as seen free (a figure for tests and logs)
+
+    def _reset(self) -> None:
+        self.keys = np.zeros(0, dtype=np.int64)
+        self.height_m = np.zeros(0)
+        self.last_s = np.zeros(0)
+        self.misses = np.zeros(0, dtype=np.int64)
+        self.hits = np.zeros(0, dtype=np.int64)
+
+    _SPAN = 1 << 31  # cell indices within +-2^30 cells: a key is one integer
+
+    def _cells(self, map_xy: FloatArray) -> npt.NDArray[np.int64]:
+        ij = np.floor(map_xy / self.cell_m).astype(np.int64) + (self._SPAN >> 1)
+        out: npt.NDArray[np.int64] = ij[:, 0] * self._SPAN + ij[:, 1]
+        return out
+
+    def _centres(self, keys: npt.NDArray[np.int64]) -> FloatArray:
+        i, j = keys // self._SPAN - (self._SPAN >> 1), keys % self._SPAN - (self._SPAN >> 1)
+        out: FloatArray = (np.column_stack([i, j]).astype(np.float64) + 0.5) * self.cell_m
+        return out
+
+    def update(
+        self,
+        members: npt.NDArray[np.float32],
+        stamp_s: float,
+        pose: tuple[float, float, float] | None,
+        views: Sequence[PairProcessor],
+    ) -> list[Obstacle]:
+        """The cells to publish after this cycle's obstacle points (base_link x, y, height) at ``stamp_s``."""
+        c = self.config
+        radius = self.cell_m / math.sqrt(2.0)
+        if pose is None or self._frameless:
+            # Cells of a cycle without a pose are in its base_link: not kept past the next cycle.
+            self._reset()
+            self._frameless = pose is None
+            pose = pose or (0.0, 0.0, 0.0)
+        members = members[np.hypot(members[:, 0], members[:, 1]) <= c.memory_range_m]
+        x0, y0, yaw = pose
+        cos, sin = math.cos(yaw), math.sin(yaw)
+        bx, by = members[:, 0].astype(np.float64), members[:, 1].astype(np.float64)
+        seen = self._cells(np.column_stack([x0 + cos * bx - sin * by, y0 + sin * bx + cos * by]))
+        seen_keys, inverse = np.unique(seen, return_inverse=True)
+        seen_height = np.zeros(len(seen_keys))
+        np.maximum.at(seen_height, inverse, members[:, 2].astype(np.float64))
+        # The cells remembered, in base_link now.
+        centres = self._centres(self.keys)
+        dx, dy = centres[:, 0] - x0, centres[:, 1] - y0
+        base = np.column_stack([cos * dx + sin * dy, -sin * dx + cos * dy])
+        again = np.isin(self.keys, seen_keys)
+        free = ~again & self._seen_through(base, self.height_m, views)
+        self.misses = np.where(again, 0, np.where(free, self.misses + 1, self.misses))
+        # A cell seen once and not again soon was a mismatch (an occluding edge, a reflection).
+        confirmed = self.hits >= self.confirm
+        keep = (
+            (self.misses < c.clear_misses)
+            & (stamp_s - self.last_s <= np.where(confirmed, c.memory_s, c.track_timeout_s))
+            & (np.hypot(base[:, 0], base[:, 1]) <= c.max_range_m + 1.0)
+        )
+        self.cleared += int(np.count_nonzero(self.misses >= c.clear_misses))
+        self.keys, self.height_m = self.keys[keep], self.height_m[keep]
+        self.last_s, self.misses, self.hits = self.last_s[keep], self.misses[keep], self.hits[keep]
+        # This cycle's cells: refreshed, or new (the keys stay sorted).
+        pos = np.searchsorted(self.keys, seen_keys)
+        hit = pos < len(self.keys)
+        hit[hit] = self.keys[pos[hit]] == seen_keys[hit]
+        self.last_s[pos[hit]] = stamp_s
+        self.hits[pos[hit]] += 1
+        self.height_m[pos[hit]] = np.maximum(self.height_m[pos[hit]], seen_height[hit])
+        new = ~hit
+        order = np.argsort(np.concatenate([self.keys, seen_keys[new]]), kind="stable")
+        self.keys = np.concatenate([self.keys, seen_keys[new]])[order]
+        self.height_m = np.concatenate([self.height_m, seen_height[new]])[order]
+        self.last_s = np.concatenate([self.last_s, np.full(int(new.sum()), stamp_s)])[order]
+        self.misses = np.concatenate([self.misses, np.zeros(int(new.sum()), np.int64)])[order]
+        self.hits = np.concatenate([self.hits, np.ones(int(new.sum()), np.int64)])[order]
+        centres = self._centres(self.keys)
+        dx, dy = centres[:, 0] - x0, centres[:, 1] - y0
+        bx2, by2 = cos * dx + sin * dy, -sin * dx + cos * dy
+        near = (np.hypot(bx2, by2) <= c.max_range_m) & (self.hits >= self.confirm)
+        return [
+            Obstacle(float(x), float(y), radius, float(h))
+            for x, y, h in zip(bx2[near], by2[near], self.height_m[near], strict=True)
+        ]
+
+    def _seen_through(
+        self, base_xy: FloatArray, height_m: FloatArray, views: Sequence[PairProcessor]
+    ) -> npt.NDArray[np.bool_]:
+        """Which cells (base_link x, y now; their heights) one of ``views`` sees free space at and beyond."""
+        c = self.config
+        out = np.zeros(len(base_xy), dtype=bool)
+        if len(base_xy) == 0:
+            return out
+        z = np.clip(height_m / 2.0, c.min_height_m, c.max_height_m)
+        points = np.column_stack([base_xy, z])
+        for view in views:
+            disparity = view.disparity
+            if disparity is None:
+                continue
+            rect = view.rect
+            q = points @ view.rect_from_base[:3, :3].T + view.rect_from_base[:3, 3]
+            depth = q[:, 2]
+            ahead = depth > c.clear_near_m
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u = np.round(rect.focal_px * q[:, 0] / depth + rect.cx_px).astype(np.int64)
+                v = np.round(rect.focal_px * q[:, 1] / depth + rect.cy_px).astype(np.int64)
+            # SGBM leaves its left border (numDisparities columns) unmatched; 1 px for the window.
+            inside = ahead & (u >= view.params.num_disparities + 1) & (u < rect.width_px - 1) & (v >= 1)
+            inside &= v < rect.height_px - 1
+            k = np.flatnonzero(inside & ~out)
+            if len(k) == 0:
+                continue
+            # The 3 x 3 pixels around each projection; the nearest depth measured among them.
+            window = np.stack([disparity[v[k] + dv, u[k] + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)]).astype(
+                np.float64
+            )
+            valid = np.isfinite(window)
+            enough = valid.sum(axis=0) >= 3
+            largest = np.where(valid, window, 0.0).max(axis=0)
+            fb = rect.focal_px * rect.baseline_m
+            with np.errstate(divide="ignore"):
+                measured = np.where(enough & (largest > 0.0), fb / largest, 0.0)
+            sigma = depth[k] ** 2 * c.depth_noise_px / fb
+            out[k] = measured > depth[k] + c.clear_tolerance_m + 2.0 * sigma
         return out
 
 
@@ -504,12 +755,15 @@ class PairProcessor:
         self.rect = rect
         self.params = sgbm_parameters(rect.focal_px, rect.baseline_m, config)
         self.matcher = make_matcher(self.params)
+        self.disparity: npt.NDArray[np.float32] | None = None  # the last frame's
+        self.rect_from_base = invert_pose(rect.base_from_rect)
 
     def depth_points(self, left: Image, right: Image, times: StageTimes) -> npt.NDArray[np.float32]:
         t0 = time.perf_counter()
         lr, rr = self.rect.rectify(_grey(left), _grey(right))
         t1 = time.perf_counter()
         disparity = disparity_px(self.matcher, lr, rr, self.params)
+        self.disparity = disparity  # the free-space test of the memory looks through it
         t2 = time.perf_counter()
         points = points_base(self.rect, disparity)
         t3 = time.perf_counter()
@@ -536,6 +790,7 @@ class StereoObstacles:
         self.floor_fits = 0
         self.floor_misses = 0
         self.tracker = ObstacleTracker(config.track_gate_m, config.track_timeout_s, config.confirm_cycles)
+        self.memory = ObstacleMemory(config)
 
     @staticmethod
     def for_rig(
@@ -587,10 +842,17 @@ class StereoObstacles:
         if cones_xy is not None:
             clusters = drop_cones(clusters, cones_xy, self.config)
         obstacles = self.tracker.update(clusters, stamp_s, motion)
+        members = [cl.members for cl in clusters if cl.members is not None]
+        remembered = self.memory.update(
+            np.concatenate(members) if members else np.zeros((0, 3), np.float32),
+            stamp_s,
+            pose_at(motion, stamp_s) if motion is not None else None,
+            [self.processors[name] for name in frames],
+        )
         t2 = time.perf_counter()
         times.floor_s += t1 - t0
         times.cluster_s += t2 - t1
-        return obstacles
+        return [*obstacles, *remembered]
 
     def clusters(self, points: npt.NDArray[np.float32], floor: FloorPlane) -> list[Cluster]:
         c = self.config
@@ -643,6 +905,7 @@ class StereoNode(Node):
         *,
         rate_hz: float,
         match_width_px: int,
+        min_latency_s: float = 0.0,
     ) -> None:
         from avapp.drivers.nodes import DeviceHealth
 
@@ -661,6 +924,8 @@ class StereoNode(Node):
         self._seen: dict[str, int] = {}
         self.times = StageTimes()
         self.cycles = 0
+        self.min_latency_s = min_latency_s
+        self._held: deque[ObstacleList] = deque()  # done, not yet due (min_latency_s)
 
     def limit_threads(self, threads: int) -> None:
         """OpenCV's thread count while the node runs (-1: the cores less one; 0: unchanged); ``close`` restores it."""
@@ -685,7 +950,17 @@ class StereoNode(Node):
         cones_xy = np.array([[c.x_m, c.y_m] for c in cones.cones]).reshape(-1, 2) if cones is not None else None
         return self.work.process(images, stamp_s, cones_xy=cones_xy, motion=motion, times=self.times)
 
+    def _due(self, now_s: float) -> ObstacleList | None:
+        """The latest held result that is due now (``min_latency_s`` after its capture), the older ones dropped."""
+        due = None
+        while self._held and self._held[0].stamp_s + self.min_latency_s <= now_s + 1e-9:
+            due = self._held.popleft()
+        return due
+
     async def step(self, inputs: Inputs, now_s: float) -> Outputs:
+        out: dict[TopicSpec[Any], Any] = {}
+        if (due := self._due(now_s)) is not None:
+            out[OBSTACLES] = due
         frames: dict[str, CompressedImage] = {}
         for pair, spec in self.camera_topics.items():
             frame = inputs.latest(spec)
@@ -693,7 +968,7 @@ class StereoNode(Node):
                 frames[pair] = frame
                 self._seen[pair] = frame.sequence
         if not frames:
-            return {}
+            return out
         stamp_s = min(f.stamp_s for f in frames.values())
         cones = inputs.latest(CONES)
         motion = inputs.latest(VEHICLE_STATE)
@@ -703,9 +978,13 @@ class StereoNode(Node):
             )
         except Exception as error:  # a bad frame or file: a fault, the topic goes stale, nothing crashes
             event = self.health.update("stereo", error, now_s)
-            return {EVENTS: event} if event else {}
+            if event:
+                out[EVENTS] = event
+            return out
         self.cycles += 1
-        out: dict[TopicSpec[Any], Any] = {OBSTACLES: ObstacleList(stamp_s, tuple(obstacles), "stereo")}
+        self._held.append(ObstacleList(stamp_s, tuple(obstacles), "stereo"))
+        if (due := self._due(now_s)) is not None:
+            out[OBSTACLES] = due
         if (event := self.health.update("stereo", None, now_s)) is not None:
             out[EVENTS] = event
         return out

@@ -9,6 +9,13 @@ in the room is on the course's map, as a surveyed room would be; the
 collision watchdog has to stop the car before each of them, every time, and
 let it go again.
 
+``adversarial-unmapped``: the same rooms (one seed, one room), but only
+the room's outer walls are on the course's map, as a surveyed room's walls
+would be (they stand where the survey put them); the boxes were put there
+after the survey. Only stereo depth (``[stereo]``, on the rendered cameras)
+can tell the watchdog where they are (``map_outlines``: what a family's
+room has on the map). The cones are perceived as in ``adversarial``.
+
 Runs of a family are judged by ``judge_run``: collisions, the stops, and
 whether the car moved again after each.
 """
@@ -17,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -28,10 +35,22 @@ from avapp.sim.scenario import Box, Pose2D, Scenario, Wall, resample_polyline
 FloatArray = npt.NDArray[np.float64]
 
 
+def _everything(scenario: Scenario) -> tuple[FloatArray, ...]:
+    """Every box and wall of the room (the surveyed room of ``adversarial``)."""
+    from avapp.safety.obstacle_map import wall_outline
+
+    return (
+        *(box.corners_xy() for box in scenario.obstacles),
+        *(wall_outline(w.x1_m, w.y1_m, w.x2_m, w.y2_m, w.thickness_m) for w in scenario.walls),
+    )
+
+
 @dataclass(frozen=True)
 class Family:
     description: str
     build: Callable[[int], Scenario]
+    # What of a room is on the course's map (the watchdog's): closed outlines in map, m.
+    map_outlines: Callable[[Scenario], tuple[FloatArray, ...]] = _everything
 
 
 ROOM_M = (5.0, 4.0)
@@ -128,9 +147,32 @@ def adversarial(seed: int) -> Scenario:
     )
 
 
+def adversarial_unmapped(seed: int) -> Scenario:
+    """The room of ``adversarial(seed)``, its boxes off the map (``outer_walls_only``)."""
+    room = adversarial(seed)
+    return replace(
+        room,
+        name="adversarial-unmapped",
+        description="full throttle at cone walls and boxes off the map (stereo sees them) in a mapped room",
+    )
+
+
+def outer_walls_only(scenario: Scenario) -> tuple[FloatArray, ...]:
+    """The room's four outer walls (the first four, as ``adversarial`` builds them): nothing in the room."""
+    from avapp.safety.obstacle_map import wall_outline
+
+    return tuple(wall_outline(w.x1_m, w.y1_m, w.x2_m, w.y2_m, w.thickness_m) for w in scenario.walls[:4])
+
+
 FAMILIES: dict[str, Family] = {
     "adversarial": Family(
         "full throttle at cone walls, mapped boxes and walls in a room; a new room and start per --seed", adversarial
+    ),
+    "adversarial-unmapped": Family(
+        "the adversarial rooms with their boxes off the map, seen by stereo alone (benchmarks.adversarial"
+        " --stereo-only); a new room and start per --seed",
+        adversarial_unmapped,
+        outer_walls_only,
     ),
 }
 
@@ -145,6 +187,7 @@ class RunJudgement:
     unrecovered_s: tuple[float, ...]  # the stops it did not move on from: when they began (s)
     vetoes: int  # ticks on which the watchdog changed the command
     top_speed_mps: float
+    stops_s: tuple[float, ...] = ()  # when each stop began (s)
 
     @property
     def ok(self) -> bool:
@@ -202,4 +245,50 @@ def judge_run(run_dir: Path, *, moving_mps: float = 0.1, still_mps: float = 0.02
         unrecovered_s=tuple(unrecovered),
         vetoes=len(vetoed),
         top_speed_mps=max((v for _, v in speeds), default=0.0),
+        stops_s=tuple(stops),
     )
+
+
+@dataclass(frozen=True)
+class StopAt:
+    """What a stop was made at: the nearest thing in the room to the car's body when it began."""
+
+    stamp_s: float
+    kind: str  # "box", "cone" or "wall"
+    index: int  # into the scenario's obstacles, cones or walls
+    clearance_m: float  # from the body box to it
+
+
+def stops_at(run_dir: Path, scenario: Scenario, stops_s: tuple[float, ...]) -> list[StopAt]:
+    """The nearest box, cone or wall to the body at each stop (``judge_run``'s ``stops_s``), from the sim's truth."""
+    from avapp.profiles import PROFILES
+    from avapp.runlog import read_messages
+    from avapp.safety.obstacle_map import wall_outline
+    from avapp.safety.watchdog import outline_samples
+
+    vehicle = PROFILES[scenario.vehicle]
+    half_l, half_w = vehicle.body_length_m / 2.0, vehicle.body_width_m / 2.0
+    things: list[tuple[str, int, FloatArray, float]] = [
+        ("box", i, outline_samples(b.corners_xy(), 0.01), 0.0) for i, b in enumerate(scenario.obstacles)
+    ]
+    things += [("cone", i, c.reshape(1, 2), 0.025) for i, c in enumerate(scenario.cones_xy)]
+    things += [
+        ("wall", i, outline_samples(wall_outline(w.x1_m, w.y1_m, w.x2_m, w.y2_m, w.thickness_m), 0.01), 0.0)
+        for i, w in enumerate(scenario.walls)
+    ]
+    poses: list[tuple[float, float, float, float]] = [
+        (m.log_time_s, m.message.x_m, m.message.y_m, m.message.yaw_rad)
+        for m in read_messages(run_dir / "log.mcap", topics={"sim_truth"})
+    ]
+    out = []
+    for stop_s in stops_s:
+        _, x, y, yaw = min(poses, key=lambda p: abs(p[0] - stop_s))
+        c, s = math.cos(yaw), math.sin(yaw)
+        best = (math.inf, "", -1)
+        for kind, index, xy, radius in things:
+            dx, dy = xy[:, 0] - x, xy[:, 1] - y
+            bx, by = c * dx + s * dy, -s * dx + c * dy
+            gap = np.hypot(np.maximum(np.abs(bx) - half_l, 0.0), np.maximum(np.abs(by) - half_w, 0.0)) - radius
+            best = min(best, (float(gap.min()), kind, index))
+        out.append(StopAt(stop_s, best[1], best[2], best[0]))
+    return out

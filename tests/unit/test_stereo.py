@@ -18,6 +18,7 @@ from avapp.messages import CompressedImage, VehicleState
 from avapp.pipeline.stereo import (
     Cluster,
     FloorPlane,
+    ObstacleMemory,
     ObstacleTracker,
     StereoConfig,
     StereoObstacles,
@@ -154,6 +155,74 @@ def test_tracks_keep_their_ids_as_the_car_drives_past() -> None:
     assert tracker.update([], 2.0, motion) == [] and tracker.tracks == []
 
 
+def test_tracks_follow_the_pose_estimate_between_cycles() -> None:
+    tracker = ObstacleTracker(0.2, 0.5, confirm=1)
+    # The car at (1, 2) heading north; a box 1 m ahead is at (1, 3) in the map.
+    tracker.update([Cluster(1.0, 0.0, 0.1, 0.1, 50)], 0.0, VehicleState(0.0, 1.0, 2.0, math.pi / 2, 0.0, 0.0, 0.0))
+    # 0.1 s later the estimate, stamped 0.05 s after the frames, has the car at (1, 2.35) heading west at 0.5 m/s.
+    later = VehicleState(0.15, 1.0, 2.35, math.pi, 0.5, 0.0, 0.0)
+    tracker.update([], 0.1, later)
+    (track,) = tracker.tracks
+    # At the capture stamp it was 2.5 cm further east: the box is 2.5 cm ahead and 0.65 m to its right.
+    assert track.x_m == pytest.approx(0.025, abs=1e-9) and track.y_m == pytest.approx(-0.65, abs=1e-9)
+
+
+def _members(xy: list[tuple[float, float]], height_m: float = 0.2) -> np.ndarray:
+    return np.array([(x, y, height_m) for x, y in xy], dtype=np.float32).reshape(-1, 3)
+
+
+def test_the_memory_keeps_a_confirmed_box_the_car_no_longer_sees() -> None:
+    config = StereoConfig()
+    memory = ObstacleMemory(config)
+    face = [(0.9, y) for y in np.linspace(-0.1, 0.1, 9)]
+    assert memory.update(_members(face), 0.0, (0.0, 0.0, 0.0), []) == []  # seen once: not yet
+    listed = memory.update(_members(face), 0.1, (0.0, 0.0, 0.0), [])
+    assert len(listed) >= 4 and all(o.track_id == -1 for o in listed)
+    assert all(abs(o.x_m - 0.9) <= 0.05 and abs(o.y_m) <= 0.15 for o in listed)
+    assert all(o.height_m == pytest.approx(0.2) and o.radius_m == pytest.approx(0.05 / math.sqrt(2)) for o in listed)
+    # The car drives 0.6 m on and stops: the box is nearer than the matcher sees, and nothing is reported.
+    for k in range(1, 30):
+        kept = memory.update(_members([]), 0.1 + 0.1 * k, (0.6, 0.0, 0.0), [])
+    assert len(kept) == len(listed)
+    assert all(abs(o.x_m - 0.3) <= 0.05 for o in kept)  # the same cells, 0.6 m nearer
+    # A one-frame mismatch is dropped, never published.
+    memory.update(_members([(0.5, 0.5)]), 3.1, (0.6, 0.0, 0.0), [])
+    assert len(memory.update(_members([]), 3.2, (0.6, 0.0, 0.0), [])) == len(listed)
+    assert not any(
+        math.hypot(o.x_m - 0.5, o.y_m - 0.5) < 0.1 for o in memory.update(_members([]), 4.0, (0.6, 0.0, 0.0), [])
+    )
+    # Out of sight for memory_s, it is forgotten.
+    assert memory.update(_members([]), 0.1 + config.memory_s + 0.05, (0.6, 0.0, 0.0), []) == []
+
+
+def test_the_memory_forgets_a_cell_the_front_pair_sees_through_but_not_one_too_near_to_see() -> None:
+    config = StereoConfig()
+    work = StereoObstacles.for_rig(load_rig("r2g"), "r2g", (640, 360), config, pairs=["front"])
+    front = work.processors["front"]
+    rect = front.rect
+    memory = ObstacleMemory(config)
+    far_cell = [(FRONT_X_M + 0.8, 0.0)]
+    near_cell = [(FRONT_X_M + 0.1, 0.0)]
+    for k in range(2):
+        memory.update(_members(far_cell + near_cell), 0.1 * k, (0.0, 0.0, 0.0), [])
+    # The front pair measures the floor 2 m ahead everywhere: the space at 0.8 m is free.
+    front.disparity = np.full((rect.height_px, rect.width_px), rect.focal_px * rect.baseline_m / 2.0, np.float32)
+    left = [memory.update(_members([]), 0.2 + 0.1 * k, (0.0, 0.0, 0.0), [front]) for k in range(config.clear_misses)]
+    assert len(left[0]) == 2  # one miss is not enough
+    (kept,) = left[-1]
+    assert kept.x_m == pytest.approx(FRONT_X_M + 0.1, abs=0.05) and memory.cleared == 1
+    # Measured nearer than the cell (something in front of it hides it): not seen free.
+    memory = ObstacleMemory(config)
+    for k in range(2):
+        memory.update(_members(far_cell), 0.1 * k, (0.0, 0.0, 0.0), [])
+    front.disparity[:] = rect.focal_px * rect.baseline_m / 0.5
+    for k in range(5):
+        assert len(memory.update(_members([]), 0.2 + 0.1 * k, (0.0, 0.0, 0.0), [front])) == 1
+    # No depth there (untextured, unmatched): not seen free either.
+    front.disparity[:] = np.nan
+    assert len(memory.update(_members([]), 0.8, (0.0, 0.0, 0.0), [front])) == 1
+
+
 def test_the_decoder_reduces_large_eyes_only() -> None:
     assert decode_factor(640, 320) == 1
     assert decode_factor(1280, 320) == 2
@@ -228,9 +297,10 @@ def test_a_textured_box_at_1_m_is_ranged_within_5_percent(seed: int) -> None:
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_boxs_footprint_at_1_m_is_within_5_cm(seed: int) -> None:
     work, frames = _front_frames(seed)
-    work.tracker.confirm = 1
-    obstacles = work.process(frames, 0.0)
+    work.tracker.confirm = work.memory.confirm = 1
+    listed = work.process(frames, 0.0)
     assert work.floor is not None and work.floor.tilt_deg < 0.5
+    obstacles = [o for o in listed if o.track_id >= 0]  # the tracked ones; the memory's cells are untracked
     near = [o for o in obstacles if math.hypot(o.x_m - CUBE.center_x_m, o.y_m - CUBE.center_y_m) < 0.3]
     assert len(near) == 1
     cube = near[0]
@@ -243,8 +313,13 @@ def test_a_boxs_footprint_at_1_m_is_within_5_cm(seed: int) -> None:
     assert centre_error <= 0.05
     assert abs(cube.radius_m - true_radius) <= 0.05
     assert abs(cube.height_m - 0.15) <= 0.03
-    # Nothing else rises from an empty floor.
+    # Nothing else rises from an empty floor: the memory's cells are the cube's face (within a cell of it).
     assert len(obstacles) == 1
+    cells = [o for o in listed if o.track_id < 0]
+    assert len(cells) >= 3
+    for o in cells:
+        assert abs(o.x_m - CUBE.center_x_m) <= CUBE.length_m / 2 + 0.05 + 1e-9
+        assert abs(o.y_m - CUBE.center_y_m) <= CUBE.width_m / 2 + 0.05 + 1e-9
     assert isinstance(work.floor, FloorPlane)
 
 
