@@ -5,9 +5,11 @@ start pose. At each step the cones are taken in the frame of the step point
 and the current heading (``a`` along it, ``l`` to its left); a cone with
 ``min_lateral_m < |l| < max_lateral_m`` belongs to the left (``l > 0``) or
 the right row. Each row's lateral offset at the step point is interpolated
-linearly between its nearest cone behind and its nearest cone ahead (within
+between its nearest cone behind and its nearest cone ahead (within
 ``window_m`` along the heading), so that a missing cone is bridged by its
-neighbours; with only one of them, within ``single_cone_m``, that cone's
+neighbours: on the parabola through them and the next cone out (a chord
+lies inside a bending row's arc), or on their chord when that parabola
+bows more than ``max_bow_m`` from it; with only one of them, within ``single_cone_m``, that cone's
 offset is used. Then:
 
 - both rows seen: the vertex is the midpoint, and the half track width is
@@ -77,6 +79,12 @@ class ConePathConfig(Settings):
     window_m: float = setting(
         1.6, unit="m", above=0.0, help="how far along the line a row's cones bracket a vertex (bridges missing cones)"
     )
+    max_bow_m: float = setting(
+        0.05,
+        unit="m",
+        min=0.0,
+        help="a row's bend, taken from a third cone, is believed up to this far from the chord of two",
+    )
     single_cone_m: float = setting(
         0.6, unit="m", above=0.0, help="with one cone of a row only, how near along the line it must be"
     )
@@ -120,7 +128,21 @@ def _row_offset(a: FloatArray, lat: FloatArray, cfg: ConePathConfig) -> float | 
     if len(behind) and len(ahead):
         i = behind[np.argmax(a[behind])]
         j = ahead[np.argmin(a[ahead])]
-        return float(lat[i] + (lat[j] - lat[i]) * (0.0 - a[i]) / (a[j] - a[i]))
+        linear = float(lat[i] + (lat[j] - lat[i]) * (0.0 - a[i]) / (a[j] - a[i]))
+        # A row bends: the chord between two cones lies inside its arc (by spacing^2 / 8 R, 1.6 cm for
+        # 0.48 m on 1.8 m). The parabola through a third cone, the next one out, takes the bend.
+        others = np.setdiff1d(np.concatenate([behind, ahead]), [i, j])
+        if not len(others):
+            return linear
+        k = others[np.argmin(np.abs(a[others]))]
+        ai, aj, ak = float(a[i]), float(a[j]), float(a[k])
+        li, lj, lk = float(lat[i]), float(lat[j]), float(lat[k])
+        quad = (
+            li * (aj * ak) / ((ai - aj) * (ai - ak))
+            + lj * (ai * ak) / ((aj - ai) * (aj - ak))
+            + lk * (ai * aj) / ((ak - ai) * (ak - aj))
+        )
+        return quad if abs(quad - linear) < cfg.max_bow_m else linear
     near = np.flatnonzero(np.abs(a) < cfg.single_cone_m)
     if not len(near):
         return None
