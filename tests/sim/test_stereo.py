@@ -8,12 +8,30 @@ import bisect
 import math
 from pathlib import Path
 
-from avapp.messages import ObstacleList
+import numpy as np
+
+from avapp.messages import Obstacle, ObstacleList
 from avapp.runlog import read_messages
 from avapp.sim.scenario import load_scenario
 from tests.sim.conftest import sim_app
 
 ON = ("sim.cameras.enabled=true", "stereo.enabled=true", "sim.cameras.render_workers=0")
+
+
+SCENARIO = load_scenario("boxes")
+
+
+def _on_something(o: Obstacle, x: float, y: float, yaw: float, within_m: float = 0.1) -> bool:
+    """Whether a base_link obstacle (the car at x, y, yaw in map) is within ``within_m`` of a box, wall or cone."""
+    from avapp.safety.obstacle_map import wall_outline
+    from avapp.safety.watchdog import outline_samples
+
+    mx = x + math.cos(yaw) * o.x_m - math.sin(yaw) * o.y_m
+    my = y + math.sin(yaw) * o.x_m + math.cos(yaw) * o.y_m
+    outlines = [b.corners_xy() for b in SCENARIO.obstacles]
+    outlines += [wall_outline(w.x1_m, w.y1_m, w.x2_m, w.y2_m, w.thickness_m) for w in SCENARIO.walls]
+    points = np.vstack([*(outline_samples(p, 0.01) for p in outlines), SCENARIO.cones_xy])
+    return bool(np.hypot(points[:, 0] - mx, points[:, 1] - my).min() <= within_m + o.radius_m)
 
 
 def test_the_boxes_on_the_path_appear_on_obstacles_where_they_are(tmp_path: Path) -> None:
@@ -39,7 +57,10 @@ def test_the_boxes_on_the_path_appear_on_obstacles_where_they_are(tmp_path: Path
         _, x, y, yaw = truth[max(0, bisect.bisect_left(stamps, message.stamp_s) - 1)]
         dx, dy = box.center_x_m - x, box.center_y_m - y
         bx, by = math.cos(yaw) * dx + math.sin(yaw) * dy, -math.sin(yaw) * dx + math.cos(yaw) * dy
-        near = [o for o in message.obstacles if math.hypot(o.x_m - bx, o.y_m - by) <= 0.08]
+        near = [o for o in message.obstacles if o.track_id >= 0 and math.hypot(o.x_m - bx, o.y_m - by) <= 0.08]
+        # The memory's cells (untracked) lie on the boxes, the wall and the cones, never on the open floor.
+        cells = [o for o in message.obstacles if o.track_id < 0]
+        assert all(_on_something(o, x, y, yaw) for o in cells)
         if near:
             found += 1
             ids.add(near[0].track_id)
