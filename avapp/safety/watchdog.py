@@ -220,6 +220,8 @@ def contact_distance_m(
 _BOUND_MARGIN_M = 1e-4
 # Below this heading change over the arc's constant part, that part is taken as straight.
 _STRAIGHT_BELOW_RAD = 1e-3
+# Up to this many pairs, tested one by one rather than as arrays.
+_PAIRS_ONE_BY_ONE = 256
 
 
 # An arc's poses: the rear axle's x, y, the heading's cosine and sine, the heading; a row per pose.
@@ -245,21 +247,21 @@ class SweepTargets:
     cheap bounds do not rule out. The arc's poses are those of the midpoint
     rule; its constant-curvature part (all of it when the steering is where
     the command wants it) is a rotation about one centre (a translation when
-    straight), so a point can meet only the poses in one window of angles,
-    and only if its distance from the centre is within the box's.
+    straight), so a point can meet only the poses in a window of angles (one
+    per turn), and only if its distance from the centre is within the box's.
     """
 
     __slots__ = (
+        "_boxes",
         "box_bounds",
         "corner_m",
         "dist_m",
         "finite",
         "floor",
-        "half_y",
-        "hi_x",
-        "lo_x",
+        "footprint",
         "px",
         "py",
+        "r",
         "step_m",
         "steps",
     )
@@ -268,25 +270,26 @@ class SweepTargets:
         self,
         px: FloatArray,
         py: FloatArray,
+        r: FloatArray,
         dist_m: FloatArray,
-        lo_x: FloatArray,
-        hi_x: FloatArray,
-        half_y: FloatArray,
-        floor: npt.NDArray[np.bool_],
+        floor: npt.NDArray[np.bool_] | None,
         *,
+        footprint: Footprint,
         steps: int,
         step_m: float,
     ) -> None:
         self.px, self.py = px, py
+        self.r = r  # each point's inflation of the footprint
         self.dist_m = dist_m  # from the rear axle now
-        # The inflated box of each point in the pose's frame: lo_x <= x <= hi_x, |y| <= half_y.
-        self.lo_x, self.hi_x, self.half_y = lo_x, hi_x, half_y
-        self.floor = floor  # already within the floor: not judged at the first pose
+        self.floor = floor  # already within the floor: not judged at the first pose (None: none is)
+        self.footprint = footprint
         self.steps = steps
         self.step_m = step_m
+        self._boxes: tuple[FloatArray, FloatArray, FloatArray] | None = None
         # The largest of the boxes (the bounds' box), and whether the bounds hold at all.
-        self.box_bounds = float(lo_x.min()), float(hi_x.max()), float(half_y.max())
-        lo, hi, half = self.box_bounds
+        r_max = float(r.max())
+        lo, hi, half = footprint.x_min_m - r_max, footprint.x_max_m + r_max, footprint.half_width_m + r_max
+        self.box_bounds = lo, hi, half
         self.corner_m = math.hypot(max(-lo, hi), half)  # the bounds' box's farthest corner from the rear axle
         self.finite = (
             math.isfinite(lo) and math.isfinite(hi) and math.isfinite(half) and lo <= 0.0 <= hi and half >= 0.0
@@ -310,20 +313,36 @@ class SweepTargets:
         reach_m = math.hypot(max(abs(x_lo), abs(x_hi)), hw)
         # Cheap filter: what the body can reach within the arc's length.
         dist_m = np.hypot(px, py)
-        keep = dist_m <= steps * step_m + reach_m + radii_m
-        if not keep.any():
+        keep = np.flatnonzero(dist_m <= steps * step_m + reach_m + radii_m)
+        if len(keep) == 0:
             return None
         px, py, r, dist_m = px[keep], py[keep], radii_m[keep], dist_m[keep]
         # What is already within its margin of the body (the car slid or was placed there) must not
         # pin the car, nor let it creep in tick by tick: within the margin its margin shrinks to
         # ``_FLOOR_M`` (the car may close in that far, no farther); within the floor, any motion that
-        # does not take the body away from it is blocked.
-        gap = np.maximum(np.maximum(x_lo - px, px - x_hi), np.abs(py) - hw)  # the inflation test's metric
-        close = gap <= r
-        floor = gap <= _FLOOR_M
-        r = np.where(close, np.minimum(r, _FLOOR_M), r)
-        r = np.where(floor, gap + 1e-4, r)
-        return cls(px, py, dist_m, x_lo - r, x_hi + r, hw + r, floor, steps=steps, step_m=step_m)
+        # does not take the body away from it is blocked. Only a point this near the rear axle can be
+        # within its margin (or the floor) of the body.
+        near = np.flatnonzero(dist_m <= reach_m + 1.5 * max(float(r.max()), _FLOOR_M) + _BOUND_MARGIN_M)
+        floor = None
+        if len(near):
+            nx, ny, nr = px[near], py[near], r[near]
+            gap = np.maximum(np.maximum(x_lo - nx, nx - x_hi), np.abs(ny) - hw)  # the inflation test's metric
+            close = gap <= nr
+            within = gap <= _FLOOR_M
+            nr = np.where(close, np.minimum(nr, _FLOOR_M), nr)
+            r[near] = np.where(within, gap + 1e-4, nr)
+            if within.any():
+                floor = np.zeros(len(px), dtype=bool)
+                floor[near] = within
+        return cls(px, py, r, dist_m, floor, footprint=footprint, steps=steps, step_m=step_m)
+
+    @property
+    def boxes(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Each point's inflated box in the pose's frame: lo_x <= x <= hi_x, |y| <= half_y."""
+        if self._boxes is None:
+            fp, r = self.footprint, self.r
+            self._boxes = fp.x_min_m - r, fp.x_max_m + r, fp.half_width_m + r
+        return self._boxes
 
     def contact_distance_m(self, curvatures_1pm: FloatArray, direction: int) -> float:
         """As ``contact_distance_m`` for these points, along an arc of ``self.steps`` steps."""
@@ -347,9 +366,11 @@ class SweepTargets:
             else:
                 if start > 0:
                     # The poses before it are within (start - 1) steps of the first: only what is that near.
-                    near = self.dist_m <= (start - 1) * self.step_m + self.corner_m + _BOUND_MARGIN_M
-                    if near.any():
-                        first = self._first_contact_full(poses, 0, start, np.flatnonzero(near))
+                    near = np.flatnonzero(self.dist_m <= (start - 1) * self.step_m + self.corner_m + _BOUND_MARGIN_M)
+                    if len(near) * start <= _PAIRS_ONE_BY_ONE:
+                        first = self._first_contact_pairs([(0, start - 1, j) for j in near.tolist()], poses)
+                    else:
+                        first = self._first_contact_full(poses, 0, start, near)
                 if not math.isfinite(first):
                     first = self._first_contact_arc(curvatures, poses, float(curvatures[start]) * dsigma, dsigma, start)
         if not math.isfinite(first):
@@ -365,22 +386,17 @@ class SweepTargets:
     ) -> float:
         """The first pose in ``k0 .. k1 - 1`` whose box holds one of ``points`` (default all): every pair tested."""
         tx, ty, c, s, _ = poses
-        px, py, lo_x, hi_x, half_y, floor = self.px, self.py, self.lo_x, self.hi_x, self.half_y, self.floor
+        px, py, floor = self.px, self.py, self.floor
+        lo_x, hi_x, half_y = self.boxes
         if points is not None:
-            px, py, lo_x, hi_x, half_y, floor = (
-                px[points],
-                py[points],
-                lo_x[points],
-                hi_x[points],
-                half_y[points],
-                floor[points],
-            )
+            px, py, lo_x, hi_x, half_y = px[points], py[points], lo_x[points], hi_x[points], half_y[points]
+            floor = floor[points] if floor is not None else None
         cx, sx = c[k0:k1, None], s[k0:k1, None]
         dx, dy = px[None, :] - tx[k0:k1, None], py[None, :] - ty[k0:k1, None]
         qx = cx * dx + sx * dy
         qy = -sx * dx + cx * dy
         inside = (qx >= lo_x) & (qx <= hi_x) & (np.abs(qy) <= half_y)
-        if k0 == 0:
+        if k0 == 0 and floor is not None:
             inside[0, floor] = False  # judged by where the motion takes them, not where they are
         hit = inside.any(axis=1)
         if not hit.any():
@@ -413,25 +429,23 @@ class SweepTargets:
             ex, ey = self.px - float(tx[start]), self.py - float(ty[start])
             ux, uy = cb * ex + sb * ey, cb * ey - sb * ex
         turn_rad = (n - start) * dtheta
+        ranges: list[tuple[int, int, int]] = []
         if abs(turn_rad) < _STRAIGHT_BELOW_RAD:
             # A translation along x: a point meets the box only beside it, at the shifts that bring it in.
             arc_m = (n - start) * abs(dsigma)
-            margin_m = _BOUND_MARGIN_M + abs(turn_rad) * (arc_m + math.hypot(max(-lo_x, hi_x), half_y))
+            margin_m = _BOUND_MARGIN_M + abs(turn_rad) * (arc_m + self.corner_m)
             candidates = np.flatnonzero(np.abs(uy) <= half_y + margin_m)
-            if len(candidates) == 0:
-                return math.inf
-            windows = []
             for j, x in zip(candidates.tolist(), ux[candidates].tolist(), strict=True):
                 shift_lo, shift_hi = x - hi_x - margin_m, x - lo_x + margin_m
                 k_lo, k_hi = (shift_lo, shift_hi) if dsigma > 0.0 else (shift_hi, shift_lo)
-                windows.append((j, k_lo / dsigma, k_hi / dsigma))
+                self._add_range(ranges, j, k_lo / dsigma, k_hi / dsigma, start)
         else:
             # The centre in the frame of the pose at ``start``: (0, radius), the chords' circle.
             radius_m = dsigma / (2.0 * math.sin(0.5 * dtheta))
             box_y_lo, box_y_hi = -half_y - radius_m, half_y - radius_m
             rho_min = max(box_y_lo, -box_y_hi, 0.0)  # the box spans x = 0 (it holds the origin)
-            if abs(turn_rad) > 0.5 * math.pi or rho_min <= 0.0:
-                # A turn this sharp or this long: every pair.
+            if rho_min <= 0.0:
+                # The centre within the box: every pair.
                 return self._first_contact_full(poses or arc_poses(curvatures, dsigma), start, n + 1)
             rho_max = math.hypot(max(-lo_x, hi_x), max(abs(box_y_lo), abs(box_y_hi)))
             vy = uy - radius_m
@@ -449,36 +463,39 @@ class SweepTargets:
             if beta_hi - beta_lo >= math.pi:
                 return self._first_contact_full(poses or arc_poses(curvatures, dsigma), start, n + 1)
             two_pi = 2.0 * math.pi
-            windows = []
+            phi_lo, phi_hi = min(0.0, turn_rad), max(0.0, turn_rad)
             for j, x, y in zip(candidates.tolist(), ux[candidates].tolist(), vy[candidates].tolist(), strict=True):
                 alpha = math.atan2(sign * x, -sign * y)
                 w_lo, w_hi = alpha - beta_hi, alpha - beta_lo
-                # The one turn of the window (+- 2 pi) nearest the arc's turns.
-                wrap = round((0.5 * turn_rad - 0.5 * (w_lo + w_hi)) / two_pi) * two_pi
-                w_lo, w_hi = w_lo + wrap, w_hi + wrap
-                k_lo, k_hi = (w_lo, w_hi) if dtheta > 0.0 else (w_hi, w_lo)
-                windows.append((j, k_lo / dtheta, k_hi / dtheta))
-        ranges = []
-        for j, k_lo, k_hi in windows:
-            k_first = max(math.floor(k_lo), 0) + start
-            k_last = min(math.ceil(k_hi) + start, n)
-            if k_first <= k_last:
-                ranges.append((k_first, k_last, j))
+                # Every turn of the window (+- 2 pi) within the arc's turns.
+                for m in range(math.ceil((phi_lo - w_hi) / two_pi), math.floor((phi_hi - w_lo) / two_pi) + 1):
+                    a, b = w_lo + m * two_pi, w_hi + m * two_pi
+                    k_lo, k_hi = (a, b) if dtheta > 0.0 else (b, a)
+                    self._add_range(ranges, j, k_lo / dtheta, k_hi / dtheta, start)
         if not ranges:
             return math.inf
         return self._first_contact_pairs(ranges, poses or arc_poses(curvatures, dsigma))
+
+    def _add_range(self, ranges: list[tuple[int, int, int]], j: int, k_lo: float, k_hi: float, start: int) -> None:
+        """Point ``j``'s poses ``start + k_lo .. start + k_hi`` (widened to whole steps, within the arc)."""
+        k_first = max(math.floor(k_lo), 0) + start
+        k_last = min(math.ceil(k_hi) + start, self.steps)
+        if k_first <= k_last:
+            ranges.append((k_first, k_last, j))
 
     def _first_contact_pairs(self, ranges: list[tuple[int, int, int]], poses: Poses) -> float:
         """The first pose whose box holds a point, among each point's ``(first, last, point)``; pair by pair."""
         ranges.sort()
         txs, tys, cs, ss = (a.tolist() for a in poses[:4])
-        px, py, lo_x, hi_x, half_y, floor = self.px, self.py, self.lo_x, self.hi_x, self.half_y, self.floor
+        px, py, r, floor = self.px, self.py, self.r, self.floor
+        x_lo, x_hi, hw = self.footprint.x_min_m, self.footprint.x_max_m, self.footprint.half_width_m
         best = math.inf
         for k0, k1, j in ranges:
             if k0 >= best:
                 break
-            x, y, lo, hi, half = float(px[j]), float(py[j]), float(lo_x[j]), float(hi_x[j]), float(half_y[j])
-            skip_first = bool(floor[j])
+            x, y, rj = float(px[j]), float(py[j]), float(r[j])
+            lo, hi, half = x_lo - rj, x_hi + rj, hw + rj
+            skip_first = floor is not None and bool(floor[j])
             for k in range(k0, (k1 if k1 < best else int(best) - 1) + 1):
                 if k == 0 and skip_first:
                     continue
