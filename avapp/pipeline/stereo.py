@@ -250,12 +250,16 @@ def disparity_px(matcher: Any, left: Image, right: Image, params: SgbmParameters
     """Disparity (H, W) in px of rectified grey images; NaN where invalid, untextured or beyond the range.
 
     SGBM has no texture threshold (StereoBM's ``textureThreshold``): a block of the left image
-    whose mean horizontal gradient is below ``min_texture`` matches noise, and is dropped.
+    whose mean horizontal gradient is below ``min_texture`` matches noise, and is dropped. A
+    match within a pixel of the search range's end is dropped too: what is nearer than
+    ``min_depth_m`` (the floor at the bottom of the view) matches there, at the end, and would
+    stand up from the floor as an obstacle at the nearest depth.
     """
     raw = np.asarray(matcher.compute(left, right), dtype=np.int16)
     out: npt.NDArray[np.float32] = raw.astype(np.float32) * np.float32(1.0 / 16.0)
     out[raw <= 0] = np.nan
     out[out < params.min_disparity_px] = np.nan
+    out[out >= params.num_disparities - 1.0] = np.nan
     if params.min_texture > 0.0:
         gradient = cv2.boxFilter(
             np.abs(cv2.Sobel(left, cv2.CV_32F, 1, 0, ksize=3)), -1, (params.block_size, params.block_size)
@@ -594,7 +598,8 @@ class ObstacleMemory:
       nearest depth measured around it lies beyond it by ``clear_tolerance_m`` and two
       standard deviations of the depth (``sigma_Z = Z^2 depth_noise_px / (f B)``): the space
       is free. Behind something nearer, without depth there, or too near, it is not seen
-      free, only not seen;
+      free, only not seen. Nearer than ``clear_near_m`` to an eye, where no cell can be seen
+      free, a cell is kept but none is begun (the car came to what is there from farther off);
     - or it has not been seen for ``memory_s``, or is farther than the range plus 1 m.
 
     Each cell is published as a circle around it (radius ``cell_m / sqrt 2``), untracked
@@ -602,8 +607,9 @@ class ObstacleMemory:
     only the cycle's own cells are published.
     """
 
-    def __init__(self, config: StereoConfig) -> None:
+    def __init__(self, config: StereoConfig, eyes_xy: FloatArray | None = None) -> None:
         self.config = config
+        self.eyes_xy = np.zeros((0, 2)) if eyes_xy is None else np.asarray(eyes_xy, dtype=np.float64).reshape(-1, 2)
         self.cell_m = config.memory_cell_m
         self.confirm = config.confirm_cycles
         self._reset()
@@ -652,6 +658,14 @@ class ObstacleMemory:
         seen_keys, inverse = np.unique(seen, return_inverse=True)
         seen_height = np.zeros(len(seen_keys))
         np.maximum.at(seen_height, inverse, members[:, 2].astype(np.float64))
+        # Where no eye can see a cell free, one is only kept, never begun: what is there now was seen
+        # farther off before (the car came to it); what first shows up there is a mismatch.
+        blind = np.zeros(len(seen_keys), dtype=bool)
+        if len(self.eyes_xy):
+            reach = np.hypot(
+                members[:, 0, None] - self.eyes_xy[None, :, 0], members[:, 1, None] - self.eyes_xy[None, :, 1]
+            )
+            np.logical_or.at(blind, inverse, reach.min(axis=1) < c.clear_near_m)
         # The cells remembered, in base_link now.
         centres = self._centres(self.keys)
         dx, dy = centres[:, 0] - x0, centres[:, 1] - y0
@@ -676,7 +690,7 @@ class ObstacleMemory:
         self.last_s[pos[hit]] = stamp_s
         self.hits[pos[hit]] += 1
         self.height_m[pos[hit]] = np.maximum(self.height_m[pos[hit]], seen_height[hit])
-        new = ~hit
+        new = ~hit & ~blind
         order = np.argsort(np.concatenate([self.keys, seen_keys[new]]), kind="stable")
         self.keys = np.concatenate([self.keys, seen_keys[new]])[order]
         self.height_m = np.concatenate([self.height_m, seen_height[new]])[order]
@@ -790,7 +804,9 @@ class StereoObstacles:
         self.floor_fits = 0
         self.floor_misses = 0
         self.tracker = ObstacleTracker(config.track_gate_m, config.track_timeout_s, config.confirm_cycles)
-        self.memory = ObstacleMemory(config)
+        # The left eyes (the rectified views' centres) in base_link: near them the memory begins no cell.
+        eyes = [p.rect.origin_base[:2] for p in processors.values()]
+        self.memory = ObstacleMemory(config, np.array(eyes).reshape(-1, 2))
 
     @staticmethod
     def for_rig(
