@@ -195,6 +195,20 @@ def test_the_memory_keeps_a_confirmed_box_the_car_no_longer_sees() -> None:
     assert memory.update(_members([]), 0.1 + config.memory_s + 0.05, (0.6, 0.0, 0.0), []) == []
 
 
+def test_the_memory_begins_no_cell_next_to_an_eye_but_keeps_the_ones_the_car_came_to() -> None:
+    config = StereoConfig()
+    memory = ObstacleMemory(config, np.array([[FRONT_X_M, 0.0]]))
+    near = _members([(FRONT_X_M + 0.1, 0.0)])  # nearer than clear_near_m: a mismatch, if it first shows up there
+    for k in range(3):
+        assert memory.update(near, 0.1 * k, (0.0, 0.0, 0.0), []) == []
+    far = _members([(FRONT_X_M + 0.6, 0.0)])
+    for k in range(2):
+        memory.update(far, 1.0 + 0.1 * k, (0.0, 0.0, 0.0), [])
+    # The car drives 0.5 m on: the cell is 0.1 m from the eye now, seen there still, and kept.
+    (kept,) = memory.update(_members([(FRONT_X_M + 0.1, 0.0)]), 1.5, (0.5, 0.0, 0.0), [])
+    assert kept.x_m == pytest.approx(FRONT_X_M + 0.1, abs=0.05)
+
+
 def test_the_memory_forgets_a_cell_the_front_pair_sees_through_but_not_one_too_near_to_see() -> None:
     config = StereoConfig()
     work = StereoObstacles.for_rig(load_rig("r2g"), "r2g", (640, 360), config, pairs=["front"])
