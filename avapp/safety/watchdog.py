@@ -35,6 +35,8 @@ filter keeps only the points in the annulus the body sweeps.
 
 from __future__ import annotations
 
+import bisect
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -179,11 +181,19 @@ def allowed_speed_mps(free_m: float, decel_mps2: float, latency_s: float, margin
 _FLOOR_M = 0.01
 
 
+@functools.lru_cache(maxsize=16)
+def _step_midpoints(steps: int, step_m: float) -> FloatArray:
+    """The distance along the arc to the middle of each step (the same array for every sweep of a tick)."""
+    s: FloatArray = step_m * (np.arange(steps, dtype=np.float64) + 0.5)
+    s.flags.writeable = False
+    return s
+
+
 def steering_profile(
     start_rad: float, target_rad: float, *, speed_mps: float, rate_radps: float, steps: int, step_m: float
 ) -> FloatArray:
     """The steering over each step of the arc: from where it is to the command at the servo's slew rate."""
-    s = step_m * (np.arange(steps, dtype=np.float64) + 0.5)
+    s = _step_midpoints(steps, step_m)
     per_m = rate_radps / max(abs(speed_mps), 0.1) if math.isfinite(speed_mps) else math.inf
     change = target_rad - start_rad
     reach = np.minimum(per_m * s, abs(change)) if math.isfinite(per_m) else np.full(steps, abs(change))
@@ -273,6 +283,7 @@ class SweepTargets:
         r: FloatArray,
         dist_m: FloatArray,
         floor: npt.NDArray[np.bool_] | None,
+        r_max: float,
         *,
         footprint: Footprint,
         steps: int,
@@ -286,8 +297,7 @@ class SweepTargets:
         self.steps = steps
         self.step_m = step_m
         self._boxes: tuple[FloatArray, FloatArray, FloatArray] | None = None
-        # The largest of the boxes (the bounds' box), and whether the bounds hold at all.
-        r_max = float(r.max())
+        # The largest of the boxes (the bounds' box: ``r_max`` the largest inflation), and whether the bounds hold.
         lo, hi, half = footprint.x_min_m - r_max, footprint.x_max_m + r_max, footprint.half_width_m + r_max
         self.box_bounds = lo, hi, half
         self.corner_m = math.hypot(max(-lo, hi), half)  # the bounds' box's farthest corner from the rear axle
@@ -313,7 +323,7 @@ class SweepTargets:
         reach_m = math.hypot(max(abs(x_lo), abs(x_hi)), hw)
         # Cheap filter: what the body can reach within the arc's length.
         dist_m = np.hypot(px, py)
-        keep = np.flatnonzero(dist_m <= steps * step_m + reach_m + radii_m)
+        keep = (dist_m <= steps * step_m + reach_m + radii_m).nonzero()[0]
         if len(keep) == 0:
             return None
         px, py, r, dist_m = px[keep], py[keep], radii_m[keep], dist_m[keep]
@@ -322,7 +332,8 @@ class SweepTargets:
         # ``_FLOOR_M`` (the car may close in that far, no farther); within the floor, any motion that
         # does not take the body away from it is blocked. Only a point this near the rear axle can be
         # within its margin (or the floor) of the body.
-        near = np.flatnonzero(dist_m <= reach_m + 1.5 * max(float(r.max()), _FLOOR_M) + _BOUND_MARGIN_M)
+        r_max = float(np.maximum.reduce(r))
+        near = (dist_m <= reach_m + 1.5 * max(r_max, _FLOOR_M) + _BOUND_MARGIN_M).nonzero()[0]
         floor = None
         if len(near):
             nx, ny, nr = px[near], py[near], r[near]
@@ -331,10 +342,11 @@ class SweepTargets:
             within = gap <= _FLOOR_M
             nr = np.where(close, np.minimum(nr, _FLOOR_M), nr)
             r[near] = np.where(within, gap + 1e-4, nr)
+            r_max = float(np.maximum.reduce(r))
             if within.any():
                 floor = np.zeros(len(px), dtype=bool)
                 floor[near] = within
-        return cls(px, py, r, dist_m, floor, footprint=footprint, steps=steps, step_m=step_m)
+        return cls(px, py, r, dist_m, floor, r_max, footprint=footprint, steps=steps, step_m=step_m)
 
     @property
     def boxes(self) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -352,7 +364,7 @@ class SweepTargets:
             raise ValueError(f"an arc of {n} steps for targets prepared for {self.steps}")
         dsigma = direction * self.step_m
         # The constant part: steps ``start`` .. n - 1, poses ``start`` .. n.
-        changes = np.flatnonzero(curvatures[1:] != curvatures[:-1])
+        changes = (curvatures[1:] != curvatures[:-1]).nonzero()[0]
         start = int(changes[-1]) + 1 if len(changes) else 0
         if start == 0 and n >= 2 and self.finite:
             # One curvature all along: the bounds need no pose, the poses are worked out only for a candidate.
@@ -366,7 +378,7 @@ class SweepTargets:
             else:
                 if start > 0:
                     # The poses before it are within (start - 1) steps of the first: only what is that near.
-                    near = np.flatnonzero(self.dist_m <= (start - 1) * self.step_m + self.corner_m + _BOUND_MARGIN_M)
+                    near = (self.dist_m <= (start - 1) * self.step_m + self.corner_m + _BOUND_MARGIN_M).nonzero()[0]
                     if len(near) * start <= _PAIRS_ONE_BY_ONE:
                         first = self._first_contact_pairs([(0, start - 1, j) for j in near.tolist()], poses)
                     else:
@@ -434,7 +446,7 @@ class SweepTargets:
             # A translation along x: a point meets the box only beside it, at the shifts that bring it in.
             arc_m = (n - start) * abs(dsigma)
             margin_m = _BOUND_MARGIN_M + abs(turn_rad) * (arc_m + self.corner_m)
-            candidates = np.flatnonzero(np.abs(uy) <= half_y + margin_m)
+            candidates = (np.abs(uy) <= half_y + margin_m).nonzero()[0]
             for j, x in zip(candidates.tolist(), ux[candidates].tolist(), strict=True):
                 shift_lo, shift_hi = x - hi_x - margin_m, x - lo_x + margin_m
                 k_lo, k_hi = (shift_lo, shift_hi) if dsigma > 0.0 else (shift_hi, shift_lo)
@@ -450,7 +462,7 @@ class SweepTargets:
             rho_max = math.hypot(max(-lo_x, hi_x), max(abs(box_y_lo), abs(box_y_hi)))
             vy = uy - radius_m
             rho = np.hypot(ux, vy)
-            candidates = np.flatnonzero((rho >= rho_min - _BOUND_MARGIN_M) & (rho <= rho_max + _BOUND_MARGIN_M))
+            candidates = ((rho >= rho_min - _BOUND_MARGIN_M) & (rho <= rho_max + _BOUND_MARGIN_M)).nonzero()[0]
             if len(candidates) == 0:
                 return math.inf
             # Angles about the centre from the direction of the pose's origin, counterclockwise: the
@@ -626,22 +638,34 @@ class PoseHistory:
     def __init__(self, span_s: float = 1.0) -> None:
         self.span_s = span_s
         self._poses: deque[tuple[float, float, float, float]] = deque()
+        self._stamps: deque[float] = deque()  # the poses' stamps, ascending (to look them up)
 
     def add(self, state: VehicleState) -> None:
-        if not all(math.isfinite(v) for v in (state.stamp_s, state.x_m, state.y_m, state.yaw_rad)):
+        isfinite = math.isfinite
+        if not (isfinite(state.stamp_s) and isfinite(state.x_m) and isfinite(state.y_m) and isfinite(state.yaw_rad)):
             return
-        poses = self._poses
-        if poses and state.stamp_s <= poses[-1][0]:
+        poses, stamps = self._poses, self._stamps
+        if poses and state.stamp_s <= stamps[-1]:
             return
         poses.append((state.stamp_s, state.x_m, state.y_m, state.yaw_rad))
-        while poses and poses[0][0] < state.stamp_s - self.span_s:
+        stamps.append(state.stamp_s)
+        while stamps and stamps[0] < state.stamp_s - self.span_s:
             poses.popleft()
+            stamps.popleft()
 
     def at(self, stamp_s: float) -> tuple[float, float, float] | None:
-        """The pose at ``stamp_s`` (the nearest one kept; None when there is none)."""
-        if not self._poses:
+        """The pose at ``stamp_s`` (the nearest one kept, the earliest of equals; None when there is none)."""
+        stamps = self._stamps
+        if not stamps:
             return None
-        best = min(self._poses, key=lambda p: abs(p[0] - stamp_s))
+        # The nearest is beside where ``stamp_s`` would go: the distances fall towards it from either side.
+        i = bisect.bisect_left(stamps, stamp_s)
+        if i == len(stamps) or (i > 0 and abs(stamps[i - 1] - stamp_s) <= abs(stamps[i] - stamp_s)):
+            i -= 1
+            nearest = abs(stamps[i] - stamp_s)
+            while i > 0 and abs(stamps[i - 1] - stamp_s) == nearest:
+                i -= 1
+        best = self._poses[i]
         return best[1], best[2], best[3]
 
 
@@ -808,8 +832,15 @@ class CollisionWatchdog(Node):
         """The estimate carried forward from its stamp to now (constant speed and yaw rate)."""
         if state is None:
             return None
-        values = (state.x_m, state.y_m, state.yaw_rad, state.vx_mps, state.vy_mps, state.yaw_rate_radps)
-        if not all(math.isfinite(v) for v in values):
+        isfinite = math.isfinite
+        if not (
+            isfinite(state.x_m)
+            and isfinite(state.y_m)
+            and isfinite(state.yaw_rad)
+            and isfinite(state.vx_mps)
+            and isfinite(state.vy_mps)
+            and isfinite(state.yaw_rate_radps)
+        ):
             return None
         dt = min(max(now_s - state.stamp_s, 0.0), 0.5)
         yaw_mid = state.yaw_rad + 0.5 * state.yaw_rate_radps * dt
