@@ -8,11 +8,14 @@ The four pairs of the r2g rig are rendered once in the boxes scenario at the sim
 The second part is one real-time run of the app (``avapp --sim``, not ``--fast``) on the boxes
 scenario for ``--seconds``, with the cameras rendered and the stereo node in it all along; the
 node works in alternate windows of ``--window`` s and skips its cycles in the others (the
-cameras, the renderers and everything else run the same in both). Each control tick's lateness
+cameras, the renderers and everything else run the same in both; in the others it passes its
+last obstacles on again, so that the watchdog keeps the car standing at the cube on the path,
+where it stops in the first window, and the run lasts). Each control tick's lateness
 (its wake-up after its slot on the controller's 100 Hz schedule) is put in the window it fell
 in, so that stereo on and off are compared in the same run, the same scenario and the same
 machine load (which drifts over seconds, not over alternate windows); the first
 ``SETTLE_S`` of each window, when the other side's last cycle may still run, is left out.
+Slots a late tick ran past (skipped, not burst) are counted as missed, per window.
 
     python -m benchmarks.stereo [--cycles N] [--seconds S] [--window W]
 """
@@ -26,6 +29,7 @@ import math
 import os
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -33,13 +37,13 @@ import cv2
 import numpy as np
 
 from avapp.camera import load_rig
-from avapp.messages import CompressedImage
+from avapp.messages import CompressedImage, ObstacleList
 from avapp.pipeline.stereo import StageTimes, StereoConfig, StereoObstacles, decode_pair
 from avapp.runtime import Inputs, Outputs
 from avapp.sim.cameras import RigRenderer
 from avapp.sim.render import SceneRenderer
 from avapp.sim.scenario import Pose2D, load_scenario
-from avapp.topics import CONTROL_COMMAND
+from avapp.topics import CONTROL_COMMAND, OBSTACLES
 
 
 def frames() -> dict[str, CompressedImage]:
@@ -63,8 +67,8 @@ def cycle(work: StereoObstacles, jpegs: dict[str, CompressedImage], times: Stage
 SETTLE_S = 0.3
 
 
-def tick_lateness_s(ticks_s: list[float], period_s: float) -> list[tuple[float, float]]:
-    """(tick time, lateness) of each tick of a periodic task, from its wake-up times.
+def tick_lateness_s(ticks_s: list[float], period_s: float) -> list[tuple[float, float, int]]:
+    """(tick time, lateness, slot) of each tick of a periodic task, from its wake-up times.
 
     The schedule is ``run_periodic``'s: slot n at ``t0 + n period``, the next slot after
     a tick the following one, or the one the tick ran into when it was late (missed slots
@@ -73,11 +77,11 @@ def tick_lateness_s(ticks_s: list[float], period_s: float) -> list[tuple[float, 
     if not ticks_s:
         return []
     t0 = ticks_s[0]
-    out = [(t0, 0.0)]
+    out = [(t0, 0.0, 0)]
     slot = 0
     for t in ticks_s[1:]:
         slot = max(slot + 1, math.floor((out[-1][0] - t0) / period_s + 1e-9))
-        out.append((t, t - (t0 + slot * period_s)))
+        out.append((t, t - (t0 + slot * period_s), slot))
     return out
 
 
@@ -101,11 +105,18 @@ def windowed_run(seconds: float, window_s: float, overrides: tuple[str, ...]) ->
         def stereo_on(now_s: float) -> bool:
             return int(now_s // window_s) % 2 == 0
 
+        last: list[ObstacleList] = []
+
         async def gated(inputs: Inputs, now_s: float) -> Outputs:
             if not stereo_on(now_s):
-                return {}
+                # No work; the last obstacles again, restamped, so that the watchdog still holds the car
+                # at the cube (it stands there from the first window on: in base_link they stay put).
+                return {OBSTACLES: replace(last[-1], stamp_s=now_s - 0.1)} if last else {}
             cycles[True] += 1
-            return await work(inputs, now_s)
+            out = await work(inputs, now_s)
+            if isinstance(listed := out.get(OBSTACLES), ObstacleList):
+                last.append(listed)
+            return out
 
         node.step = gated  # type: ignore[method-assign]
         # The controller's ticks on the app's clock (the windows' clock): when each step began.
@@ -124,14 +135,22 @@ def windowed_run(seconds: float, window_s: float, overrides: tuple[str, ...]) ->
             raise SystemExit(f"the run failed with exit code {code}")
         summary = json.loads((Path(out) / "summary.json").read_text())
     late: dict[bool, list[float]] = {True: [], False: []}
-    for t, lateness in tick_lateness_s(ticks_s, CONTROL_COMMAND.period_s):
+    missed = {True: 0, False: 0}  # slots skipped: the tick before ran past them
+    period_s = CONTROL_COMMAND.period_s
+    ticks = tick_lateness_s(ticks_s, period_s)
+    for (t, lateness, slot), (_, _, before) in zip(ticks[1:], ticks, strict=False):
         if t % window_s >= SETTLE_S:
             late[stereo_on(t)].append(lateness)
+        for skipped in range(before + 1, slot):
+            due_s = ticks[0][0] + skipped * period_s
+            if due_s % window_s >= SETTLE_S:
+                missed[stereo_on(due_s)] += 1
     return {
         "late": late,
+        "missed": missed,
         "cycles": cycles[True],
         "load": (load_before, os.getloadavg()),
-        "realtime_factor": summary["realtime_factor"],
+        "overruns": summary["control_overruns"],
         "collisions": summary["collisions"],
     }
 
@@ -182,15 +201,15 @@ def main() -> None:
     (b1, b5, _), (a1, a5, _) = result["load"]
     print(
         f"one real-time run, boxes scenario, {args.seconds:g} s, stereo in alternate {args.window:g} s windows"
-        f" ({result['cycles']} cycles = {result['cycles'] / (args.seconds / 2):.1f} Hz while on); realtime factor"
-        f" {result['realtime_factor']:.3f}; load average (1, 5 min) {b1:.2f} {b5:.2f} before, {a1:.2f} {a5:.2f} after"
+        f" ({result['cycles']} cycles = {result['cycles'] / (args.seconds / 2):.1f} Hz while on); the run's control"
+        f" overruns {result['overruns']}; load average (1, 5 min) {b1:.2f} {b5:.2f} before, {a1:.2f} {a5:.2f} after"
     )
-    print(f"{'control tick lateness':30s} {'ticks':>6s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s}")
-    for label, on in (("stereo off", False), ("stereo on (10 Hz)", True)):
+    print(f"{'control tick lateness':30s} {'ticks':>6s} {'missed':>7s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s}")
+    for label, on in (("stereo off", False), ("stereo on", True)):
         late = np.array(result["late"][on]) * 1e3
         print(
-            f"  {label:28s} {len(late):6d} {np.percentile(late, 50):8.2f} {np.percentile(late, 99):8.2f}"
-            f" {late.max():8.2f}"
+            f"  {label:28s} {len(late):6d} {result['missed'][on]:7d} {np.percentile(late, 50):8.2f}"
+            f" {np.percentile(late, 99):8.2f} {late.max():8.2f}"
         )
 
 
