@@ -23,6 +23,7 @@ AddonFactory = Callable[["BuildContext", "Devices"], "list[Node]"]
 # name -> "module:function"; tick order among them is the producers-first order of the runner.
 ADDONS: dict[str, str] = {
     "stereo": "avapp.pipeline.stereo:stereo_nodes",
+    "degraded": "avapp.safety.degraded:degraded_nodes",
     "view": "avapp.view.nodes:view_nodes",
 }
 

@@ -49,6 +49,7 @@ from avapp.runtime import (
     order_nodes,
     run_node,
 )
+from avapp.safety.degraded import DEGRADED
 from avapp.safety.gate import SafetyGate
 from avapp.safety.liveness import GuardThread, LoopGuard, LoopGuardNode
 from avapp.topics import (
@@ -198,7 +199,13 @@ class App:
         own.extend(self._driver_nodes())
         addons = build_addons(self.ctx, self.devices)
         own.extend(addons)
-        own.extend(self._watchdog_nodes(stereo=any(OBSTACLES in node.outputs for node in [*self.parts.nodes, *addons])))
+        producers = [*self.parts.nodes, *addons]
+        own.extend(
+            self._watchdog_nodes(
+                stereo=any(OBSTACLES in node.outputs for node in producers),
+                degraded=any(DEGRADED in node.outputs for node in producers),
+            )
+        )
         if options.status_line:
             own.append(StatusLine(self.mission.name, config.logging.status_line_hz))
         wrap = self.parts.wrap_node
@@ -251,7 +258,7 @@ class App:
             nodes.append(DriverModesNode(modes))
         return nodes
 
-    def _watchdog_nodes(self, *, stereo: bool) -> list[Node]:
+    def _watchdog_nodes(self, *, stereo: bool, degraded: bool) -> list[Node]:
         """The collision watchdog, on the mission's map and the configured map file."""
         wd = self.config.watchdog
         if not wd.enabled:
@@ -273,6 +280,7 @@ class App:
                 obstacle_outlines=outlines,
                 arming=self.config.safety.require_arming,
                 stereo=stereo,
+                degraded=degraded,
             )
         ]
 

@@ -25,6 +25,7 @@ from avapp.pipeline.prediction import PredictionConfig
 from avapp.pipeline.stereo import StereoConfig
 from avapp.profiles import CONTROL_PROFILES, PROFILES, SECTION_NOTES
 from avapp.profiles import ControlProfile as ControlProfile  # re-exported: the type of Config.control
+from avapp.safety.degraded import DegradedConfig
 from avapp.safety.gate import SafetyConfig
 from avapp.safety.liveness import LivenessConfig
 from avapp.safety.watchdog import WatchdogConfig
@@ -322,6 +323,10 @@ class Config(Settings):
     watchdog: WatchdogConfig = field(
         default_factory=WatchdogConfig,
         metadata=section("the collision watchdog: every command's swept footprint against the known obstacles"),
+    )
+    degraded: DegradedConfig = field(
+        default_factory=DegradedConfig,
+        metadata=section("degraded modes: a camera or the cones lost cap the speed and blind the floor (hazard H10)"),
     )
     gamepad: GamepadSettings = field(default_factory=GamepadSettings, metadata=section("the driver's pad and modes"))
     cameras: CamerasConfig = field(default_factory=CamerasConfig, metadata=section("the car's stereo cameras"))

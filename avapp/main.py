@@ -217,13 +217,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if options.top_speed_mps is None and any(text.partition("=")[0].strip() == key for text in args.set):
             options = replace(options, top_speed_mps=config.control[platform.vehicle_name].speed.top_speed_mps)
             platform.options = options
-        if args.sim:
-            from avapp.sim.restart import check_restart, restart_main, wants_restart
-
-            if wants_restart(options):
-                # A killed process and the one systemd starts after it, on the same simulated car.
-                check_restart(options)
-                return _run_loop(restart_main(config, options))
+        own_run = platform.own_run()  # the simulator's process restart: two apps, one after the other
+        if own_run is not None:
+            return _run_loop(own_run)
         from avapp import service
         from avapp.app import App
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import importlib
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 from typing import Any
@@ -98,6 +98,10 @@ class Platform(ABC):
     @abstractmethod
     def build(self, ctx: BuildContext) -> Parts:
         """Open the devices and make the platform's nodes; raise the project's errors."""
+
+    def own_run(self) -> Coroutine[Any, Any, int] | None:
+        """A run the platform acts out itself instead of one app's (the simulator's process restart), or None."""
+        return None
 
 
 def platform_class(name: str) -> type[Platform]:

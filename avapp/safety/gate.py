@@ -87,6 +87,7 @@ class Reason(Enum):
     TOP_SPEED_LIMITED = "top_speed_limited"
     LATERAL_ACCEL_LIMITED = "lateral_accel_limited"
     POSE_UNKNOWN = "pose_unknown"  # the watchdog cannot place the mapped obstacles: no motion
+    DEGRADED_LIMITED = "degraded_limited"  # a degraded mode's speed cap (a camera or the cones lost)
     WATCHDOG_STALE = "watchdog_stale"  # no verdict on this command: nothing is judged, stop
     LOOP_STALLED = "loop_stalled"  # the loop guard braked from outside a stalled event loop
     LOW_BATTERY = "low_battery"  # the VESC reports under-voltage (fault code 2): a battery swap
@@ -123,6 +124,7 @@ SEVERITY: dict[Reason, Severity] = {
     Reason.TOP_SPEED_LIMITED: Severity.INFO,
     Reason.LATERAL_ACCEL_LIMITED: Severity.INFO,
     Reason.POSE_UNKNOWN: Severity.INFO,
+    Reason.DEGRADED_LIMITED: Severity.INFO,
     Reason.WATCHDOG_STALE: Severity.SOFT_STOP,
     Reason.LOOP_STALLED: Severity.IMMEDIATE_STOP,
     # The motor still works: brake gently, steering held, and stay stopped.
@@ -135,7 +137,13 @@ FAULT_REASONS: dict[int, Reason] = {2: Reason.LOW_BATTERY, 5: Reason.OVER_TEMPER
 
 # The watchdog's reasons that change what is sent (the others only explain it).
 VETOES: frozenset[Reason] = frozenset(
-    {Reason.COLLISION_BRAKE, Reason.COLLISION_LIMITED, Reason.COLLISION_STEER, Reason.POSE_UNKNOWN}
+    {
+        Reason.COLLISION_BRAKE,
+        Reason.COLLISION_LIMITED,
+        Reason.COLLISION_STEER,
+        Reason.POSE_UNKNOWN,
+        Reason.DEGRADED_LIMITED,
+    }
 )
 
 # Events that stay until the process restarts: a faulted motor controller or a

@@ -49,6 +49,7 @@ from avapp.configload import Settings, setting
 from avapp.messages import CollisionVerdict, ConeDetections, ControlCommand, ObstacleList, VehicleState
 from avapp.pipeline.odometry import speed_from_erpm
 from avapp.runtime import Inputs, Node, Outputs, Rate
+from avapp.safety.degraded import DEGRADED, DegradedMode
 from avapp.topics import (
     COLLISION_VERDICT,
     CONES,
@@ -75,6 +76,9 @@ COLLISION_STEER = "collision_steer"  # the steering is held off a path into the 
 TOP_SPEED_LIMITED = "top_speed_limited"
 LATERAL_ACCEL_LIMITED = "lateral_accel_limited"  # the steering is capped at speed
 POSE_UNKNOWN = "pose_unknown"  # mapped obstacles cannot be placed: moving is refused
+DEGRADED_LIMITED = "degraded_limited"  # a degraded mode's speed cap (avapp.safety.degraded) holds the car back
+# Above a degraded mode's cap by this much the car brakes down to it (below, the duty cap holds it).
+DEGRADED_BRAKE_ABOVE_MPS = 0.05
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -711,6 +715,7 @@ class CollisionWatchdog(Node):
         obstacle_outlines: Any = (),
         arming: bool = True,
         stereo: bool = False,
+        degraded: bool = False,
     ) -> None:
         self.config = config
         self.vehicle = vehicle
@@ -761,6 +766,9 @@ class CollisionWatchdog(Node):
         self._obstacles_key: tuple[int, int, int, int] | None = None
         self._obstacles: tuple[FloatArray, FloatArray, FloatArray] = (np.zeros(0), np.zeros(0), np.zeros(0))
         self._last_obstacles_stamp_s = -math.inf
+        # The blind floor of the lost cameras (degraded modes), in the map frame, and which cameras.
+        self._blind_xy = np.zeros((0, 2))
+        self._blind_lost: tuple[str, ...] = ()
         if arming:
             from avapp.safety.modes_node import DRIVE_MODE
 
@@ -779,6 +787,10 @@ class CollisionWatchdog(Node):
         self.obstacles_topic: TopicSpec[Any] | None = OBSTACLES if stereo else None
         if stereo:
             self.inputs = (*self.inputs, OBSTACLES)
+        # The degraded modes' speed cap and blind floor, when their node runs (``degraded``).
+        self.degraded_topic: TopicSpec[Any] | None = DEGRADED if degraded else None
+        if degraded:
+            self.inputs = (*self.inputs, DEGRADED)
 
     def step(self, inputs: Inputs, now_s: float) -> Outputs:
         mode = inputs.fresh(self.drive_mode) if self.drive_mode is not None else None
@@ -800,7 +812,9 @@ class CollisionWatchdog(Node):
         pose = self._pose_now(state, now_s)
         # Where the wheels point now (the servo slews towards the command): the estimate's steering.
         steer_now = state.steer_angle_rad if state is not None else math.nan
-        verdict = self.judge(steer_rad, duty, brake_share, speed_mps, age_s, pose, now_s, steer_now)
+        degraded = inputs.fresh(self.degraded_topic) if self.degraded_topic is not None else None
+        self._pin_blind(degraded)
+        verdict = self.judge(steer_rad, duty, brake_share, speed_mps, age_s, pose, now_s, steer_now, degraded)
         return {COLLISION_VERDICT: verdict}
 
     def _remember(self, cones: ConeDetections | None, obstacles: ObstacleList | None, now_s: float) -> None:
@@ -827,6 +841,21 @@ class CollisionWatchdog(Node):
                 self._stereo_xy, self._stereo_r = _to_frame(arr[:, :2], pose), np.maximum(arr[:, 2], 0.0)
                 self._stereo_s = now_s
                 self._stereo_version += 1
+
+    def _pin_blind(self, degraded: DegradedMode | None) -> None:
+        """A new set of lost cameras: their blind floor's edge pinned to the map through the pose then."""
+        lost = degraded.lost_cameras if degraded is not None else ()
+        if lost == self._blind_lost:
+            return
+        pose = self._poses.at(degraded.stamp_s) if degraded is not None else None
+        if degraded is not None and lost and pose is None:
+            return  # no pose yet to pin it with: the next message tries again
+        self._blind_lost = lost
+        if degraded is None or not lost or pose is None:
+            self._blind_xy = np.zeros((0, 2))
+            return
+        edge = np.column_stack([np.asarray(degraded.blind_x_m), np.asarray(degraded.blind_y_m)]).reshape(-1, 2)
+        self._blind_xy = _to_frame(edge, pose)
 
     def _pose_now(self, state: VehicleState | None, now_s: float) -> tuple[float, float, float] | None:
         """The estimate carried forward from its stamp to now (constant speed and yaw rate)."""
@@ -922,6 +951,7 @@ class CollisionWatchdog(Node):
         pose: tuple[float, float, float] | None,
         now_s: float,
         steer_now_rad: float = math.nan,
+        degraded: DegradedMode | None = None,
     ) -> CollisionVerdict:
         """The verdict on one command (pure given the memory): the zones, the allowed speed, what to cap."""
         cfg = self.config
@@ -958,6 +988,14 @@ class CollisionWatchdog(Node):
                 reasons.append(POSE_UNKNOWN)
         else:
             points_x, points_y, radii = self._known_obstacles_xy(pose, now_s)
+            if len(self._blind_xy):
+                # The floor only a lost camera saw is occupied, where it was at the loss: map -> rear axle.
+                x, y, yaw = pose
+                c, s = math.cos(yaw), math.sin(yaw)
+                dx, dy = self._blind_xy[:, 0] - x, self._blind_xy[:, 1] - y
+                points_x = np.concatenate([points_x, c * dx + s * dy + self.vehicle.cg_to_rear_m])
+                points_y = np.concatenate([points_y, -s * dx + c * dy])
+                radii = np.concatenate([radii, np.full(len(dx), self.lateral_margin_m)])
             considered = len(points_x)
             # As far as a stop from the fastest the car may go needs; a faster car brakes on a shorter sweep.
             steps = math.ceil(self.max_range_m / self.arc_step_m)
@@ -1008,16 +1046,23 @@ class CollisionWatchdog(Node):
         moving_that_way = (direction > 0 and duty > 0.0) or (direction < 0 and duty < 0.0)
         # A stopped car is held by the duty cap (0 towards a contact), not braked: it may still steer away.
         brake = bool(not stopped and (speed > allowed or brake_on_commanded_path))
+        # A degraded mode's cap (a camera or the cones lost): braked down to it, then held to it.
+        cap = degraded.speed_cap_mps if degraded is not None else math.inf
+        over_cap = not stopped and speed > cap + DEGRADED_BRAKE_ABOVE_MPS
         duty_limit = math.inf
         if brake:
             reasons.append(COLLISION_BRAKE)
+        elif over_cap:
+            brake = True
+            reasons.append(DEGRADED_LIMITED)
         elif wants_motion and moving_that_way:
-            cap_speed = min(allowed, top)
+            cap_speed = min(allowed, top, cap)
             if math.isfinite(cap_speed):
                 gap = cap_speed - (speed if math.isfinite(speed) else 0.0)
                 duty_limit = max(self._ff_duty_per_mps * cap_speed + cfg.speed_kp_duty_per_mps * gap, 0.0)
                 if abs(duty) > duty_limit:
-                    reasons.append(COLLISION_LIMITED if allowed <= top else TOP_SPEED_LIMITED)
+                    limited = COLLISION_LIMITED if allowed <= min(top, cap) else TOP_SPEED_LIMITED
+                    reasons.append(DEGRADED_LIMITED if cap < min(allowed, top) else limited)
         curvature = math.tan(steer_rad) / self.vehicle.wheelbase_m
         margin_m = free_m - stop_m
         warn = brake or (math.isfinite(speed) and not stopped and margin_m < speed * cfg.warn_time_s)

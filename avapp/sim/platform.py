@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Coroutine
 from typing import Any
 
 import numpy as np
@@ -203,6 +204,15 @@ class SimPlatform(Platform):
         windows += [parse_fault(text) for text in options.faults]
         self.faults = FaultPlan(windows, real_time=not options.fast)
         self.world: SimWorld | None = None  # made by build()
+
+    def own_run(self) -> Coroutine[Any, Any, int] | None:
+        """With ``--fault process_kill@T+D``: the killed process and the one started after it (avapp.sim.restart)."""
+        from avapp.sim.restart import check_restart, restart_main, wants_restart
+
+        if not wants_restart(self.options):
+            return None
+        check_restart(self.options)  # a ConfigError (one line) where it cannot be acted out
+        return restart_main(self.config, self.options)
 
     @classmethod
     def list_scenarios(cls) -> list[tuple[str, str]]:

@@ -152,6 +152,7 @@ TRIGGERS: dict[Reason, Callable[[SafetyGate, float], dict[str, Any]]] = {
     Reason.TOP_SPEED_LIMITED: lambda g, t: _verdict(g, t, "top_speed_limited", duty_limit=0.1),
     Reason.LATERAL_ACCEL_LIMITED: lambda g, t: _verdict(g, t, "lateral_accel_limited", steer_limit_rad=0.05),
     Reason.POSE_UNKNOWN: lambda g, t: _verdict(g, t, "pose_unknown", duty_limit=0.0),
+    Reason.DEGRADED_LIMITED: lambda g, t: _verdict(g, t, "degraded_limited", duty_limit=0.1),
     Reason.WATCHDOG_STALE: lambda g, t: _no_verdict(g),
     Reason.LOOP_STALLED: lambda g, t: {"extra": frozenset({Reason.LOOP_STALLED})},
     Reason.LOW_BATTERY: lambda g, t: {"telemetry": _telemetry(t, fault=2)},
