@@ -115,7 +115,7 @@ class ConeMapMessage:
 CONE_MAP = TopicSpec(
     "cone_map",
     ConeMapMessage,
-    2.0,
+    5.0,
     "estimator",
     "the cone map the estimator matches against (known map, or the one SLAM builds), map frame",
 )

@@ -6,11 +6,14 @@ and the current heading (``a`` along it, ``l`` to its left); a cone with
 ``min_lateral_m < |l| < max_lateral_m`` belongs to the left (``l > 0``) or
 the right row. Each row's lateral offset at the step point is interpolated
 between its nearest cone behind and its nearest cone ahead (within
-``window_m`` along the heading), so that a missing cone is bridged by its
-neighbours: on the parabola through them and the next cone out (a chord
-lies inside a bending row's arc), or on their chord when that parabola
-bows more than ``max_bow_m`` from it; with only one of them, within ``single_cone_m``, that cone's
-offset is used. Then:
+``window_m``, 1 m, along the heading), so that a missing cone is bridged by
+its neighbours (not a longer gap: a curve that SLAM has not mapped yet must
+not be bridged by a chord). Where the next cone out is about as far from
+them as they are from each other, on the parabola through the three (a
+chord lies inside a bending row's arc: 1.6 cm for 0.48 m on 1.8 m) unless
+it bows more than ``max_bow_m`` from the chord, else on the chord. With
+only one of them, within ``single_cone_m``, that cone's offset is used.
+Then:
 
 - both rows seen: the vertex is the midpoint, and the half track width is
   updated (a running mean, ``width_smoothing``);
@@ -22,10 +25,13 @@ A vertex moves at most ``max_curvature_1pm step_m^2`` sideways from the
 straight step (a cone of another row, or the end of a row's gap, bends the
 line by little, over several steps); the heading of the next step is that
 of the last ``heading_points`` vertices (a chord, not one step: a cone's
-noise does not turn the march), and the vertices are smoothed by a moving average over ``2 smooth_points
-+ 1`` of them. No colours are needed: the rows are told apart by side.
-Closed courses are driven on by marching on: after a lap the cones ahead
-are the first ones again.
+noise does not turn the march), and the vertices are smoothed by a moving
+average over ``2 smooth_points + 1`` of them. Across a gap longer than the
+window the line goes on along its heading beside the last cones: at the
+1.5 m gap between cone-track's last and first cones it strays by up to
+6 cm. No colours are needed: the rows are told apart by side. Closed
+courses are driven on by marching on: after a lap the cones ahead are the
+first ones again.
 
 **The path the car follows** (``ConePathController``, the ``controller``
 node when the route comes from the cones): it marches over the map the
@@ -77,7 +83,11 @@ class ConePathConfig(Settings):
     )
     max_lateral_m: float = setting(0.75, unit="m", above=0.0, help="a cone farther from the line belongs to no row")
     window_m: float = setting(
-        1.6, unit="m", above=0.0, help="how far along the line a row's cones bracket a vertex (bridges missing cones)"
+        1.0,
+        unit="m",
+        above=0.0,
+        help="how far along the line a row's cones bracket a vertex (bridges a missing cone; longer gaps are bridged"
+        " by one cone and the heading: a longer window would bridge a curve SLAM has not mapped yet by a chord)",
     )
     max_bow_m: float = setting(
         0.05,
@@ -100,7 +110,7 @@ class ConePathConfig(Settings):
     )
     smooth_points: int = setting(2, min=0, max=20, help="moving average over 2 n + 1 vertices")
     freeze_ahead_m: float = setting(
-        1.0, unit="m", min=0.0, help="replanning keeps the path up to this far ahead of the car"
+        0.6, unit="m", min=0.0, help="replanning keeps the path up to this far ahead of the car (beyond the look-ahead)"
     )
 
 
@@ -137,6 +147,10 @@ def _row_offset(a: FloatArray, lat: FloatArray, cfg: ConePathConfig) -> float | 
         k = others[np.argmin(np.abs(a[others]))]
         ai, aj, ak = float(a[i]), float(a[j]), float(a[k])
         li, lj, lk = float(lat[i]), float(lat[j]), float(lat[k])
+        # Only along evenly spaced cones: across a gap the parabola would carry a bend into it.
+        third_gap = ai - ak if ak < ai else ak - aj
+        if not 0.5 <= third_gap / (aj - ai) <= 2.0:
+            return linear
         quad = (
             li * (aj * ak) / ((ai - aj) * (ai - ak))
             + lj * (ai * ak) / ((aj - ai) * (aj - ak))

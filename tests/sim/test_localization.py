@@ -75,7 +75,7 @@ def test_slam_maps_cone_track_while_driving_the_path_from_its_cones(run_sim: Run
     assert s["cte_rms_m"] <= 0.05  # against the hand-written route the cones were laid along
     maps = [m.message for m in read_messages(out / "log.mcap", [CONE_MAP.name])]
     assert maps[0].source == "slam" and maps[0].stamp_s == 0.0 and len(maps[0].cones) == 0
-    assert len(maps) >= 2 * s["duration_s"] * 0.9  # 2 Hz, to the end
+    assert CONE_MAP.rate_hz is not None and len(maps) >= CONE_MAP.rate_hz * s["duration_s"] * 0.9  # to the end
     built = last_logged_map(out)
     result = compare_maps(built.xy, load_scenario("cone-track").cones_xy)
     assert len(built) == 102 and result.missing == 0 and result.extra == 0

@@ -84,8 +84,8 @@ def test_cone_track_centre_line_is_its_route_within_a_few_cm() -> None:
         p = route.project(x, y, hint_index=hint)
         hint = p.index
         errors.append(p.cross_track_error_m)
-    assert np.sqrt(np.mean(np.square(errors))) < 0.015
-    assert np.max(np.abs(errors)) < 0.03  # at the lap's end: a 1.5 m gap between its last and first cones
+    assert np.sqrt(np.mean(np.square(errors))) < 0.012
+    assert np.max(np.abs(errors)) < 0.06  # at the lap's end: a 1.5 m gap between its last and first cones
 
 
 def _planner(route_length_m: float, goal: tuple[float, float], lap_m: float = 0.0) -> ConePlanner:
