@@ -1029,6 +1029,8 @@ def stereo_nodes(ctx: BuildContext, devices: Devices) -> list[Node]:
         return work
 
     topics = {name: camera_topic(name, ctx.config.drivers.camera_rate_hz) for name in names}
-    node = StereoNode(build, topics, rate_hz=config.rate_hz, match_width_px=config.width_px)
+    node = StereoNode(
+        build, topics, rate_hz=config.rate_hz, match_width_px=config.width_px, min_latency_s=config.min_latency_s
+    )
     node.limit_threads(config.opencv_threads)
     return [node]
