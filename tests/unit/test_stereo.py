@@ -379,3 +379,37 @@ def test_the_node_turns_a_bad_frame_into_one_fault_and_recovers_on_good_frames()
     recovered = good[EVENTS.name]
     assert isinstance(recovered, AppEvent) and recovered.kind == "device_recovered"
     node.close()
+
+
+def test_the_node_holds_its_obstacles_until_min_latency_after_the_capture() -> None:
+    import asyncio
+
+    from avapp.drivers.nodes import camera_topic
+    from avapp.messages import ObstacleList
+    from avapp.pipeline.stereo import StereoNode
+    from avapp.runtime import Inputs
+    from avapp.topics import ALL_TOPICS, OBSTACLES, Bus
+
+    work, frames = _front_frames(0)
+    left, right = frames["front"]
+    _, data = cv2.imencode(".jpg", np.concatenate([left, right], axis=1), [cv2.IMWRITE_JPEG_QUALITY, 95])
+    topic = camera_topic("front", 10.0)
+    node = StereoNode(lambda size: work, {"front": topic}, rate_hz=10.0, match_width_px=320, min_latency_s=0.15)
+    bus = Bus((*ALL_TOPICS, topic, OBSTACLES))
+    inputs = Inputs(bus, node)
+
+    def step(image: CompressedImage | None, now_s: float) -> object:
+        if image is not None:
+            bus.publish(topic, image, now_s)
+        inputs.now_s = now_s
+        return asyncio.run(node.step(inputs, now_s)).get(OBSTACLES)
+
+    assert step(CompressedImage(0.26, "camera_front", "jpeg", bytes(data), 1), 0.3) is None  # worked, not yet due
+    assert step(CompressedImage(0.30, "camera_front", "jpeg", bytes(data), 2), 0.4) is None  # 0.26 + 0.15 > 0.4
+    # Both are due at 0.5: the latest goes out (the topic keeps the latest), the older is dropped.
+    due = step(CompressedImage(0.46, "camera_front", "jpeg", bytes(data), 3), 0.5)
+    assert isinstance(due, ObstacleList) and due.stamp_s == 0.30
+    assert step(None, 0.6) is None  # 0.46 + 0.15 > 0.6
+    last = step(None, 0.7)
+    assert isinstance(last, ObstacleList) and last.stamp_s == 0.46
+    node.close()
