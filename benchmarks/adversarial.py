@@ -33,7 +33,7 @@ from avapp import log
 from avapp.app import App
 from avapp.config import Config, load_config
 from avapp.platform import RunOptions
-from avapp.sim.families import FAMILIES, RunJudgement, StopAt, judge_run, stops_at
+from avapp.sim.families import RunJudgement, StopAt, course_map_outlines, judge_run, stops_at
 from avapp.sim.platform import SimPlatform
 from avapp.sim.scenario import load_scenario
 
@@ -64,9 +64,7 @@ class FamilyMapPlatform(SimPlatform):
     """
 
     def mission(self) -> Mission:
-        mission = super().mission()
-        family = FAMILIES.get(self.scenario.name)
-        return mission if family is None else replace(mission, obstacle_outlines=family.map_outlines(self.scenario))
+        return replace(super().mission(), obstacle_outlines=course_map_outlines(self.scenario))
 
     def _gamepad(self, ctx: BuildContext, world: SimWorld) -> Gamepad:
         return super()._gamepad(replace(ctx, mission=super().mission()), world)

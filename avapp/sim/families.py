@@ -177,6 +177,12 @@ FAMILIES: dict[str, Family] = {
 }
 
 
+def course_map_outlines(scenario: Scenario) -> tuple[FloatArray, ...]:
+    """What the course's map (the watchdog's) has of a scenario: its family's ``map_outlines``, else everything."""
+    family = FAMILIES.get(scenario.name)
+    return (family.map_outlines if family is not None else _everything)(scenario)
+
+
 @dataclass(frozen=True)
 class RunJudgement:
     """What a family's run shows: collisions, stops, and how long the car stood after each."""
