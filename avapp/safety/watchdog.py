@@ -236,6 +236,8 @@ _BOUND_MARGIN_M = 1e-4
 _STRAIGHT_BELOW_RAD = 1e-3
 # Up to this many pairs, tested one by one rather than as arrays.
 _PAIRS_ONE_BY_ONE = 256
+# Up to this many points, the windows of poses worked out one by one rather than as arrays.
+_WINDOWS_ONE_BY_ONE = 12
 
 
 # An arc's poses: the rear axle's x, y, the heading's cosine and sine, the heading; a row per pose.
@@ -451,10 +453,15 @@ class SweepTargets:
             arc_m = (n - start) * abs(dsigma)
             margin_m = _BOUND_MARGIN_M + abs(turn_rad) * (arc_m + self.corner_m)
             candidates = (np.abs(uy) <= half_y + margin_m).nonzero()[0]
-            for j, x in zip(candidates.tolist(), ux[candidates].tolist(), strict=True):
-                shift_lo, shift_hi = x - hi_x - margin_m, x - lo_x + margin_m
-                k_lo, k_hi = (shift_lo, shift_hi) if dsigma > 0.0 else (shift_hi, shift_lo)
-                self._add_range(ranges, j, k_lo / dsigma, k_hi / dsigma, start)
+            if len(candidates) > _WINDOWS_ONE_BY_ONE:
+                x_c = ux[candidates]
+                shifts = (x_c - hi_x - margin_m) / dsigma, (x_c - lo_x + margin_m) / dsigma
+                self._add_ranges(ranges, candidates, *(shifts if dsigma > 0.0 else shifts[::-1]), start)
+            else:
+                for j, x in zip(candidates.tolist(), ux[candidates].tolist(), strict=True):
+                    shift_lo, shift_hi = x - hi_x - margin_m, x - lo_x + margin_m
+                    k_lo, k_hi = (shift_lo, shift_hi) if dsigma > 0.0 else (shift_hi, shift_lo)
+                    self._add_range(ranges, j, k_lo / dsigma, k_hi / dsigma, start)
         else:
             # The centre in the frame of the pose at ``start``: (0, radius), the chords' circle.
             radius_m = dsigma / (2.0 * math.sin(0.5 * dtheta))
@@ -480,6 +487,17 @@ class SweepTargets:
                 return self._first_contact_full(poses or arc_poses(curvatures, dsigma), start, n + 1)
             two_pi = 2.0 * math.pi
             phi_lo, phi_hi = min(0.0, turn_rad), max(0.0, turn_rad)
+            if len(candidates) > _WINDOWS_ONE_BY_ONE:
+                alpha = np.arctan2(sign * ux[candidates], -sign * vy[candidates])
+                w_lo, w_hi = alpha - beta_hi, alpha - beta_lo
+                turns_lo, turns_hi = np.ceil((phi_lo - w_hi) / two_pi), np.floor((phi_hi - w_lo) / two_pi)
+                if float(np.maximum.reduce(turns_hi - turns_lo)) <= 0.0:
+                    # At most one turn of each window within the arc's turns.
+                    within = (turns_lo <= turns_hi).nonzero()[0]
+                    a, b = (w_lo[within] + turns_lo[within] * two_pi), (w_hi[within] + turns_lo[within] * two_pi)
+                    k_lo, k_hi = (a / dtheta, b / dtheta) if dtheta > 0.0 else (b / dtheta, a / dtheta)
+                    self._add_ranges(ranges, candidates[within], k_lo, k_hi, start)
+                    candidates = candidates[:0]
             for j, x, y in zip(candidates.tolist(), ux[candidates].tolist(), vy[candidates].tolist(), strict=True):
                 alpha = math.atan2(sign * x, -sign * y)
                 w_lo, w_hi = alpha - beta_hi, alpha - beta_lo
@@ -498,6 +516,28 @@ class SweepTargets:
         k_last = min(math.ceil(k_hi) + start, self.steps)
         if k_first <= k_last:
             ranges.append((k_first, k_last, j))
+
+    def _add_ranges(
+        self,
+        ranges: list[tuple[int, int, int]],
+        points: npt.NDArray[np.intp],
+        k_lo: FloatArray,
+        k_hi: FloatArray,
+        start: int,
+    ) -> None:
+        """``_add_range`` for many points at once."""
+        k_first = np.maximum(np.floor(k_lo), 0.0) + start
+        k_last = np.minimum(np.ceil(k_hi) + start, float(self.steps))
+        ok = (k_first <= k_last).nonzero()[0]
+        if len(ok):
+            ranges.extend(
+                zip(
+                    k_first[ok].astype(np.int64).tolist(),
+                    k_last[ok].astype(np.int64).tolist(),
+                    points[ok].tolist(),
+                    strict=True,
+                )
+            )
 
     def _first_contact_pairs(self, ranges: list[tuple[int, int, int]], poses: Poses) -> float:
         """The first pose whose box holds a point, among each point's ``(first, last, point)``; pair by pair."""
