@@ -54,8 +54,9 @@ Per pair and frame (``StereoObstacles.process``):
    keeps only a message's obstacles, so what it must still know is in every message.
 
 SGBM spreads over every core OpenCV has; beside the 100 Hz loop that lengthened the control
-period (``benchmarks/stereo.py``: p99 lateness 1.2 -> 11 ms on 2 cores), so the node
-leaves a core free (``opencv_threads``, process-wide while it runs).
+period (a 100 Hz task beside the cycles: p99 lateness 1.2 -> 11 ms on 2 cores), so the node
+leaves a core free (``opencv_threads``, process-wide while it runs); ``benchmarks/stereo.py``
+measures the app's own control ticks with the node working and idle in one run.
 
 The node (``StereoNode``) reads the cameras' latest frames (the side-by-side JPEG
 ``camera_<name>`` topics, decoded grey, at half size when the eyes are at least twice the
