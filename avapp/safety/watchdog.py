@@ -488,15 +488,15 @@ class SweepTargets:
             two_pi = 2.0 * math.pi
             phi_lo, phi_hi = min(0.0, turn_rad), max(0.0, turn_rad)
             if len(candidates) > _WINDOWS_ONE_BY_ONE:
-                alpha = np.arctan2(sign * ux[candidates], -sign * vy[candidates])
-                w_lo, w_hi = alpha - beta_hi, alpha - beta_lo
-                turns_lo, turns_hi = np.ceil((phi_lo - w_hi) / two_pi), np.floor((phi_hi - w_lo) / two_pi)
+                alphas = np.arctan2(sign * ux[candidates], -sign * vy[candidates])
+                lows, highs = alphas - beta_hi, alphas - beta_lo
+                turns_lo, turns_hi = np.ceil((phi_lo - highs) / two_pi), np.floor((phi_hi - lows) / two_pi)
                 if float(np.maximum.reduce(turns_hi - turns_lo)) <= 0.0:
                     # At most one turn of each window within the arc's turns.
                     within = (turns_lo <= turns_hi).nonzero()[0]
-                    a, b = (w_lo[within] + turns_lo[within] * two_pi), (w_hi[within] + turns_lo[within] * two_pi)
-                    k_lo, k_hi = (a / dtheta, b / dtheta) if dtheta > 0.0 else (b / dtheta, a / dtheta)
-                    self._add_ranges(ranges, candidates[within], k_lo, k_hi, start)
+                    first_turn = turns_lo[within] * two_pi
+                    k_a, k_b = (lows[within] + first_turn) / dtheta, (highs[within] + first_turn) / dtheta
+                    self._add_ranges(ranges, candidates[within], *((k_a, k_b) if dtheta > 0.0 else (k_b, k_a)), start)
                     candidates = candidates[:0]
             for j, x, y in zip(candidates.tolist(), ux[candidates].tolist(), vy[candidates].tolist(), strict=True):
                 alpha = math.atan2(sign * x, -sign * y)
