@@ -2,9 +2,9 @@
 
 Each entry names a factory ``"module:function"``, imported only when a run
 starts, called as ``function(ctx, devices)`` and returning the nodes to add
-(none when its section is off). The stereo obstacles, the top view and the
-live view join a run this way: a new one is one line here, nothing central
-is edited.
+(none when its section is off). The stereo obstacles, the degraded modes,
+the haptic warning, the top view and the live view join a run this way: a
+new one is one line here, nothing central is edited.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ AddonFactory = Callable[["BuildContext", "Devices"], "list[Node]"]
 ADDONS: dict[str, str] = {
     "stereo": "avapp.pipeline.stereo:stereo_nodes",
     "degraded": "avapp.safety.degraded:degraded_nodes",
+    "haptic": "avapp.safety.haptic:haptic_nodes",
     "view": "avapp.view.nodes:view_nodes",
 }
 

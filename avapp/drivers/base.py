@@ -163,5 +163,9 @@ class Gamepad(ABC):
     def snapshot(self, now_s: float) -> GamepadState:
         """The latest reading at once (a pad held still sends nothing new: the app samples it)."""
 
+    def rumble(self, strong: float, weak: float, duration_s: float) -> bool:
+        """Rumble the pad (magnitudes 0..1) for ``duration_s``; False where it cannot (no force feedback)."""
+        return False
+
     def close(self) -> None:
         """Release the device."""

@@ -24,7 +24,10 @@ simulator's world.
 
 It also carries the speed-dependent limits: top speed and the lateral
 acceleration (the steering allowed at speed). Its verdict goes out on
-``collision_verdict`` every tick, for the gate, the view and the run log.
+``collision_verdict`` every tick, for the gate, the view and the run log,
+with a warning flag when the command, held, would have it brake within
+``warn_time_s`` (the sweep reaches that far beyond the stop zone; what it
+finds there only warns): the pad's rumble (``avapp.safety.haptic``).
 
 The sweep is exact for the kinematic single-track model: the rear axle
 follows a circle of curvature ``tan(delta) / wheelbase``; the body box, in
@@ -770,12 +773,13 @@ class CollisionWatchdog(Node):
         self.lateral_margin_m = config.lateral_margin_m * self.scale
         self.arc_step_m = config.arc_step_m * self.scale
         spacing_m = config.map_point_spacing_m * self.scale
-        self.max_range_m = stopping_distance_m(
-            config.top_speed_factor * top_speed_mps + 0.5,
-            config.brake_decel_mps2,
-            config.reaction_time_s + 0.1,
-            self.stop_margin_m,
+        fastest_mps = config.top_speed_factor * top_speed_mps + 0.5
+        # The sweep: as far as a stop from the fastest allowed speed (all a verdict needs), and the
+        # warning's time of driving beyond it (a contact there warns warn_time_s ahead, nothing else).
+        self.stop_range_m = stopping_distance_m(
+            fastest_mps, config.brake_decel_mps2, config.reaction_time_s + 0.1, self.stop_margin_m
         )
+        self.max_range_m = self.stop_range_m + fastest_mps * config.warn_time_s
         # The map: cones and outline samples in the map frame, with their radii.
         cones = np.asarray(cone_map_xy, dtype=np.float64).reshape(-1, 2)
         outline = [outline_samples(np.asarray(o, dtype=np.float64), spacing_m) for o in obstacle_outlines]
@@ -918,6 +922,13 @@ class CollisionWatchdog(Node):
         y = state.y_m + (s * state.vx_mps + c * state.vy_mps) * dt
         return x, y, state.yaw_rad + state.yaw_rate_radps * dt
 
+    def _speed_ahead(self, speed_mps: float, duty: float, horizon_s: float) -> float:
+        """The speed ``horizon_s`` on under ``duty``: towards the duty's own speed, at most the braking
+        deceleration's worth faster (the motor pulls the 1:10 car less hard than its brakes stop it)."""
+        target_mps = abs(duty) / self._ff_duty_per_mps
+        rise_mps = self.config.brake_decel_mps2 * horizon_s
+        return min(max(target_mps, speed_mps - rise_mps), speed_mps + rise_mps)
+
     def _allowed(self, free_m: float, latency_s: float) -> float:
         return allowed_speed_mps(free_m, self.config.brake_decel_mps2, latency_s, self.stop_margin_m)
 
@@ -1024,6 +1035,7 @@ class CollisionWatchdog(Node):
         brake_on_commanded_path = False
         if pose is None:
             free_m = 0.0 if (wants_motion or not stopped) else math.inf
+            warn_free_m = free_m
             if wants_motion or not stopped:
                 reasons.append(POSE_UNKNOWN)
         else:
@@ -1047,7 +1059,7 @@ class CollisionWatchdog(Node):
                 points_x, points_y, radii, steps=steps, footprint=self.footprint, step_m=self.arc_step_m
             )
 
-            def free_along(target_rad: float) -> float:
+            def free_along(target_rad: float, *, beyond: bool = False) -> float:
                 if targets is None:
                     return math.inf
                 profile = steering_profile(
@@ -1058,9 +1070,12 @@ class CollisionWatchdog(Node):
                     steps=steps,
                     step_m=self.arc_step_m,
                 )
-                return targets.contact_distance_m(np.tan(profile) / self.vehicle.wheelbase_m, direction)
+                free = targets.contact_distance_m(np.tan(profile) / self.vehicle.wheelbase_m, direction)
+                # What lies beyond a stop from the fastest speed only warns: no verdict looks at it.
+                return free if beyond or free <= self.stop_range_m else math.inf
 
-            free_m = free_along(steer_rad)
+            warn_free_m = free_along(steer_rad, beyond=True)
+            free_m = warn_free_m if warn_free_m <= self.stop_range_m else math.inf
             if not stopped and speed > self._allowed(free_m, latency_s):
                 # The commanded path leads into the stop zone: the car brakes (below), and steers
                 # meanwhile on the path nearest to the command that the brake keeps clear; with
@@ -1104,8 +1119,16 @@ class CollisionWatchdog(Node):
                     limited = COLLISION_LIMITED if allowed <= min(top, cap) else TOP_SPEED_LIMITED
                     reasons.append(DEGRADED_LIMITED if cap < min(allowed, top) else limited)
         curvature = math.tan(steer_rad) / self.vehicle.wheelbase_m
-        margin_m = free_m - stop_m
+        margin_m = warn_free_m - stop_m
         warn = brake or (math.isfinite(speed) and not stopped and margin_m < speed * cfg.warn_time_s)
+        if not warn and wants_motion and moving_that_way and math.isfinite(speed):
+            # As the command would have it in warn_time_s: a car speeding up (a driver flooring it near
+            # a wall) is warned before the brake too, not only a car already fast.
+            ahead_mps = self._speed_ahead(speed, duty, cfg.warn_time_s)
+            covered_m = 0.5 * (speed + ahead_mps) * cfg.warn_time_s
+            warn = warn_free_m - covered_m < stopping_distance_m(
+                ahead_mps, cfg.brake_decel_mps2, latency_s, self.stop_margin_m
+            )
         return CollisionVerdict(
             stamp_s=now_s,
             speed_mps=speed_mps,

@@ -298,6 +298,8 @@ class SimGamepad(Gamepad):
         self.dropouts = tuple(dropouts)
         self._view = view
         self._clock = clock
+        # What the driver felt: (time, strong, weak, duration) of every rumble asked for.
+        self.rumbles: list[tuple[float, float, float, float]] = []
         rearm_s = self.script.rearm_after_s
         self.arm_times_s = (
             self.script.arm_at_s,
@@ -318,6 +320,14 @@ class SimGamepad(Gamepad):
     async def read(self) -> GamepadState:
         """The pad now: a scripted pad changes all the time, every read is a new sample."""
         return self.snapshot(self._clock())
+
+    def rumble(self, strong: float, weak: float, duration_s: float) -> bool:
+        """A pad with force feedback, while connected: the rumble is recorded."""
+        now_s = self._clock()
+        if not self.connected_at(now_s):
+            return False
+        self.rumbles.append((now_s, strong, weak, duration_s))
+        return True
 
 
 # --- building one from the simulator's parts (for the sim platform) ---

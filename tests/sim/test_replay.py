@@ -39,7 +39,15 @@ def test_replay_with_the_same_config_reproduces_the_commands_exactly(
     _, run = run_sim("cone-track", duration_s=2.5, seed=2, overrides=(f"sim.estimator={estimator}",))
     result = replay_run(run, tmp_path / "replay")
     assert result.exit_code == 0
-    assert result.recomputed == ["estimator", "controller", "driver_modes", "collision_watchdog", "safety_gate"]
+    assert result.recomputed == [
+        "estimator",
+        "controller",
+        "driver_modes",
+        "degraded_modes",
+        "collision_watchdog",
+        "safety_gate",
+        "haptic_warning",
+    ]
     diffs = _by_topic(compare_logs(run / "log.mcap", result.out_dir / "log.mcap"))
     for topic in (*COMMANDS, "vehicle_state"):
         assert diffs[topic].identical, diffs[topic]
@@ -58,7 +66,8 @@ def test_a_changed_key_changes_the_commands_downstream_of_from(run_sim: RunSim, 
     result = replay_run(
         run, tmp_path / "replay", from_node="controller", overrides=("control.r2g.sliding.lookahead_m=0.5",)
     )
-    assert result.recomputed == ["controller", "driver_modes", "collision_watchdog", "safety_gate"]
+    # Downstream of the controller; the degraded modes (perception, state, telemetry) are replayed.
+    assert result.recomputed == ["controller", "driver_modes", "collision_watchdog", "safety_gate", "haptic_warning"]
     diffs = _by_topic(compare_logs(run / "log.mcap", result.out_dir / "log.mcap"))
     assert diffs["vehicle_state"].identical  # replayed: the estimator is upstream of --from
     control = diffs["control_command"]
