@@ -52,7 +52,11 @@ cone. The counts are published.
     ``G_x P_pose,*`` (``G_x = dm/d(x, y, yaw)``). A tentative cone not seen
     again within ``slam.tentative_timeout_s`` is dropped: a false detection;
   * an unmatched observation closer than ``slam.min_separation_m`` to a
-    mapped cone is rejected (an outlier, or a cone pushed a little);
+    mapped cone, or within ``slam.new_cone_chi2`` (squared Mahalanobis, with
+    the pose's and the cone's uncertainty) of one, is rejected: an outlier,
+    a cone pushed a little, or one that cannot yet be told from its
+    neighbour (a duplicate of a mapped cone would pull the car towards
+    itself; it is mapped once seen nearer, with less noise);
   * a mapped cone that should be seen (closer than ``slam.expected_range_m``)
     and is not matched in ``slam.retire_after_misses`` captures in a row,
     while at least two others are, is *retired*: knocked over or moved. It
@@ -120,6 +124,13 @@ class SlamConfig(Settings):
         unit="m",
         above=0.0,
         help="an unmatched observation this close to a mapped cone is no new cone (an outlier, a pushed cone)",
+    )
+    new_cone_chi2: float = setting(
+        25.0,
+        unit="1",
+        above=0.0,
+        help="an unmatched observation is a new cone only this far (squared Mahalanobis) from every mapped one:"
+        " between the gate and this it is ambiguous, left out",
     )
     expected_range_m: float = setting(2.0, unit="m", above=0.0, help="a mapped cone closer than this should be seen")
     retire_after_misses: int = setting(
@@ -636,12 +647,13 @@ class ConeEkf:
         cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
         rot_t = np.array([[cos_yaw, sin_yaw], [-sin_yaw, cos_yaw]])  # R(yaw)^T: map -> base_link
         pred_x = pred_y = np.zeros(0)
+        nearest_d2 = np.full(len(m.cones), np.inf)
         if len(lm_xy):
             dx = lm_xy[:, 0] - x
             dy = lm_xy[:, 1] - y
             pred_x = cos_yaw * dx + sin_yaw * dy
             pred_y = -sin_yaw * dx + cos_yaw * dy
-            pairs = self._associate(m, cov, pred_x, pred_y, rot_t, lm_cov, lm_cross, active)
+            pairs, nearest_d2 = self._associate(m, cov, pred_x, pred_y, rot_t, lm_cov, lm_cross, active)
         rejected = len(m.cones) - len(pairs)
         if first:
             self.counters.matched += len(pairs)
@@ -669,7 +681,7 @@ class ConeEkf:
         if not self.slam:
             return state, cov, ids
         if first:
-            self._bookkeep(state, ids, m, pairs, pred_x, pred_y, active)
+            self._bookkeep(state, ids, m, pairs, nearest_d2, pred_x, pred_y, active)
         return self._create_landmarks(state, cov, ids, m)
 
     def _associate(
@@ -682,8 +694,9 @@ class ConeEkf:
         lm_cov: Matrix,
         lm_cross: Matrix,
         active: Vector,
-    ) -> list[tuple[int, int]]:
-        """Greedy nearest-neighbour pairs (observation, map index) under the Mahalanobis gate."""
+    ) -> tuple[list[tuple[int, int]], Vector]:
+        """Greedy nearest-neighbour pairs (observation, map index) under the Mahalanobis gate, and each
+        observation's smallest squared Mahalanobis distance to any map cone (inf: none within 1 m)."""
         obs_xy = np.array([(o.x_m, o.y_m) for o in m.cones])
         obs_cov = np.array([_obs_cov(o) for o in m.cones])
         # Pairs that can pass the gate at all (within 1 m), then the
@@ -692,7 +705,7 @@ class ConeEkf:
         near &= active[None, :].astype(bool)
         near_obs, near_map = np.nonzero(near)
         if not len(near_obs):
-            return []
+            return [], np.full(len(m.cones), np.inf)
         cos_yaw, sin_yaw = float(rot_t[0, 0]), float(rot_t[0, 1])
         px, py = pred_x[near_map], pred_y[near_map]
         h3 = np.zeros((len(near_obs), 2, 3))
@@ -707,6 +720,8 @@ class ConeEkf:
         nu_y = obs_xy[near_obs, 1] - py
         a_, b_, d_ = s_cov[:, 0, 0], s_cov[:, 0, 1], s_cov[:, 1, 1]
         d2 = (d_ * nu_x * nu_x - 2 * b_ * nu_x * nu_y + a_ * nu_y * nu_y) / (a_ * d_ - b_ * b_)
+        nearest_d2 = np.full(len(m.cones), np.inf)
+        np.minimum.at(nearest_d2, near_obs, d2)
         candidates = sorted(
             (float(d2[k]), int(near_obs[k]), int(near_map[k])) for k in np.flatnonzero(d2 <= self.config.gate_chi2)
         )
@@ -719,7 +734,7 @@ class ConeEkf:
             used_obs.add(obs_index)
             used_map.add(map_index)
             pairs.append((obs_index, map_index))
-        return pairs
+        return pairs, nearest_d2
 
     # -- SLAM: cones joining and leaving the map -------------------------------------
 
@@ -729,6 +744,7 @@ class ConeEkf:
         ids: tuple[int, ...],
         m: _Measurement,
         pairs: list[tuple[int, int]],
+        nearest_d2: Vector,
         pred_x: Vector,
         pred_y: Vector,
         active: Vector,
@@ -766,6 +782,8 @@ class ConeEkf:
             xy = state[:2] + rot @ np.array([obs.x_m, obs.y_m])
             if len(mapped) and float(np.min(np.hypot(*(mapped - xy).T))) < cfg.min_separation_m:
                 continue  # near a mapped cone: an outlier, or that cone pushed a little
+            if nearest_d2[obs_index] < cfg.new_cone_chi2:
+                continue  # outside the gate but not clearly apart: which cone it is, is not known
             cov_xy = rot @ _obs_cov(obs) @ rot.T
             best: tuple[float, int] | None = None
             for k, t in enumerate(self._tentative):

@@ -231,3 +231,18 @@ def test_a_known_map_is_published_as_loaded() -> None:
     node = LocalizationNode(ekf, OdometryEstimator(R2G, Pose2D(0.0, 0.0, 0.0)), map_source="file:m.csv")
     message = node.map_message(1.0)
     assert message.source == "file:m.csv" and message.cones == (MapCone(0, 1.0, 0.0, 4e-6, 0.0, 4e-6),)
+
+
+def test_an_observation_between_the_gate_and_the_new_cone_distance_is_left_out() -> None:
+    ekf = _slam(confirm_sightings=1)
+    _see(ekf, 0.05, (1.0, 0.0))
+    noisy = (0.0025, 0.0, 0.0025)  # 5 cm: a far cone
+    # 20 cm off: d2 = 0.04 / (0.0025 + the cone's 1e-4 and the pose's) = 15 > 9.21 (no match) but < 25.
+    ekf.add_cones(0.10, [ConeObservation(1.0, 0.20, noisy)])
+    ekf.advance(0.10, 0.0)
+    assert list(ekf.landmark_ids) == [0] and ekf.tentative_count == 0
+    assert ekf.counters.last is not None and ekf.counters.last.rejected == 1
+    # 30 cm off: d2 = 35 > 25, clearly another cone.
+    ekf.add_cones(0.15, [ConeObservation(1.0, 0.30, noisy)])
+    ekf.advance(0.15, 0.0)
+    assert list(ekf.landmark_ids) == [0, 1]
