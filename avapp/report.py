@@ -852,3 +852,61 @@ def main(argv: list[str] | tuple[str, ...]) -> int:
         return 2
     print(f"figures: {', '.join(str(p) for p in written)}")
     return 0
+
+
+@dataclass(frozen=True)
+class ConeErrors:
+    """Perception's cones against where the simulator has them: one error (m) per cone reported within range."""
+
+    errors_m: list[float]
+    ranges_m: list[float]
+    reports: int  # cone reports read (within range or not)
+
+    def percentile_m(self, q: float) -> float:
+        return float(np.percentile(self.errors_m, q)) if self.errors_m else math.nan
+
+
+def cone_position_errors(log_path: FsPath, *, max_range_m: float = 2.0) -> ConeErrors:
+    """Each cone perception reported within ``max_range_m``: its distance to the nearest true cone.
+
+    The report (in base_link at its capture stamp) is placed in the map
+    through the true pose at that stamp (interpolated between the plant's
+    ticks), so that only perception's error is measured, not the estimate's;
+    the true cones are the course's (``sim_scene``), a lap that knocks none over.
+    """
+    from avapp.runlog import read_run_messages
+
+    truth: list[tuple[float, float, float, float]] = []
+    reports: list[Any] = []
+    cones_xy = np.zeros((0, 2))
+    for item in read_run_messages(log_path, topics={"sim_truth", "sim_scene", "cones"}):
+        m = item.message
+        if item.topic == "sim_truth":
+            truth.append((m.stamp_s, m.x_m, m.y_m, m.yaw_rad))
+        elif item.topic == "sim_scene":
+            cones_xy = np.column_stack([m.cones_x_m, m.cones_y_m]).astype(np.float64)
+        else:
+            reports.append(m)
+    if not truth or not len(cones_xy):
+        raise ValueError(f"{log_path}: no sim_truth or no cones on the course: not a simulated cone run")
+    t = np.array(truth)
+    yaw = np.unwrap(t[:, 3])
+    errors: list[float] = []
+    ranges: list[float] = []
+    count = 0
+    for report in reports:
+        count += len(report.cones)
+        if not report.cones or not t[0, 0] <= report.stamp_s <= t[-1, 0]:
+            continue
+        x = float(np.interp(report.stamp_s, t[:, 0], t[:, 1]))
+        y = float(np.interp(report.stamp_s, t[:, 0], t[:, 2]))
+        heading = float(np.interp(report.stamp_s, t[:, 0], yaw))
+        c, s = math.cos(heading), math.sin(heading)
+        for cone in report.cones:
+            range_m = math.hypot(cone.x_m, cone.y_m)
+            if not range_m <= max_range_m:
+                continue
+            mx, my = x + c * cone.x_m - s * cone.y_m, y + s * cone.x_m + c * cone.y_m
+            errors.append(float(np.min(np.hypot(cones_xy[:, 0] - mx, cones_xy[:, 1] - my))))
+            ranges.append(range_m)
+    return ConeErrors(errors, ranges, count)

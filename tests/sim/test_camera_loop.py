@@ -8,11 +8,16 @@ at 10 Hz, four images detected per cycle).
 
 from __future__ import annotations
 
+from avapp.report import cone_position_errors
 from tests.sim.conftest import RunSim
 
 
 def test_cone_track_on_cameras_alone(run_sim: RunSim) -> None:
-    s, _ = run_sim("cone-track", overrides=('sim.perception="camera"', 'sim.estimator="ekf"'))
+    s, run = run_sim("cone-track", overrides=('sim.perception="camera"', 'sim.estimator="ekf"'))
+    # The cones placed on the floor from the images, against the simulator's (issue 7: median <= 5 cm
+    # within 2 m; python -m benchmarks.cone_error prints it by range band).
+    errors = cone_position_errors(run / "log.mcap", max_range_m=2.0)
+    assert len(errors.errors_m) > 1000 and errors.percentile_m(50) <= 0.05
     assert s["messages"]["cone_boxes"] > 100 and s["messages"]["cones"] > 100
     assert s["route_completed"] and s["collisions"] == 0
     assert s["cte_rms_m"] <= 0.05
