@@ -192,6 +192,7 @@ class App:
                 rate_hz=config.drivers.camera_rate_hz,
                 timeout_s=timeout_s,
                 jpeg_quality=config.drivers.camera_jpeg_quality,
+                start_timeout_s=config.drivers.camera_start_timeout_s,
             )
             for camera in self.devices.cameras.values()
         ]

@@ -222,6 +222,14 @@ class DriversConfig(Settings):
         help="of wall time, the same bound in --fast runs (a hung call holds virtual time)",
     )
     camera_rate_hz: float = setting(10.0, unit="Hz", above=0.0, max=60.0, help="frames read from each stereo camera")
+    camera_start_timeout_s: float = setting(
+        10.0,
+        unit="s",
+        above=0.0,
+        max=60.0,
+        help="of wall time, the longest wait for a camera's first frame (a USB camera streams only after its"
+        " start-up; the simulator's render workers start with the first frame); later frames: the read timeout",
+    )
     camera_jpeg_quality: int = setting(80, unit="1", min=1, max=100, help="JPEG quality of the frames in the run log")
     vesc_timeout_s: float = setting(
         0.09,

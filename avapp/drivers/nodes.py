@@ -181,8 +181,19 @@ def camera_topic(name: str, rate_hz: float) -> TopicSpec[CompressedImage]:
 class CameraNode(Node):
     """Reads one camera at a rate and publishes its frames, JPEG-encoded off the event loop."""
 
-    def __init__(self, camera: Camera, *, rate_hz: float, timeout_s: float, jpeg_quality: int) -> None:
+    def __init__(
+        self,
+        camera: Camera,
+        *,
+        rate_hz: float,
+        timeout_s: float,
+        jpeg_quality: int,
+        start_timeout_s: float | None = None,
+    ) -> None:
         self.camera = camera
+        # The first frame may take the device's start-up; after one has come, every read the timeout.
+        self.start_timeout_s = timeout_s if start_timeout_s is None else max(start_timeout_s, timeout_s)
+        self._started = False
         self.name = f"camera_{camera.name}"
         self.topic = camera_topic(camera.name, rate_hz)
         self.outputs = (self.topic, EVENTS)
@@ -193,11 +204,13 @@ class CameraNode(Node):
 
     async def step(self, inputs: Inputs, now_s: float) -> Outputs:
         del inputs
+        timeout_s = self.timeout_s if self._started else self.start_timeout_s
         try:
-            frame = await bounded(self.camera.read(), self.timeout_s, f"camera {self.camera.name}")
+            frame = await bounded(self.camera.read(), timeout_s, f"camera {self.camera.name}")
         except (DriverOperationError, DriverTimeoutError) as error:
             event = self.health.update(self.camera.name, error, now_s)
             return {EVENTS: event} if event else {}
+        self._started = True
         quality = self.jpeg_quality
 
         def encode() -> bytes:

@@ -4,15 +4,18 @@ from __future__ import annotations
 
 import asyncio
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
 from avapp.drivers import camera_counters
+from avapp.drivers.base import CameraFrame
 from avapp.drivers.camera_counters import CameraCounters
 from avapp.drivers.filecam import FileCamera
 from avapp.drivers.nodes import CameraNode
 from avapp.runlog import read_messages
+from avapp.topics import EVENTS
 from tests.sim.conftest import sim_app
 
 
@@ -35,3 +38,32 @@ def test_a_file_camera_in_the_app_logs_its_frames_and_counters(tmp_path: Path) -
     (last,) = counters[-1].cameras
     assert last.camera == "front" and last.fault == "" and last.reconnects == 0
     assert last.captured >= last.delivered >= 11 and last.latency_max_s >= last.latency_mean_s >= 0.0
+
+
+class _SlowStart(FileCamera):
+    """A file camera whose reads take ``delays_s`` in turn (a USB camera starting to stream, then a hang)."""
+
+    def __init__(self, frames: Path, delays_s: list[float]) -> None:
+        super().__init__("front", frames, frame_rate_hz=50.0, size=(64, 24))
+        self.delays_s = delays_s
+
+    async def read(self) -> CameraFrame:
+        if self.delays_s:
+            await asyncio.sleep(self.delays_s.pop(0))
+        return await super().read()
+
+
+def test_a_camera_gets_its_start_up_for_the_first_frame_and_the_timeout_after(tmp_path: Path) -> None:
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    cv2.imwrite(str(frames / "0.png"), np.full((24, 64, 3), 80, np.uint8))
+    camera = _SlowStart(frames, [0.3, 0.0, 0.3])
+    node = CameraNode(camera, rate_hz=10.0, timeout_s=0.1, jpeg_quality=90, start_timeout_s=1.0)
+
+    async def steps() -> list[Any]:
+        return [await node.step(None, t) for t in (0.0, 0.1, 0.2)]  # type: ignore[arg-type]
+
+    first, second, third = asyncio.run(steps())
+    assert node.topic in first and node.topic in second  # 0.3 s for the first frame: within its start-up
+    assert node.topic not in third and "no answer within 100 ms" in third[EVENTS].detail  # later: a fault
+    camera.close()
