@@ -51,6 +51,9 @@ cone. The counts are published.
     ``G_x P_pose G_x^T + R(yaw) R_z R(yaw)^T`` and cross-covariance
     ``G_x P_pose,*`` (``G_x = dm/d(x, y, yaw)``). A tentative cone not seen
     again within ``slam.tentative_timeout_s`` is dropped: a false detection;
+  * a match is nearer its cone than ``slam.min_separation_m`` besides being
+    in the gate (far away the gate is wide, and an unmapped cone's
+    observation would pass it for its mapped neighbour);
   * an unmatched observation closer than ``slam.min_separation_m`` to a
     mapped cone, or within ``slam.new_cone_chi2`` (squared Mahalanobis, with
     the pose's and the cone's uncertainty) of one, is rejected: an outlier,
@@ -722,9 +725,12 @@ class ConeEkf:
         d2 = (d_ * nu_x * nu_x - 2 * b_ * nu_x * nu_y + a_ * nu_y * nu_y) / (a_ * d_ - b_ * b_)
         nearest_d2 = np.full(len(m.cones), np.inf)
         np.minimum.at(nearest_d2, near_obs, d2)
-        candidates = sorted(
-            (float(d2[k]), int(near_obs[k]), int(near_map[k])) for k in np.flatnonzero(d2 <= self.config.gate_chi2)
-        )
+        passed = d2 <= self.config.gate_chi2
+        if self.slam:
+            # Far from the car the gate is wide: an unmapped cone's observation would pass it for its mapped
+            # neighbour (seed 3: 26 cm off, pulling the car 9 cm). A match is nearer than two cones can stand.
+            passed &= np.hypot(nu_x, nu_y) < self.config.slam.min_separation_m
+        candidates = sorted((float(d2[k]), int(near_obs[k]), int(near_map[k])) for k in np.flatnonzero(passed))
         used_obs: set[int] = set()
         used_map: set[int] = set()
         pairs: list[tuple[int, int]] = []
