@@ -246,3 +246,14 @@ def test_an_observation_between_the_gate_and_the_new_cone_distance_is_left_out()
     ekf.add_cones(0.15, [ConeObservation(1.0, 0.30, noisy)])
     ekf.advance(0.15, 0.0)
     assert list(ekf.landmark_ids) == [0, 1]
+
+
+def test_a_far_observation_in_the_wide_gate_but_farther_than_two_cones_stand_is_no_match() -> None:
+    ekf = _slam(confirm_sightings=1)
+    _see(ekf, 0.05, (2.5, 0.0), (1.0, 0.4))
+    before = ekf.state.copy()
+    far = (0.01, 0.0, 0.01)  # 10 cm: the gate passes 25 cm (d2 = 0.0625 / 0.0101 = 6.2 < 9.21)
+    ekf.add_cones(0.10, [ConeObservation(2.5, 0.25, far)])
+    ekf.advance(0.10, 0.0)
+    assert ekf.counters.last is not None and ekf.counters.last.matched == ()
+    assert abs(ekf.state[Y] - before[Y]) < 1e-6  # the car is not pulled towards the neighbour
