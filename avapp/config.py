@@ -47,6 +47,10 @@ class AppConfig(Settings):
         choices=CONTROLLERS,
         help='lateral controller: "sliding" (the study\'s law) or "pursuit" (baseline)',
     )
+    course: str = setting(
+        "none",
+        help='the car\'s course file (avapp/course.py: start, route, cone map); "none": the car has no mission',
+    )
 
 
 @dataclass(frozen=True, kw_only=True)

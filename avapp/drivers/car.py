@@ -40,8 +40,14 @@ class CarPlatform(Platform):
     def vehicle_name(self) -> str:
         return self.config.app.vehicle
 
-    def mission(self) -> Mission:  # pragma: no cover - reached once the drivers exist
-        raise ConfigError("car platform: no route source in this build yet (missions come with localization)")
+    def mission(self) -> Mission:
+        """The course of ``app.course`` (``avapp/course.py``); a ConfigError (one line) without one."""
+        from avapp.course import load_course
+
+        path = self.config.app.course
+        if path == "none":
+            raise ConfigError("car platform: no course to drive: set app.course to a course file (avapp/course.py)")
+        return load_course(path).mission(laps=self.options.laps, duration_s=self.options.duration_s)
 
     def build(self, ctx: BuildContext) -> Parts:  # pragma: no cover - reached once the drivers exist
         from avapp.drivers.cameras import build_cameras
@@ -56,4 +62,9 @@ class CarPlatform(Platform):
             # The driver's pad arms the car and takes over (avapp/safety/modes.py).
             gamepad=JoystickGamepad(self.config.gamepad, clock=ctx.clock.now),
         )
-        return Parts(devices=devices)
+        from avapp.pipeline.nodes import ESTIMATORS, camera_perception
+
+        # The cones from the cameras; with a surveyed cone map the EKF localizes against them, else odometry.
+        nodes = camera_perception(ctx, devices.cameras) if devices.cameras else []
+        estimator = ESTIMATORS["ekf"](ctx) if len(ctx.mission.cone_map_xy) else None
+        return Parts(devices=devices, nodes=nodes, estimator=estimator)

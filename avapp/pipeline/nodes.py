@@ -9,7 +9,7 @@ and returns the node.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path as FsPath
 from typing import Any
@@ -95,6 +95,28 @@ def make_ekf(ctx: BuildContext) -> Node:
 
 
 ESTIMATORS: dict[str, Callable[[BuildContext], Node]] = {"odometry": make_odometry, "ekf": make_ekf}
+
+# The study's traffic cones: 50 mm base, 70 mm high.
+CONE_HEIGHT_M = 0.07
+
+
+def camera_perception(ctx: BuildContext, cameras: Iterable[str], *, cone_height_m: float = CONE_HEIGHT_M) -> list[Node]:
+    """The detector on the cameras' frames and the floor projection after it: [detector, floor_cones].
+
+    The same on the car and in the simulator (whose cones may be drawn at another scale).
+    """
+    from avapp.camera import load_rig
+    from avapp.drivers.nodes import camera_topic
+    from avapp.pipeline.detector import DetectorNode, make_detector
+    from avapp.pipeline.ground import FloorConesNode
+
+    config = ctx.config
+    topics = [camera_topic(name, config.drivers.camera_rate_hz) for name in cameras]
+    detector = DetectorNode(make_detector(config.detector), topics, rate_hz=config.detector.rate_hz)
+    floor = FloorConesNode(
+        load_rig(ctx.vehicle.name), detector.topic, cone_height_m=cone_height_m, min_score=config.detector.confidence
+    )
+    return [detector, floor]
 
 
 class ControllerNode(Node):

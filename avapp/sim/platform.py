@@ -378,23 +378,11 @@ class SimPlatform(Platform):
         return make_sim_cameras(renderer, pose_source, cone_source=cone_source, render_workers=c.render_workers)
 
     def _camera_perception(self, ctx: BuildContext, devices: Devices) -> list[Node]:
-        """The detector on the cameras' frames and the floor projection after it: [detector, floor_cones]."""
-        from avapp.camera import load_rig
-        from avapp.drivers.nodes import camera_topic
-        from avapp.pipeline.detector import DetectorNode, make_detector
-        from avapp.pipeline.ground import FloorConesNode
+        """The car's camera perception (``camera_perception``), for the cones as this scenario draws them."""
+        from avapp.pipeline.nodes import camera_perception
         from avapp.sim.render import style_for
 
-        config = self.config
-        topics = [camera_topic(name, config.drivers.camera_rate_hz) for name in devices.cameras]
-        detector = DetectorNode(make_detector(config.detector), topics, rate_hz=config.detector.rate_hz)
-        floor = FloorConesNode(
-            load_rig(ctx.vehicle.name),
-            detector.topic,
-            cone_height_m=style_for(self.scenario).cone_height_m,
-            min_score=config.detector.confidence,
-        )
-        return [detector, floor]
+        return camera_perception(ctx, devices.cameras, cone_height_m=style_for(self.scenario).cone_height_m)
 
     def _gamepad(self, ctx: BuildContext, world: SimWorld) -> Gamepad:
         """The scripted driver's pad: it arms the car, selects the mode, and drives as its model says."""

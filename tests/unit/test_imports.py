@@ -14,7 +14,7 @@ def test_the_car_process_does_not_load_the_simulator() -> None:
     code = (
         "import sys\n"
         "from avapp.main import main\n"
-        "assert main([]) == 2\n"  # the car platform, refused with one line (no route source yet)
+        "assert main([]) == 2\n"  # the car platform, refused with one line (no course set)
         "loaded = sorted(m for m in sys.modules if m == 'pymunk' or m.startswith('avapp.sim'))\n"
         "assert 'avapp.platform' in sys.modules and 'avapp.drivers.car' in sys.modules\n"
         "print(loaded)\n"
