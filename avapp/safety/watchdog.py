@@ -858,7 +858,12 @@ class CollisionWatchdog(Node):
         steer_now = state.steer_angle_rad if state is not None else math.nan
         degraded = inputs.fresh(self.degraded_topic) if self.degraded_topic is not None else None
         self._pin_blind(degraded)
-        verdict = self.judge(steer_rad, duty, brake_share, speed_mps, age_s, pose, now_s, steer_now, degraded)
+        # The warning looks warn_time_s beyond the stop zone only for the driver's stick (the haptic warning's
+        # reader); a system's command follows its route, which the held-command sweep does not know.
+        driver = mode is not None and mode.throttle_source.value == "driver"
+        verdict = self.judge(
+            steer_rad, duty, brake_share, speed_mps, age_s, pose, now_s, steer_now, degraded, warn_ahead=driver
+        )
         return {COLLISION_VERDICT: verdict}
 
     def _remember(self, cones: ConeDetections | None, obstacles: ObstacleList | None, now_s: float) -> None:
@@ -1003,6 +1008,8 @@ class CollisionWatchdog(Node):
         now_s: float,
         steer_now_rad: float = math.nan,
         degraded: DegradedMode | None = None,
+        *,
+        warn_ahead: bool = False,
     ) -> CollisionVerdict:
         """The verdict on one command (pure given the memory): the zones, the allowed speed, what to cap."""
         cfg = self.config
@@ -1049,8 +1056,9 @@ class CollisionWatchdog(Node):
                 points_y = np.concatenate([points_y, -s * dx + c * dy])
                 radii = np.concatenate([radii, np.full(len(dx), self.lateral_margin_m)])
             considered = len(points_x)
-            # As far as a stop from the fastest the car may go needs; a faster car brakes on a shorter sweep.
-            steps = math.ceil(self.max_range_m / self.arc_step_m)
+            # As far as a stop from the fastest the car may go needs (a faster car brakes on a shorter sweep),
+            # and for the warning ahead the warning's time of driving beyond it.
+            steps = math.ceil((self.max_range_m if warn_ahead else self.stop_range_m) / self.arc_step_m)
             now_rad = steer_now_rad if math.isfinite(steer_now_rad) else steer_rad
             now_rad = max(-self._max_steer_rad, min(self._max_steer_rad, now_rad))
 
