@@ -147,6 +147,9 @@ class App:
         self.mission: Mission = platform.mission()
         # Made here, not in run(): the simulator's devices keep its world in step with it.
         self.clock: Clock = LockstepClock() if options.fast else RealClock()
+        self.out_dir = options.out_dir or FsPath(config.logging.run_dir) / time.strftime(
+            f"{self.mission.name}-%Y%m%d-%H%M%S", time.gmtime()
+        )
         self.ctx = BuildContext(
             config=config,
             vehicle=self.vehicle,
@@ -155,9 +158,7 @@ class App:
             controller=options.controller,
             seed=options.seed,
             clock=self.clock,
-        )
-        self.out_dir = options.out_dir or FsPath(config.logging.run_dir) / time.strftime(
-            f"{self.mission.name}-%Y%m%d-%H%M%S", time.gmtime()
+            out_dir=self.out_dir,
         )
         self.parts: Parts = platform.build(self.ctx)
         self.devices: Devices = self.parts.devices

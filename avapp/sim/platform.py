@@ -247,6 +247,7 @@ class SimPlatform(Platform):
             cone_map_xy=s.cones_xy,
             laps=laps,
             lap_length_m=lap_length_m,
+            route_from_cones=s.route_from_cones,
             # The course's map, as surveyed: where the boxes and walls stand (not where the sim has them now).
             obstacle_outlines=(
                 *(box.corners_xy() for box in s.obstacles),
