@@ -11,7 +11,11 @@ each a row of a pass/fail table, exit 1 if any fails:
 - ``--spin``: a short low-duty spin and the measured ERPM;
 - the gamepad is present (its joystick device sends its initial state);
 - the detector model loads and runs one batch (skipped, with a line
-  saying so, when no model is configured).
+  saying so, when no model is configured);
+- the pipeline's timing beside the study's Table 1: four camera images
+  through the detector in one batch, four stereo pairs through matching
+  and the floor, and meanwhile a 100 Hz task's lateness on the event loop
+  (it fails past the loop guard's deadline).
 
 A device that is missing fails its row with one line naming it; the other
 checks still run. ``--sim`` runs the same checks on simulated devices: the
@@ -23,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import importlib
 import math
 import os
@@ -524,6 +529,13 @@ async def run_checks(devices: SmokeDevices, args: argparse.Namespace, config: Co
     checks.append(check_gamepad(devices.gamepad))
     model = args.model if args.model is not None else configured_model(config)
     checks.append(await asyncio.get_running_loop().run_in_executor(None, check_detector, model))
+    # The pipeline's timing beside the study's Table 1: perception in an executor, the loop's lateness meanwhile.
+    loop = asyncio.get_running_loop()
+    lateness, perception = await asyncio.gather(
+        check_loop_lateness(deadline_s=config.liveness.deadline_s),
+        loop.run_in_executor(None, check_perception_time, config),
+    )
+    checks += [perception, await loop.run_in_executor(None, check_stereo_time, config), lateness]
     return checks
 
 
@@ -592,3 +604,108 @@ def main(argv: Sequence[str]) -> int:
         return 2
     print(table(checks))
     return 1 if any(c.ok is False for c in checks) else 0
+
+
+# --- the pipeline's timing, beside the study's Table 1 ------------------------------------
+
+# Table 1 of the study: YOLOv7-tiny (PyTorch) on the Jetson Xavier NX, one 640 x 480 image.
+STUDY_MS_PER_IMAGE = 36.0
+CAMERAS = 4
+
+
+def check_perception_time(config: Config, repeats: int = 5) -> Check:
+    """The configured detector on four camera-sized images in one batch, as the car runs it."""
+    import numpy as np
+
+    from avapp.camera import load_rig
+    from avapp.pipeline.detector import make_detector
+
+    try:
+        detector = make_detector(config.detector)
+    except ConfigError as error:
+        return Check("perception time", None, f"no detector to time: {error}")
+    try:
+        eye = load_rig(config.app.vehicle).pairs[0].eyes[0]
+        rng = np.random.default_rng(0)
+        images = [rng.integers(0, 256, (eye.height_px, eye.width_px, 3), dtype=np.uint8) for _ in range(CAMERAS)]
+        detector.detect(images)  # the first batch builds the providers' kernels
+        runs_s = []
+        for _ in range(repeats):
+            start_s = time.perf_counter()
+            detector.detect(images)
+            runs_s.append(time.perf_counter() - start_s)
+    except Exception as error:  # ONNX Runtime raises its own exception types
+        return Check("perception time", False, f"perception: {_one_line(error)}")
+    finally:
+        detector.close()
+    batch_ms = 1e3 * sorted(runs_s)[len(runs_s) // 2]
+    study_ms = CAMERAS * STUDY_MS_PER_IMAGE
+    return Check(
+        "perception time",
+        True,
+        f"four {eye.width_px}x{eye.height_px} images in one batch: {batch_ms:.0f} ms ({1e3 / batch_ms:.1f} Hz); "
+        f"the study's Table 1, one image at a time on the Xavier NX: {study_ms:.0f} ms ({study_ms / batch_ms:.1f}x)",
+    )
+
+
+def check_stereo_time(config: Config, repeats: int = 5) -> Check:
+    """Four pairs through rectification, matching and the floor, on textured frames of the rig's size."""
+    import numpy as np
+
+    from avapp.camera import load_rig
+    from avapp.pipeline.stereo import StereoObstacles
+
+    try:
+        rig = load_rig(config.app.vehicle)
+        eye = rig.pairs[0].eyes[0]
+        work = StereoObstacles.for_rig(rig, config.app.vehicle, (eye.width_px, eye.height_px), config.stereo)
+        rng = np.random.default_rng(0)
+        grey = rng.integers(0, 256, (eye.height_px, eye.width_px), dtype=np.uint8)
+        frames = {name: (grey, np.roll(grey, -8, axis=1)) for name in work.processors}
+        work.process(frames, 0.0)
+        runs_s = []
+        for k in range(repeats):
+            start_s = time.perf_counter()
+            work.process(frames, 0.1 * (k + 1))
+            runs_s.append(time.perf_counter() - start_s)
+    except (ConfigError, OSError, ValueError) as error:
+        return Check("stereo time", False, f"stereo: {_one_line(error)}")
+    cycle_ms = 1e3 * sorted(runs_s)[len(runs_s) // 2]
+    return Check(
+        "stereo time",
+        True,
+        f"{len(frames)} pairs at {config.stereo.width_px}x{config.stereo.height_px}: {cycle_ms:.0f} ms a cycle "
+        f"({1e3 / cycle_ms:.1f} Hz; the study's stereo matching did not work, so no figure to compare)",
+    )
+
+
+async def check_loop_lateness(seconds: float = 2.0, rate_hz: float = 100.0, deadline_s: float = 0.09) -> Check:
+    """A 100 Hz periodic task on this event loop, as the control loop runs: how late its ticks come.
+
+    It fails where a tick came later than the loop guard's deadline (``liveness.deadline_s``): the guard
+    would have braked the car.
+    """
+    from avapp.clock import RealClock, run_periodic
+
+    clock = RealClock()
+    late_s: list[float] = []
+    start_s = clock.now()
+
+    def step(now_s: float) -> None:
+        tick = round((now_s - start_s) * rate_hz)
+        late_s.append(max(now_s - (start_s + tick / rate_hz), 0.0))
+
+    task = asyncio.ensure_future(run_periodic(clock, "smoke_loop", rate_hz, step))
+    await asyncio.sleep(seconds)
+    task.cancel()
+    with contextlib.suppress(asyncio.CancelledError):
+        await task
+    ordered = sorted(late_s)
+    p50, p99 = ordered[len(ordered) // 2], ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]
+    return Check(
+        "control loop lateness",
+        ordered[-1] < deadline_s,
+        f"{len(ordered)} ticks at {rate_hz:g} Hz beside the perception: late by p50 {p50 * 1e3:.2f} ms,"
+        f" p99 {p99 * 1e3:.2f} ms, max {ordered[-1] * 1e3:.1f} ms (fails past the loop guard's"
+        f" {deadline_s * 1e3:.0f} ms)",
+    )

@@ -40,8 +40,11 @@ def _split(line: str) -> tuple[str, str, str]:
 def test_smoke_on_the_sim_passes_every_check(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["smoke", "--sim", "--spin", *SMALL]) == 0
     rows = _rows(capsys.readouterr().out)
-    # The detector passes with the shipped model, and skips in a build without one.
-    assert {name for name, (result, _) in rows.items() if result == "PASS"} - {"detector"} == {
+    # The detector passes with the shipped model, and skips in a build without one (its timing too).
+    timing = {"perception time", "stereo time", "control loop lateness"}
+    assert {name for name, (result, _) in rows.items() if result == "PASS"} - {"detector", "perception time"} == {
+        "stereo time",
+        "control loop lateness",
         "camera front",
         "camera rear",
         "camera left",
@@ -54,6 +57,10 @@ def test_smoke_on_the_sim_passes_every_check(capsys: pytest.CaptureFixture[str])
     assert rows["camera front"][1].startswith("192x54 (both eyes), ")
     assert re.search(r"input 1[01]\.\d V, fault code 0", rows["motor controller"][1])  # a 3-cell LiPo at rest
     assert rows["detector"][0] in ("PASS", "SKIP")
+    assert timing <= set(rows)
+    assert re.search(r"four \d+x\d+ images in one batch: \d+ ms .*Table 1.*: 144 ms", rows["perception time"][1])
+    assert re.search(r"4 pairs at 320x240: \d+ ms a cycle", rows["stereo time"][1])
+    assert re.search(r"\d+ ticks at 100 Hz beside the perception: late by p50", rows["control loop lateness"][1])
 
 
 def test_a_missing_device_fails_its_row_with_a_line_naming_it(
