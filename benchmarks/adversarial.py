@@ -12,8 +12,8 @@ and every stop followed by motion, over >= 200 runs.
 ``--stereo-only``: the ``adversarial-unmapped`` rooms, whose boxes are not on the
 course's map, with the rendered cameras and the stereo node on (``STEREO_ONLY``,
 before any ``--set``): the watchdog knows the boxes from stereo depth alone. The
-runs go on ``FamilyMapPlatform``, the simulator with the map the family gives
-(``Family.map_outlines``); the driver still aims at every box.
+simulator's course map is the one the family gives (``Family.map_outlines``);
+the driver still aims at every box.
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ import tempfile
 import time
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -33,14 +32,12 @@ from avapp import log
 from avapp.app import App
 from avapp.config import Config, load_config
 from avapp.platform import RunOptions
-from avapp.sim.families import RunJudgement, StopAt, course_map_outlines, judge_run, stops_at
+from avapp.sim.families import RunJudgement, StopAt, judge_run, stops_at
 from avapp.sim.platform import SimPlatform
 from avapp.sim.scenario import load_scenario
 
 if TYPE_CHECKING:
-    from avapp.drivers.base import Gamepad
-    from avapp.pipeline.nodes import BuildContext, Mission
-    from avapp.sim.world import SimWorld
+    pass
 
 # The settings of a stereo-only run: the four pairs rendered in the app's process (the
 # benchmark's processes are the parallelism), the stereo node on, its obstacles published
@@ -56,22 +53,8 @@ STEREO_ONLY = (
 )
 
 
-class FamilyMapPlatform(SimPlatform):
-    """The simulator with the course's map as the scenario's family has it (``Family.map_outlines``).
-
-    The adversarial driver still aims at everything in the room: its targets are the
-    scenario's, not the map's.
-    """
-
-    def mission(self) -> Mission:
-        return replace(super().mission(), obstacle_outlines=course_map_outlines(self.scenario))
-
-    def _gamepad(self, ctx: BuildContext, world: SimWorld) -> Gamepad:
-        return super()._gamepad(replace(ctx, mission=super().mission()), world)
-
-
 def make_app(config: Config, options: RunOptions) -> App:
-    return App(config, options, FamilyMapPlatform(config, options))
+    return App(config, options, SimPlatform(config, options))
 
 
 def run_seed(

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from collections.abc import Coroutine
 from typing import Any
 
@@ -34,6 +35,7 @@ from avapp.report import Completion
 from avapp.runtime import Inputs, Node, Outputs, Rate, StopRun
 from avapp.safety.obstacle_map import wall_outline
 from avapp.sim.drivers import SimResources, sim_motor, sim_servo
+from avapp.sim.families import course_map_outlines
 from avapp.sim.faults import FAULTS, FaultEvents, FaultPlan, FaultWindow, check_window, parse_fault
 from avapp.sim.scenario import Scenario, load_scenario, start_conflicts
 from avapp.sim.timing import DelayLine, History
@@ -61,6 +63,7 @@ class PlantNode(Node):
     def __init__(self, world: SimWorld, *, history_s: float = 1.0) -> None:
         self.world = world
         self._last_s: float | None = None
+        self._lock = threading.Lock()
         # The state as it was, for sensors that report it late (telemetry).
         self.history: History[CarState] = History(history_s)
 
@@ -71,12 +74,15 @@ class PlantNode(Node):
         that a command takes effect at the time it is sent, not at the next
         plant tick (after a stall the gate may step before the plant does).
         """
-        dt_s = 0.0 if self._last_s is None else now_s - self._last_s
-        if self._last_s is None or dt_s > 0.0:
-            self._last_s = now_s
-        if dt_s > 0.0:
-            self.world.step(dt_s)
-        self.history.record(now_s, self.world.state)
+        # In real time the loop guard's thread brakes through a simulated device too: one caller at a
+        # time, and a caller whose clock reading is older than the last step's takes the world as it is.
+        with self._lock:
+            dt_s = 0.0 if self._last_s is None else now_s - self._last_s
+            if self._last_s is None or dt_s > 0.0:
+                self._last_s = now_s
+            if dt_s > 0.0:
+                self.world.step(dt_s)
+            self.history.record(self._last_s, self.world.state)
 
     def step(self, inputs: Inputs, now_s: float) -> Outputs:
         del inputs
@@ -248,11 +254,9 @@ class SimPlatform(Platform):
             laps=laps,
             lap_length_m=lap_length_m,
             route_from_cones=s.route_from_cones,
-            # The course's map, as surveyed: where the boxes and walls stand (not where the sim has them now).
-            obstacle_outlines=(
-                *(box.corners_xy() for box in s.obstacles),
-                *(wall_outline(w.x1_m, w.y1_m, w.x2_m, w.y2_m, w.thickness_m) for w in s.walls),
-            ),
+            # The course's map, as surveyed: where the boxes and walls stand (not where the sim has them now);
+            # a family may leave some off it (adversarial-unmapped: the boxes, for stereo alone to find).
+            obstacle_outlines=course_map_outlines(s),
         )
 
     def build(self, ctx: BuildContext) -> Parts:
@@ -392,7 +396,12 @@ class SimPlatform(Platform):
         c = self.config.sim
         s = self.scenario
         targets = [(float(x), float(y)) for x, y in s.cones_xy]
-        for outline in ctx.mission.obstacle_outlines:
+        # The driver sees everything in the room, mapped or not.
+        seen = (
+            *(box.corners_xy() for box in s.obstacles),
+            *(wall_outline(w.x1_m, w.y1_m, w.x2_m, w.y2_m, w.thickness_m) for w in s.walls),
+        )
+        for outline in seen:
             targets += outline_points(outline[:, 0].tolist(), outline[:, 1].tolist(), spacing_m=0.25)
         model = driver_model(
             s.driver or c.driver,

@@ -1,7 +1,7 @@
 """The adversarial rooms with their boxes off the map: the watchdog knows them from stereo alone.
 
 ``adversarial-unmapped`` is ``adversarial``'s room per seed with only the outer walls on the
-course's map; ``benchmarks.adversarial``'s ``FamilyMapPlatform`` gives the watchdog that map and
+course's map (the simulator takes it from the family: ``Family.map_outlines``), and
 ``STEREO_ONLY`` turns the cameras and the stereo node on. Checked here: nothing of the boxes
 reaches the watchdog but the stereo node's ``obstacles``, and a short run stops before a box,
 with the stereo obstacles on it, and hits nothing.
@@ -23,11 +23,10 @@ from avapp.platform import RunOptions
 from avapp.runlog import read_messages
 from avapp.safety.watchdog import CollisionWatchdog, outline_samples
 from avapp.sim.families import FAMILIES, judge_run, stops_at
-from avapp.sim.platform import SimPlatform
 from avapp.sim.scenario import Box, list_scenarios, load_scenario
 from avapp.sim.topics import SIM_SCENE, SIM_TRUTH
 from avapp.topics import CONES, OBSTACLES
-from benchmarks.adversarial import STEREO_ONLY, FamilyMapPlatform, make_app
+from benchmarks.adversarial import STEREO_ONLY, make_app
 
 
 def _box_distance_m(points_xy: np.ndarray, box: Box) -> float:
@@ -57,11 +56,6 @@ def test_no_truth_of_the_boxes_reaches_the_watchdog(tmp_path: Path, seed: int) -
     for box in scenario.obstacles:
         assert _box_distance_m(wall_points, box) >= 0.3
     # The same room mapped (``adversarial``) does put the boxes on the watchdog's map: the check sees them.
-    # There the family's map is the simulator's own, outline for outline.
-    options = RunOptions(scenario="adversarial", fast=True, seed=seed)
-    own = SimPlatform(config, options).mission().obstacle_outlines
-    family = FamilyMapPlatform(config, options).mission().obstacle_outlines
-    assert len(own) == len(family) and all(np.array_equal(a, b) for a, b in zip(own, family, strict=True))
     mapped = make_app(config, RunOptions(scenario="adversarial", fast=True, seed=seed, out_dir=tmp_path / "mapped"))
     mapped_watchdog = next(n for n in mapped.nodes if isinstance(n, CollisionWatchdog))
     assert all(_box_distance_m(mapped_watchdog._map_xy, box) <= 0.03 for box in scenario.obstacles)
