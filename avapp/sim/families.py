@@ -35,8 +35,8 @@ from avapp.sim.scenario import Box, Pose2D, Scenario, Wall, resample_polyline
 FloatArray = npt.NDArray[np.float64]
 
 
-def _everything(scenario: Scenario) -> tuple[FloatArray, ...]:
-    """Every box and wall of the room (the surveyed room of ``adversarial``)."""
+def all_outlines(scenario: Scenario) -> tuple[FloatArray, ...]:
+    """Every box and wall of a scenario (the surveyed room of ``adversarial``; what its driver sees)."""
     from avapp.safety.obstacle_map import wall_outline
 
     return (
@@ -50,7 +50,7 @@ class Family:
     description: str
     build: Callable[[int], Scenario]
     # What of a room is on the course's map (the watchdog's): closed outlines in map, m.
-    map_outlines: Callable[[Scenario], tuple[FloatArray, ...]] = _everything
+    map_outlines: Callable[[Scenario], tuple[FloatArray, ...]] = all_outlines
 
 
 ROOM_M = (5.0, 4.0)
@@ -180,7 +180,7 @@ FAMILIES: dict[str, Family] = {
 def course_map_outlines(scenario: Scenario) -> tuple[FloatArray, ...]:
     """What the course's map (the watchdog's) has of a scenario: its family's ``map_outlines``, else everything."""
     family = FAMILIES.get(scenario.name)
-    return (family.map_outlines if family is not None else _everything)(scenario)
+    return (family.map_outlines if family is not None else all_outlines)(scenario)
 
 
 @dataclass(frozen=True)

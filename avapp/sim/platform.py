@@ -33,9 +33,8 @@ from avapp.pipeline.path import Path
 from avapp.platform import Parts, Platform, RunOptions
 from avapp.report import Completion
 from avapp.runtime import Inputs, Node, Outputs, Rate, StopRun
-from avapp.safety.obstacle_map import wall_outline
 from avapp.sim.drivers import SimResources, sim_motor, sim_servo
-from avapp.sim.families import course_map_outlines
+from avapp.sim.families import all_outlines, course_map_outlines
 from avapp.sim.faults import FAULTS, FaultEvents, FaultPlan, FaultWindow, check_window, parse_fault
 from avapp.sim.scenario import Scenario, load_scenario, start_conflicts
 from avapp.sim.timing import DelayLine, History
@@ -397,11 +396,7 @@ class SimPlatform(Platform):
         s = self.scenario
         targets = [(float(x), float(y)) for x, y in s.cones_xy]
         # The driver sees everything in the room, mapped or not.
-        seen = (
-            *(box.corners_xy() for box in s.obstacles),
-            *(wall_outline(w.x1_m, w.y1_m, w.x2_m, w.y2_m, w.thickness_m) for w in s.walls),
-        )
-        for outline in seen:
+        for outline in all_outlines(s):
             targets += outline_points(outline[:, 0].tolist(), outline[:, 1].tolist(), spacing_m=0.25)
         model = driver_model(
             s.driver or c.driver,
