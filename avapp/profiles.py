@@ -189,15 +189,17 @@ MODEL3 = VehicleParams(
 
 # --- control -----------------------------------------------------------------
 
-# The study's validation values (CARLA, Model 3): L = 2.0 m, a11 = 2,
-# a12 = 0.2, a0 = 1, Phi = 0.4 rad, gamma0 = 2; gamma_p = 2.5 1/s gives
-# 2.5 x L = 5 m/s, the study's top speed.
+# The study's validation values (CARLA, Model 3): L = 2.0 m, Phi = 0.4 rad,
+# gamma0 = 2; gamma_p = 2.5 1/s gives 2.5 x L = 5 m/s, the study's top speed.
+# a11, a12, a0 are derived from the vehicle's parameters, as the study
+# defines them (`python -m avapp.pipeline.sliding_gains`,
+# docs/sliding-gains.md), in place of its a11 = 2, a12 = 0.2, a0 = 1.
 MODEL3_CONTROL = ControlProfile(
     sliding=SlidingModeParams(
         lookahead_m=2.0,
-        a11=2.0,
-        a12=0.2,
-        a0=1.0,
+        a11=0.357,  # derived from MODEL3 (sliding_gains)
+        a12=3.357,
+        a0=0.0,
         boundary_layer=0.4,
         gamma0=2.0,
         min_speed_mps=0.5,
@@ -219,16 +221,17 @@ MODEL3_CONTROL = ControlProfile(
 )
 
 # r2g: lengths scaled by the wheelbase ratio (0.257 / 2.875 ~ 1/11) but kept
-# above a few servo-resolution steps; dimensionless gains kept except the
-# boundary layer: with Phi = 0.4 rad the 1:10 car's heading loop is too fast
-# for its 6 rad/s servo and a 70 ms control stall starts a steering limit
-# cycle (tests/sim/test_disturbance.py); Phi = 0.8 rad halves the loop gain.
+# above a few servo-resolution steps (a11, a12, a0 are derived from R2G, as
+# for the Model 3); dimensionless gains kept except the boundary layer: with
+# Phi = 0.4 rad the 1:10 car's heading loop is too fast for its 6 rad/s servo
+# and a 70 ms control stall starts a steering limit cycle
+# (tests/sim/test_disturbance.py); Phi = 0.8 rad halves the loop gain.
 R2G_CONTROL = ControlProfile(
     sliding=SlidingModeParams(
         lookahead_m=0.25,
-        a11=2.0,
-        a12=0.2,
-        a0=1.0,
+        a11=0.159,  # derived from R2G (sliding_gains)
+        a12=0.276,
+        a0=0.0,
         boundary_layer=0.8,
         gamma0=2.0,
         min_speed_mps=0.2,
@@ -257,7 +260,7 @@ CONTROL_PROFILES: dict[str, ControlProfile] = {"model3": MODEL3_CONTROL, "r2g": 
 SECTION_NOTES: dict[str, str] = {
     "vehicle.r2g": "R2-G 1:10 touring car, rear drive, VESC + Maxon EC-4pole 30",
     "vehicle.model3": "Tesla Model 3, the study's CARLA car",
-    "control.model3.sliding": "the study's validation values",
+    "control.model3.sliding": "the study's validation values; a11, a12, a0 derived from the vehicle",
     "control.r2g.sliding": "lengths scaled to the 1:10 car; boundary_layer doubled: at 0.4 a short control stall"
     " starts a limit cycle (servo rate limit)",
 }

@@ -118,7 +118,7 @@ def breakdown_ms(rig_renderer: RigRenderer, poses: list[Pose2D]) -> tuple[float,
     n = 0
     for k, pose in enumerate(poses):
         t0 = time.perf_counter()
-        atlas_image = renderer.atlas.build(renderer.texture, pose)
+        atlas_image = renderer.build_atlas(pose)
         atlas += time.perf_counter() - t0
         for view in rig_renderer.views.values():
             t0 = time.perf_counter()

@@ -21,6 +21,16 @@ Reference points of a box (x0, y0, x1, y1) in pixels:
   near edge of the cone's base, so the cone's axis lies ``base_radius_m``
   further along the horizontal ray.
 
+A box is the tight box round the cone's image, not round the image of its
+centre: near the edge of a 120-degree lens the distortion stretches the cone
+to one side of its centre, and the box's centre lies off the centre's image
+(1.8 cm median error within 1 m on cone-track, more at the edges). Given the
+cone's shape (``ConeShape``) the reference pixel is corrected once: the cone
+placed from the box is projected through the same camera model (its
+silhouette, clipped to the image as the detector's box is), and the offset of
+that box's centre from the centre's image is taken off the measured box
+(0.5 cm median within 1 m).
+
 Each cone gets a 2x2 covariance in base_link from the box's pixel noise
 propagated through the projection (its Jacobian, so it grows with range and
 stretches along the bearing: the far side of a floor ray is where a pixel
@@ -72,6 +82,62 @@ class FloorNoise:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"FloorNoise.{name} must be finite and >= 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ConeShape:
+    """A cone's body for the box correction, m: the radii of its base and of its top, its height."""
+
+    base_radius_m: float
+    top_radius_m: float
+    height_m: float
+
+    @classmethod
+    def scaled(cls, height_m: float) -> ConeShape:
+        """The course's cones (50 mm base, 12 mm top, 70 mm high) at the scale of ``height_m``."""
+        k = height_m / 0.07
+        return cls(0.025 * k, 0.006 * k, height_m)
+
+
+# Points round the silhouette's base and top circles (the box of 16 is within 1 % of the circle's).
+_SILHOUETTE_POINTS = 16
+
+
+def _box_centre_offsets(
+    camera: CameraModel, position_m: FloatArray, centre_height_m: float, shape: ConeShape, valid: BoolArray
+) -> FloatArray:
+    """(N, 2) px: the centre of the box round each cone's projected silhouette (clipped to the image)
+    less the projection of its reference point; 0 where it cannot be worked out."""
+    n = len(position_m)
+    out = np.zeros((n, 2))
+    index = np.flatnonzero(valid)
+    if not len(index):
+        return out
+    angle = np.linspace(0.0, 2.0 * math.pi, _SILHOUETTE_POINTS, endpoint=False)
+    ring = np.column_stack([np.cos(angle), np.sin(angle)])
+    body = np.vstack(
+        [
+            np.column_stack([shape.base_radius_m * ring, np.zeros(_SILHOUETTE_POINTS)]),
+            np.column_stack([shape.top_radius_m * ring, np.full(_SILHOUETTE_POINTS, shape.height_m)]),
+            [[0.0, 0.0, centre_height_m]],
+        ]
+    )
+    k = len(body)
+    points = np.concatenate([position_m[index], np.zeros((len(index), 1))], axis=1)[:, None, :] + body[None]
+    camera_from_base = camera.camera_from_base
+    in_camera = points.reshape(-1, 3) @ camera_from_base[:3, :3].T + camera_from_base[:3, 3]
+    ahead = (in_camera[:, 2] > 1e-3).reshape(-1, k).all(axis=1)
+    if not ahead.any():
+        return out
+    rows = index[ahead]
+    pixels = camera.distort_project(in_camera.reshape(-1, k, 3)[ahead].reshape(-1, 3)).reshape(-1, k, 2)
+    outline = pixels[:, :-1]
+    lo = np.clip(outline.min(axis=1), 0.0, [camera.width_px, camera.height_px])
+    hi = np.clip(outline.max(axis=1), 0.0, [camera.width_px, camera.height_px])
+    offset = 0.5 * (lo + hi) - pixels[:, -1]
+    good = np.all(np.isfinite(offset), axis=1)
+    out[rows[good]] = offset[good]
+    return out
 
 
 @dataclass(frozen=True)
@@ -133,14 +199,23 @@ def cones_from_boxes(
     reference: str = "centre",
     base_radius_m: float = 0.0,
     noise: FloorNoise | None = None,
+    shape: ConeShape | None = None,
 ) -> FloorCones:
-    """Cones in base_link from one eye's boxes (x0, y0, x1, y1 in its distorted image), with covariances."""
+    """Cones in base_link from one eye's boxes (x0, y0, x1, y1 in its distorted image), with covariances.
+
+    ``shape`` (the "centre" reference): correct each box for the distortion of the cone's
+    body once (see the module docstring); None: the box centre as the study takes it.
+    """
     noise = noise or FloorNoise()
     if not (math.isfinite(cone_height_m) and cone_height_m > 0.0):
         raise ValueError(f"cone_height_m must be finite and > 0, got {cone_height_m!r}")
     pixels = reference_pixels(boxes_xyxy, reference)
     n = len(pixels)
     height = 0.5 * cone_height_m if reference == "centre" else 0.0
+    if shape is not None and reference == "centre" and n:
+        first = floor_points(camera, pixels, height)
+        placed = np.all(np.isfinite(first), axis=1)
+        pixels = pixels - _box_centre_offsets(camera, first[:, :2], height, shape, placed)
     step = _JACOBIAN_STEP_PX
     offsets = np.array([[0.0, 0.0], [step, 0.0], [-step, 0.0], [0.0, step], [0.0, -step]])
     # One undistortion for the points and their Jacobian's neighbours: (5, N, 2) -> (5N, 2).
@@ -213,6 +288,7 @@ class FloorConesNode(Node):
         min_score: float = 0.0,
         reference: str = "centre",
         noise: FloorNoise | None = None,
+        shape: ConeShape | None = None,
     ) -> None:
         self.rig = rig
         self.inputs = (boxes_topic,)
@@ -223,6 +299,8 @@ class FloorConesNode(Node):
         self.min_score = min_score
         self.reference = reference
         self.noise = noise
+        # The box correction for the cones' body, at the cones' scale (None: the study's box centre).
+        self.shape = shape if shape is not None else ConeShape.scaled(cone_height_m)
         self._cameras: dict[tuple[str, int, int], CameraModel] = {}
 
     def camera(self, frame_id: str, width_px: int, height_px: int) -> CameraModel:
@@ -250,6 +328,7 @@ class FloorConesNode(Node):
                 cone_height_m=self.cone_height_m,
                 reference=self.reference,
                 noise=self.noise,
+                shape=self.shape,
             )
             for k in np.flatnonzero(found.valid):
                 positions.append(found.position_m[k])

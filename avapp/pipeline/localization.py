@@ -104,6 +104,8 @@ Matrix = npt.NDArray[np.float64]
 
 X, Y, YAW, VX, VY, R = range(6)
 N_STATE = 6
+# Speed std at start (m/s), twice the r2g's top speed: the first wheel reading is believed.
+_START_SPEED_STD_MPS = 3.0
 # Below this speed slip angles are ill-defined: the velocities relax to the kinematic car's.
 _KINEMATIC_BELOW_MPS = 0.3
 _KINEMATIC_RELAX_S = 0.02
@@ -172,6 +174,19 @@ class LocalizationConfig(Settings):
     )
     wheel_speed_noise_mps: float = setting(0.03, unit="m/s", above=0.0, help="wheel speed std at standstill")
     wheel_slip_fraction: float = setting(0.03, unit="1", min=0.0, help="wheel speed std per m/s (tyre slip)")
+    motor_current: bool = setting(
+        True,
+        help="the VESC's motor current drives the speed between wheel readings, and readings of locked or"
+        " spinning wheels are left out; false where the current does not move the car (avapp hil sets it:"
+        " the wheels turn in the air)",
+    )
+    wheel_gate_chi2: float = setting(
+        10.83,
+        unit="1",
+        above=0.0,
+        help="a wheel speed this many squared std off the estimate is a wheel locking or spinning, not the car"
+        " (10.83 = 99.9 %, 1 dof): not fused",
+    )
     cone_noise_m: float = setting(0.01, unit="m", above=0.0, help="cone position std at zero range")
     cone_noise_per_m: float = setting(
         0.03, unit="m/m", min=0.0, help="cone position std per m of range, when perception gives none"
@@ -204,6 +219,8 @@ class _Measurement:
     seq: int  # arrival order, so that equal times keep it
     kind: str  # "wheel" or "cones"
     wheel_speed_mps: float = 0.0
+    # "wheel": the car's acceleration the motor current read with the speed drives (NaN: not known).
+    accel_mps2: float = math.nan
     cones: tuple[ConeObservation, ...] = ()
     fused: bool = False  # once: a replay fuses it again without counting it again
     # SLAM: the cones this capture added to the map, (observation index, landmark id), decided at its first fusion.
@@ -218,6 +235,7 @@ class _Checkpoint:
     steer_rad: float  # the steering angle reached at time_s (servo model)
     command_rad: float  # the command in force from time_s
     landmarks: tuple[int, ...] = ()  # SLAM: the id of each landmark in the state, in state order
+    accel_mps2: float = 0.0  # the motor's push along the car in force from time_s (the last wheel reading's)
 
 
 @dataclass(frozen=True, slots=True)
@@ -236,6 +254,7 @@ class _Counters:
     rejected: int = 0
     too_late: int = 0
     replays: int = 0
+    wheel_slips: int = 0  # wheel speeds left out: the wheels locked or spun (wheel_gate_chi2)
     last: Association | None = None
     # SLAM
     landmarks_created: int = 0
@@ -293,12 +312,14 @@ class ConeEkf:
         state[X], state[Y], state[YAW] = start_xy_yaw
         position_std_m = config.slam.initial_position_std_m if slam else config.initial_position_std_m
         yaw_std_rad = config.slam.initial_yaw_std_rad if slam else config.initial_yaw_std_rad
+        # The speed is not known at start: the car may be rolling (a restart at speed),
+        # and the wheel-slip gate must take the first reading, not reject it as a lock.
         cov = np.diag(
             [
                 position_std_m**2,
                 position_std_m**2,
                 yaw_std_rad**2,
-                0.05**2,
+                _START_SPEED_STD_MPS**2,
                 0.02**2,
                 0.05**2,
             ]
@@ -308,6 +329,14 @@ class ConeEkf:
         self._seq = 0
         self.counters = _Counters()
         self._max_fy_front_n, self._max_fy_rear_n = vehicle.axle_grip_n
+        # The motor current's push on the car: the tread force through the drive's inertia,
+        # at most what the rear tyres' grip passes on (braking hard, the rear wheels lock
+        # and the car slows at the grip, not at the current).
+        self._push_per_a = vehicle.motor_force_n_per_a / (
+            vehicle.mass_kg + vehicle.drive_inertia_kgm2 / vehicle.wheel_radius_m**2
+        )
+        self._max_push_mps2 = vehicle.tire_friction_long_coeff * 9.81 * vehicle.cg_to_front_m / vehicle.wheelbase_m
+        self._rolling_mps2 = vehicle.rolling_resistance_coeff * 9.81
         # SLAM bookkeeping beside the state, changed only at a capture's first fusion.
         self._tentative: list[_Tentative] = []
         self._landmark_info: dict[int, _LandmarkInfo] = {}
@@ -406,9 +435,14 @@ class ConeEkf:
         if k < len(times) - 1:
             self._replay_from(k)
 
-    def add_wheel_speed(self, time_s: float, speed_mps: float) -> None:
+    def add_wheel_speed(self, time_s: float, speed_mps: float, motor_current_a: float | None = None) -> None:
+        """The wheel speed at ``time_s``, and the motor current read with it (the car's acceleration
+        from then on; None: not known, the speed is held)."""
         if math.isfinite(speed_mps):
-            self._add(_Measurement(time_s, self._next_seq(), "wheel", wheel_speed_mps=speed_mps))
+            accel = math.nan
+            if motor_current_a is not None and math.isfinite(motor_current_a):
+                accel = max(-self._max_push_mps2, min(self._max_push_mps2, self._push_per_a * motor_current_a))
+            self._add(_Measurement(time_s, self._next_seq(), "wheel", wheel_speed_mps=speed_mps, accel_mps2=accel))
 
     def add_cones(self, time_s: float, cones: Sequence[ConeObservation]) -> None:
         if cones:
@@ -448,18 +482,21 @@ class ConeEkf:
         """From the last checkpoint to ``until_s``: predict to each measurement in between, fuse it."""
         base = self._checkpoints[-1]
         state, cov, steer, command = base.state, base.cov, base.steer_rad, base.command_rad
+        accel = base.accel_mps2
         ids = base.landmarks
         t_s = base.time_s
         keys = [(m.time_s, m.seq) for m in self._measurements]
         i = bisect.bisect_right(keys, (t_s, math.inf))
         while i < len(self._measurements) and self._measurements[i].time_s <= until_s:
             m = self._measurements[i]
-            state, cov, steer = self._predict(state, cov, steer, command, m.time_s - t_s)
+            state, cov, steer = self._predict(state, cov, steer, command, m.time_s - t_s, accel)
             t_s = m.time_s
             state, cov, ids = self._update(state, cov, ids, m)
+            if m.kind == "wheel" and math.isfinite(m.accel_mps2):
+                accel = m.accel_mps2
             i += 1
-        state, cov, steer = self._predict(state, cov, steer, command, until_s - t_s)
-        self._checkpoints.append(_Checkpoint(until_s, state, cov, steer, command, ids))
+        state, cov, steer = self._predict(state, cov, steer, command, until_s - t_s, accel)
+        self._checkpoints.append(_Checkpoint(until_s, state, cov, steer, command, ids, accel))
 
     def _trim(self, now_s: float) -> None:
         times = [c.time_s for c in self._checkpoints]
@@ -474,7 +511,7 @@ class ConeEkf:
     # -- model -----------------------------------------------------------------
 
     def _predict(
-        self, state: Vector, cov: Matrix, steer: float, command: float, dt_s: float
+        self, state: Vector, cov: Matrix, steer: float, command: float, dt_s: float, accel_mps2: float = 0.0
     ) -> tuple[Vector, Matrix, float]:
         """The vehicle's states move, the landmarks stand still: only the vehicle's rows of P change.
 
@@ -496,10 +533,14 @@ class ConeEkf:
         max_change = p.max_steer_rate_radps * h
         vv = cov[:N_STATE, :N_STATE]
         jac_all = np.eye(N_STATE)
+        # Braking or driving, the rear tyres have that much less grip left for cornering
+        # (their friction ellipse): braked at its grip, the rear axle slides and the car yaws.
+        fy_rear_max = self._max_fy_rear_n * math.sqrt(max(0.0, 1.0 - (accel_mps2 / self._max_push_mps2) ** 2))
         for _ in range(steps):
             steer = steer + max(-max_change, min(max_change, (target - steer) * lag))
-            jac = self._jacobian(vehicle, steer, h)
-            vehicle = self._f(vehicle, steer, h)
+            jac = self._jacobian(vehicle, steer, h, fy_rear_max)
+            vehicle = self._f(vehicle, steer, h, fy_rear_max)
+            vehicle[VX] += self._push(float(vehicle[VX]), accel_mps2) * h
             vv = jac @ vv @ jac.T
             jac_all = jac @ jac_all
         q = np.zeros(N_STATE)
@@ -518,8 +559,15 @@ class ConeEkf:
         new_cov[N_STATE:, :N_STATE] = cross.T
         return new_state, new_cov, steer
 
-    def _derivatives(self, s: Vector, steer: float) -> tuple[float, float]:
-        """d(vy)/dt and d(r)/dt."""
+    def _push(self, vx_mps: float, accel_mps2: float) -> float:
+        """d(vx)/dt from the motor (m/s^2): its push less the rolling resistance, which never reverses the car."""
+        if accel_mps2 == 0.0:
+            return 0.0
+        resist = math.copysign(self._rolling_mps2, vx_mps) if abs(vx_mps) > 0.05 else 0.0
+        return accel_mps2 - resist
+
+    def _derivatives(self, s: Vector, steer: float, fy_rear_max: float) -> tuple[float, float]:
+        """d(vy)/dt and d(r)/dt (``fy_rear_max``: the rear axle's lateral force limit now, N)."""
         p = self.vehicle
         vx, vy, r = float(s[VX]), float(s[VY]), float(s[R])
         if abs(vx) < _KINEMATIC_BELOW_MPS:
@@ -530,13 +578,13 @@ class ConeEkf:
         alpha_f = math.atan2(-vx * sin_d + vy_front * cos_d, abs(vx * cos_d + vy_front * sin_d))
         alpha_r = math.atan2(vy - p.cg_to_rear_m * r, abs(vx))
         fy_f = max(-self._max_fy_front_n, min(self._max_fy_front_n, -p.cornering_stiffness_front_n_per_rad * alpha_f))
-        fy_r = max(-self._max_fy_rear_n, min(self._max_fy_rear_n, -p.cornering_stiffness_rear_n_per_rad * alpha_r))
+        fy_r = max(-fy_rear_max, min(fy_rear_max, -p.cornering_stiffness_rear_n_per_rad * alpha_r))
         vy_dot = (fy_f * cos_d + fy_r) / p.mass_kg - vx * r
         r_dot = (p.cg_to_front_m * fy_f * cos_d - p.cg_to_rear_m * fy_r) / p.yaw_inertia_kgm2
         return vy_dot, r_dot
 
     def _lateral_jacobian(
-        self, s: Vector, steer: float
+        self, s: Vector, steer: float, fy_rear_max: float
     ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """d(vy_dot, r_dot) / d(vx, vy, r) of ``_derivatives``, in the small-slip form.
 
@@ -558,7 +606,7 @@ class ConeEkf:
         cr = p.cornering_stiffness_rear_n_per_rad
         if abs(p.cornering_stiffness_front_n_per_rad * alpha_f) >= self._max_fy_front_n:
             cf = 0.0
-        if abs(cr * alpha_r) >= self._max_fy_rear_n:
+        if abs(cr * alpha_r) >= fy_rear_max:
             cr = 0.0
         m, iz = p.mass_kg, p.yaw_inertia_kgm2
         dvy = (
@@ -573,9 +621,9 @@ class ConeEkf:
         )
         return dvy, dr
 
-    def _f(self, s: Vector, steer: float, h: float) -> Vector:
+    def _f(self, s: Vector, steer: float, h: float, fy_rear_max: float) -> Vector:
         yaw, vx, vy, r = float(s[YAW]), float(s[VX]), float(s[VY]), float(s[R])
-        vy_dot, r_dot = self._derivatives(s, steer)
+        vy_dot, r_dot = self._derivatives(s, steer, fy_rear_max)
         cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
         out: Vector = s.copy()
         out[X] += (vx * cos_yaw - vy * sin_yaw) * h
@@ -585,7 +633,7 @@ class ConeEkf:
         out[R] += r_dot * h
         return out
 
-    def _jacobian(self, s: Vector, steer: float, h: float) -> Matrix:
+    def _jacobian(self, s: Vector, steer: float, h: float, fy_rear_max: float) -> Matrix:
         yaw, vx, vy = float(s[YAW]), float(s[VX]), float(s[VY])
         cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
         jac = np.eye(N_STATE)
@@ -596,7 +644,7 @@ class ConeEkf:
         jac[Y, VX] = sin_yaw * h
         jac[Y, VY] = cos_yaw * h
         jac[YAW, R] = h
-        (dvy_dvx, dvy_dvy, dvy_dr), (dr_dvx, dr_dvy, dr_dr) = self._lateral_jacobian(s, steer)
+        (dvy_dvx, dvy_dvy, dvy_dr), (dr_dvx, dr_dvy, dr_dr) = self._lateral_jacobian(s, steer, fy_rear_max)
         jac[VY, VX] += dvy_dvx * h
         jac[VY, VY] += dvy_dvy * h
         jac[VY, R] += dvy_dr * h
@@ -611,10 +659,23 @@ class ConeEkf:
         if m.kind == "wheel":
             c = self.config
             std = c.wheel_speed_noise_mps + c.wheel_slip_fraction * abs(m.wheel_speed_mps)
+            innovation = m.wheel_speed_mps - float(state[VX])
+            # Braking hard, the rear wheels lock well below the car's speed (and spin above
+            # it at a launch): fused, that reading drags the speed and, through the yaw
+            # model, the heading off (cone-track on cameras, lap 3: 0.05 rad, the cones
+            # then fail the gate for good). The speed's own variance grows while the
+            # readings are left out, so a lasting difference is taken again within ~0.5 s.
+            # Without the motor current the filter cannot follow a brake, so every reading counts.
+            gated = math.isfinite(m.accel_mps2)
+            if gated and innovation * innovation > c.wheel_gate_chi2 * (float(cov[VX, VX]) + std * std):
+                if not m.fused:
+                    m.fused = True
+                    self.counters.wheel_slips += 1
+                return state, cov, ids
+            m.fused = True
             h = np.zeros((1, len(state)))
             h[0, VX] = 1.0
-            innovation = np.array([m.wheel_speed_mps - state[VX]])
-            new_state, new_cov = _kalman(state, cov, h, innovation, np.array([[std**2]]))
+            new_state, new_cov = _kalman(state, cov, h, np.array([innovation]), np.array([[std**2]]))
             return new_state, new_cov, ids
         return self._update_cones(state, cov, ids, m)
 
@@ -978,7 +1039,9 @@ class LocalizationNode(Node):
         telemetry = inputs.fresh(MOTOR_TELEMETRY)
         if telemetry is not None and telemetry.stamp_s > self._telemetry_stamp_s:
             self._telemetry_stamp_s = telemetry.stamp_s
-            ekf.add_wheel_speed(telemetry.stamp_s, speed_from_erpm(telemetry.erpm, self.odometry.vehicle.erpm_per_mps))
+            speed_mps = speed_from_erpm(telemetry.erpm, self.odometry.vehicle.erpm_per_mps)
+            current = telemetry.motor_current_a if ekf.config.motor_current else None
+            ekf.add_wheel_speed(telemetry.stamp_s, speed_mps, current)
         cones = inputs.latest(CONES)
         if cones is not None and cones.stamp_s > self._cones_stamp_s:
             self._cones_stamp_s = cones.stamp_s

@@ -187,11 +187,12 @@ class _WorkerState:
         atlas = None if atlas_slot is None else _atlas_at(self.atlases, atlas_slot, renderer.atlas.shape)
         data = _bytes_of(self.out)
         for name, slot in zip(names, slots, strict=True):
-            image = renderer.render(
-                self.views[name], pose, sequence=sequence, blur_from=blur_from, cones=cones, atlas=atlas
-            )
+            view = self.views[name]
+            shape = (view.model.height_px, view.model.width_px, 3)
             start = slot * self.slot_bytes
-            data[start : start + image.nbytes] = image.reshape(-1)
+            # Straight into the slot: no image of its own to copy there.
+            into = data[start : start + shape[0] * shape[1] * 3].reshape(shape)
+            renderer.render(view, pose, sequence=sequence, blur_from=blur_from, cones=cones, atlas=atlas, out=into)
 
 
 def _worker_main(conn: Connection, recipe: _Recipe, out_name: str, atlas_name: str, slot_bytes: int) -> None:
@@ -394,6 +395,7 @@ class RenderWorkers:
         self.rig_renderer = rig_renderer
         self.count = count
         self._recipe = _Recipe(renderer.scenario, renderer.seed, renderer.style, renderer.sensor, rig_renderer.views)
+        renderer.cover(rig_renderer.views.values())  # the atlases built here serve these views
         self._shapes = {eye.name: (eye.height_px, eye.width_px, 3) for eye in rig_renderer.rig.eyes}
         # Room in each block for as many eyes as the rig has (a whole rig frame, or
         # every camera's pair, in flight at once).
@@ -503,7 +505,7 @@ class RenderWorkers:
                 slot = min(free, key=lambda k: self._atlas_used[k])
                 self._atlas_keys[slot] = None
                 into = _atlas_at(self._atlases[0], slot, renderer.atlas.shape)
-                renderer.atlas.build(renderer.texture, pose, out=into)
+                renderer.build_atlas(pose, out=into)
                 del into  # no view of the block may outlive it
                 self._atlas_keys[slot] = key
             self._atlas_readers[slot] += 1

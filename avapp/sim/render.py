@@ -50,9 +50,11 @@ views are read-only, and the atlas of a pose is built once under a lock).
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 import threading
 import zlib
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -338,14 +340,41 @@ class FloorAtlas:
         out: FloatArray = np.stack([col, row], axis=-1)
         return out
 
+    def reach_of(self, floor_map: npt.NDArray[np.int16]) -> tuple[tuple[int, int], ...]:
+        """Per level, the (rows, cols) from its corner that bilinear lookups at ``floor_map``
+        (atlas (col, row) integer parts, (..., 2)) read."""
+        tile = self.size_px + 2 * self.pad_px
+        col = floor_map[..., 0].reshape(-1).astype(np.int64)
+        row = floor_map[..., 1].reshape(-1).astype(np.int64)
+        rows_to, cols_to = [0] * self.levels, [0] * self.levels
+        for c in (col, col + 1):
+            level = c // tile
+            for r in (row, row + 1):
+                inside = (c >= 0) & (level < self.levels) & (r >= 0) & (r < tile)
+                for k in np.unique(level[inside]).tolist():
+                    at = inside & (level == k)
+                    rows_to[k] = max(rows_to[k], int(r[at].max()) + 1)
+                    cols_to[k] = max(cols_to[k], int(c[at].max()) - k * tile + 1)
+        return tuple(zip(rows_to, cols_to, strict=True))
+
     @property
     def shape(self) -> tuple[int, int, int]:
         """(rows, cols, 3) of the atlas image."""
         tile = self.size_px + 2 * self.pad_px
         return (tile, tile * self.levels, 3)
 
-    def build(self, texture: FloorTexture, pose: Pose2D, out: Image | None = None) -> Image:
-        """The atlas image of the floor under the car at ``pose`` (into ``out``, of ``shape``, if given)."""
+    def build(
+        self,
+        texture: FloorTexture,
+        pose: Pose2D,
+        out: Image | None = None,
+        reach: tuple[tuple[int, int], ...] | None = None,
+    ) -> Image:
+        """The atlas image of the floor under the car at ``pose`` (into ``out``, of ``shape``, if given).
+
+        ``reach``: per level, the (rows, cols) from its corner that are filled
+        (``reach_of``: what some eye reads); the rest is left as it is. None: all.
+        """
         tile = self.size_px + 2 * self.pad_px
         image = np.empty(self.shape, dtype=np.uint8) if out is None else out
         if image.shape != self.shape or image.dtype != np.uint8:
@@ -358,11 +387,16 @@ class FloorAtlas:
             affine = texture.affine(pose, k)
             matrix = affine[:, :2] @ to_base
             matrix[:, 2] += affine[:, 2]
+            # A warp cut short at the bottom and right gives the same texels (the
+            # coarse levels are read only near their middle: a third less work).
+            rows, cols = (tile, tile) if reach is None else reach[k]
+            if rows <= 0 or cols <= 0:
+                continue
             cv2.warpAffine(
                 texture.levels[k],
                 matrix,
-                (tile, tile),
-                dst=image[:, k * tile : (k + 1) * tile],
+                (cols, rows),
+                dst=image[:rows, k * tile : k * tile + cols],
                 flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                 borderMode=cv2.BORDER_CONSTANT,
                 borderValue=texture.mean_bgr,
@@ -799,7 +833,7 @@ def visibility_order(footprints: FloatArray, viewpoint_xy: FloatArray) -> list[i
     if n == 0:
         return []
     rel = footprints - viewpoint_xy[None, None, :]
-    centre = rel.mean(axis=1)
+    centre = _corner_mean(rel)
     distance = np.hypot(centre[:, 0], centre[:, 1])
     if n == 1:
         return [0]
@@ -820,7 +854,8 @@ def visibility_order(footprints: FloatArray, viewpoint_xy: FloatArray) -> list[i
         return [int(i) for i in by_distance]
     psi = theta[ii] + 0.5 * (over_lo[ii, jj] + over_hi[ii, jj])
     ray = np.column_stack([np.cos(psi), np.sin(psi)])
-    i_farther = _ray_entry(rel[ii], ray) > _ray_entry(rel[jj], ray)
+    entry = _ray_entry(np.concatenate([rel[ii], rel[jj]]), np.concatenate([ray, ray]))  # one call for both
+    i_farther = entry[: len(ii)] > entry[len(ii) :]
     fars = np.where(i_farther, ii, jj)
     nears = np.where(i_farther, jj, ii)
     rank = np.empty(n, dtype=np.int64)
@@ -856,10 +891,19 @@ def visibility_order(footprints: FloatArray, viewpoint_xy: FloatArray) -> list[i
     return order
 
 
+def _corner_mean(quads: FloatArray) -> FloatArray:
+    """``quads.mean(axis=1)`` of (N, K, 2), bit for bit (numpy adds over that axis in order)."""
+    out: FloatArray = quads[:, 0].copy()
+    for k in range(1, quads.shape[1]):
+        out += quads[:, k]
+    out /= quads.shape[1]
+    return out
+
+
 def _ray_entry(quads: FloatArray, ray: FloatArray) -> FloatArray:
     """Distance along unit rays from the origin to where each ray enters its quad (M, 4, 2)."""
     a = quads
-    b = np.roll(quads, -1, axis=1)
+    b = _rolled(quads, 1)
     e = b - a
     denom = ray[:, None, 0] * e[:, :, 1] - ray[:, None, 1] * e[:, :, 0]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -887,8 +931,10 @@ class EyeView:
     floor_map: tuple[npt.NDArray[np.int16], npt.NDArray[np.uint16]]  # atlas (col, row) of every pixel, fixed point
     background_mask: Image  # (H, W) 255 where no floor within range is seen
     floor_top_row: int  # rows above it see no floor (sky, the far wall): background only
+    atlas_reach: tuple[tuple[int, int], ...]  # per atlas level, the (rows, cols) the floor lookup reads
     background: Image  # (H, W, 3)
     planes: FloatArray  # (5, 4) clip planes n . p + d >= 0 in the optical frame
+    plane_norms: FloatArray  # (5,) |n| of each plane (signed distances for culling)
     unit_gains: FloatArray  # (3,) fixed white balance of this eye
     noise_bank: tuple[Image, Image] | None  # (H + pad, W + pad, 3) the noise's positive and negative parts
 
@@ -956,6 +1002,7 @@ class _Drawable:
 
     solids: Solids
     centres_xy: FloatArray
+    centres: FloatArray  # (N, 3) footprint centre at half height: the bounding sphere's centre
     radius: FloatArray
     sphere: FloatArray
     color_ids: npt.NDArray[np.int64]  # (F,) index into palette
@@ -975,7 +1022,9 @@ class _Drawable:
             (float(v >> 16), float((v >> 8) & 255), float(v & 255)) for v in packed.tolist()
         ]
         textured = np.array([kind != "cone" for kind in solids.kinds], dtype=bool)
-        return _Drawable(solids, centres, radius, sphere, color_ids.reshape(-1).astype(np.int64), colors, textured)
+        centres_3d = np.column_stack([centres, solids.heights / 2.0])
+        ids = color_ids.reshape(-1).astype(np.int64)
+        return _Drawable(solids, centres, centres_3d, radius, sphere, ids, colors, textured)
 
 
 # --- the renderer ---------------------------------------------------------------------------
@@ -1012,7 +1061,9 @@ class SceneRenderer:
             self._surface = np.ascontiguousarray(cv2.merge([gain] * 3))
         self.atlas = FloorAtlas.covering(self.texture, self.style.max_range_m)
         self._atlas_lock = threading.Lock()
-        self._atlas_cache: dict[tuple[float, float, float], Image] = {}
+        self._atlas_cache: dict[tuple[tuple[float, float, float], tuple[tuple[int, int], ...]], Image] = {}
+        # The texels of each atlas level that the eyes rendered so far read (see ``cover``).
+        self._atlas_reach: tuple[tuple[int, int], ...] = ((0, 0),) * self.atlas.levels
         self._layout_cache: dict[bytes, _Drawable] = {}
 
     def drawable(self, cones: ConeLayout | None) -> _Drawable:
@@ -1089,17 +1140,37 @@ class SceneRenderer:
             # signed pass (cv2.addWeighted goes through floats).
             bank = (np.maximum(dn, 0).astype(np.uint8), np.maximum(-dn, 0).astype(np.uint8))
         near = max(1e-4, _NEAR_FRACTION * centre[2])
-        return EyeView(
+        planes = _frustum_planes(model, near)
+        view = EyeView(
             model=model,
             key=key,
             floor_map=floor_map,
             background_mask=background_mask,
             floor_top_row=floor_top_row,
+            atlas_reach=atlas.reach_of(floor_map[0][floor_top_row:]),
             background=background,
-            planes=_frustum_planes(model, near),
+            planes=planes,
+            plane_norms=np.linalg.norm(planes[:, :3], axis=1),
             unit_gains=unit_gains,
             noise_bank=bank,
         )
+        self.cover([view])
+        return view
+
+    def cover(self, views: Iterable[EyeView]) -> None:
+        """Make this renderer's floor atlases hold every texel that ``views`` read (eyes prepared
+        here are covered already; views prepared by another renderer of the scene are not)."""
+        reach = self._atlas_reach
+        wider = tuple(
+            (max(rows, max((v.atlas_reach[k][0] for v in views), default=0)),
+             max(cols, max((v.atlas_reach[k][1] for v in views), default=0)))
+            for k, (rows, cols) in enumerate(reach)
+        )  # fmt: skip
+        if wider != reach:
+            with self._atlas_lock:
+                self._atlas_reach = tuple(
+                    (max(a, c), max(b, d)) for (a, b), (c, d) in zip(self._atlas_reach, wider, strict=True)
+                )
 
     def _background(self, rays_base: FloatArray) -> Image:
         """Far wall or sky by elevation; below the horizon the floor's mean colour."""
@@ -1128,6 +1199,7 @@ class SceneRenderer:
         blur_from: Pose2D | None = None,
         cones: ConeLayout | None = None,
         atlas: Image | None = None,
+        out: Image | None = None,
     ) -> Image:
         """The image (H, W, 3) BGR uint8 of ``view``'s eye with the car at ``pose`` (map frame).
 
@@ -1137,7 +1209,11 @@ class SceneRenderer:
         ``cones`` where the cones are now (None: where the scenario put them).
         ``atlas``: ``floor_atlas(pose)`` when the caller has it (built elsewhere,
         e.g. once for several processes); motion blur builds its own per sub-frame.
+        ``out``: an (H, W, 3) uint8 array to render into (and return), e.g. a shared block.
         """
+        shape = (view.model.height_px, view.model.width_px, 3)
+        if out is not None and (out.shape != shape or out.dtype != np.uint8 or not out.flags.c_contiguous):
+            raise ValueError(f"render: out is {out.shape} {out.dtype}, not a contiguous {shape} uint8 array")
         subframes = self.sensor.motion_blur_subframes
         scene = self.drawable(cones)
         if blur_from is None or subframes <= 1:
@@ -1154,12 +1230,15 @@ class SceneRenderer:
                 )
                 cv2.accumulate(self._render_scene(view, sub, scene), total)
             image = np.clip(np.rint(total / subframes), 0, 255).astype(np.uint8)
-        return self._sensor(view, image, sequence)
+        return self._sensor(view, image, sequence, out)
 
     def _render_scene(self, view: EyeView, pose: Pose2D, scene: _Drawable, atlas: Image | None = None) -> Image:
         model = view.model
         image = np.empty((model.height_px, model.width_px, 3), dtype=np.uint8)
-        self.draw_floor(view, self.floor_atlas(pose) if atlas is None else atlas, image)
+        if atlas is None:
+            self.cover([view])
+            atlas = self.floor_atlas(pose)
+        self.draw_floor(view, atlas, image)
         if scene.solids.count:
             self._draw_solids(view, pose, image, scene)
         return image
@@ -1187,19 +1266,25 @@ class SceneRenderer:
         """The floor around the car at ``pose`` (see ``FloorAtlas``), built once per pose.
 
         Safe from several threads: a new pose builds a new array, so an eye
-        being rendered from an older one keeps reading it unchanged.
+        being rendered from an older one keeps reading it unchanged. It holds
+        what the eyes covered so far read (``cover``).
         """
-        key = (pose.x_m, pose.y_m, pose.yaw_rad)
+        reach = self._atlas_reach
+        key = ((pose.x_m, pose.y_m, pose.yaw_rad), reach)
         with self._atlas_lock:
             cached = self._atlas_cache.get(key)
             if cached is not None:
                 return cached
-        image = self.atlas.build(self.texture, pose)
+        image = self.atlas.build(self.texture, pose, reach=reach)
         with self._atlas_lock:
             self._atlas_cache[key] = image
             while len(self._atlas_cache) > _ATLAS_CACHE:
                 self._atlas_cache.pop(next(iter(self._atlas_cache)))
         return image
+
+    def build_atlas(self, pose: Pose2D, out: Image | None = None) -> Image:
+        """``floor_atlas(pose)`` built anew (into ``out``, of ``atlas.shape``, if given), not cached."""
+        return self.atlas.build(self.texture, pose, out=out, reach=self._atlas_reach)
 
     def _camera_in_map(self, view: EyeView, pose: Pose2D) -> tuple[FloatArray, FloatArray]:
         """Rotation camera_from_map (3, 3) and the camera position in the map (3,)."""
@@ -1217,15 +1302,17 @@ class SceneRenderer:
         # Cull by range and by the bounding sphere against the clip frustum.
         rel = scene.centres_xy - position[None, :2]
         near_enough = np.hypot(rel[:, 0], rel[:, 1]) <= self.style.max_range_m + scene.radius
-        centres = np.column_stack([scene.centres_xy, solids.heights / 2.0])
-        cam = (centres - position) @ camera_from_map.T
-        signed = (cam @ planes[:, :3].T + planes[:, 3]) / np.linalg.norm(planes[:, :3], axis=1)
+        cam = (scene.centres - position) @ camera_from_map.T
+        signed = (cam @ planes[:, :3].T + planes[:, 3]) / view.plane_norms
         keep = np.flatnonzero(near_enough & np.all(signed >= -scene.sphere[:, None], axis=1))
         if len(keep) == 0:
             return
         order = keep[visibility_order(solids.footprints[keep], position[:2])]
-        starts, ends = solids.face_start[order], solids.face_start[order + 1]
-        face_ids = np.concatenate([np.arange(a, b) for a, b in zip(starts.tolist(), ends.tolist(), strict=True)])
+        # The faces of the solids in that order: runs face_start[i]:face_start[i + 1].
+        starts = solids.face_start[order]
+        counts = solids.face_start[order + 1] - starts
+        ends = np.cumsum(counts)
+        face_ids = np.arange(int(ends[-1])) + np.repeat(starts - (ends - counts), counts)
         # Back faces off (convex solids: the rest do not overlap one another).
         facing = np.einsum("ij,ij->i", solids.normals[face_ids], position[None, :] - solids.centres[face_ids]) > 0.0
         face_ids = face_ids[facing]
@@ -1259,8 +1346,12 @@ class SceneRenderer:
         # Drawn faces in drawing order; position p is plain face sort[p] (< n_plain) or an other one.
         sort = np.argsort(drawn, kind="stable")
         drawn_ids = face_ids[drawn[sort]]
-        face_lo = np.concatenate([plain_px.min(axis=1), np.array([o.min(axis=0) for o in other_px]).reshape(-1, 2)])
-        face_hi = np.concatenate([plain_px.max(axis=1), np.array([o.max(axis=0) for o in other_px]).reshape(-1, 2)])
+        face_lo, face_hi = plain_px.min(axis=1), plain_px.max(axis=1)
+        if other_px:
+            flat = np.concatenate(other_px)
+            firsts = np.cumsum([0] + [len(o) for o in other_px[:-1]])
+            face_lo = np.concatenate([face_lo, np.minimum.reduceat(flat, firsts, axis=0)])
+            face_hi = np.concatenate([face_hi, np.maximum.reduceat(flat, firsts, axis=0)])
 
         def outline(p: int) -> FloatArray:
             j = int(sort[p])
@@ -1320,16 +1411,16 @@ class SceneRenderer:
                 fixed[q] = f
             solid_of = solid_at[direct]
             face = drawn_ids[direct]
-            keys = np.lexsort((scene.color_ids[face], solids.layers[face], batch_of[solid_of]))
-            key_b = batch_of[solid_of][keys].tolist()
-            key_l = solids.layers[face][keys].tolist()
-            key_c = scene.color_ids[face][keys].tolist()
-            previous = None
-            for q, b, layer, c in zip(keys.tolist(), key_b, key_l, key_c, strict=True):
-                if (b, layer, c) != previous:
-                    groups.setdefault(b, []).append((scene.palette[c], []))
-                    previous = (b, layer, c)
-                groups[b][-1][1].append(fixed[q])
+            batch, layer, color = batch_of[solid_of], solids.layers[face], scene.color_ids[face]
+            keys = np.lexsort((color, layer, batch))
+            key_b, key_l, key_c = batch[keys], layer[keys], color[keys]
+            # Runs of one (level, layer, colour) in that order, each one fillPoly.
+            change = (key_b[1:] != key_b[:-1]) | (key_l[1:] != key_l[:-1]) | (key_c[1:] != key_c[:-1])
+            cuts = [0, *(np.flatnonzero(change) + 1).tolist(), len(keys)]
+            ordered = [fixed[q] for q in keys.tolist()]
+            run_b, run_c = key_b.tolist(), key_c.tolist()
+            for a, z in itertools.pairwise(cuts):
+                groups.setdefault(run_b[a], []).append((scene.palette[run_c[a]], ordered[a:z]))
         for is_sampled, index in steps:
             if is_sampled:
                 a, b = int(solid_first[index]), int(solid_last[index])
@@ -1345,7 +1436,7 @@ class SceneRenderer:
                 for color, outlines in groups.get(index, []):
                     cv2.fillPoly(image, outlines, color, cv2.LINE_AA, _SHIFT)
         if self.style.solid_texture > 0.0:
-            textured = scene.textured[np.searchsorted(solids.face_start, drawn_ids, side="right") - 1]
+            textured = scene.textured[owner - 1]
             if textured.any():
                 self._texture_faces(view, image, solids, drawn_ids, textured, outline, face_lo[sort], face_hi[sort],
                                     camera_from_map, position)  # fmt: skip
@@ -1430,22 +1521,26 @@ class SceneRenderer:
             roi = image[fy0:fy1, fx0:fx1]
             cv2.copyTo(cv2.multiply(roi, gain, scale=1.0 / _GAIN_ONE), mask, roi)
 
-    def _sensor(self, view: EyeView, image: Image, sequence: int) -> Image:
+    def _sensor(self, view: EyeView, image: Image, sequence: int, out: Image | None = None) -> Image:
         sensor = self.sensor
         rng = np.random.default_rng([self.seed, view.key, int(sequence) & 0xFFFFFFFF, int(sequence) >> 32])
         exposure = math.exp(float(rng.standard_normal()) * sensor.exposure_sigma)
         wander = np.exp(rng.standard_normal(3) * sensor.white_balance_sigma)
         gains = view.unit_gains * wander * exposure
         offset = rng.integers(0, _NOISE_PAD_PX, size=2)
-        if np.allclose(gains, 1.0) and sensor.black_level_dn == 0.0:
-            out = image
+        # np.allclose's test, without its overhead.
+        if all(abs(g - 1.0) <= 1e-8 + 1e-5 for g in gains.tolist()) and sensor.black_level_dn == 0.0:
+            if out is None:
+                out = image
+            else:
+                np.copyto(out, image)
         else:
             # The black level lifts the darks; the gains scale the rest of the range.
             black = sensor.black_level_dn
             matrix = np.zeros((3, 4), dtype=np.float64)
             matrix[[0, 1, 2], [0, 1, 2]] = gains * (255.0 - black) / 255.0
             matrix[:, 3] = black
-            out = np.asarray(cv2.transform(image, matrix), dtype=np.uint8)
+            out = np.asarray(cv2.transform(image, matrix, dst=out), dtype=np.uint8)
         if view.noise_bank is not None:
             h, w = out.shape[:2]
             dy, dx = int(offset[0]), int(offset[1])
@@ -1578,10 +1673,23 @@ def _rolled(a: FloatArray, shift: int) -> FloatArray:
     return np.concatenate([a[:, -1:], a[:, :-1]], axis=1)
 
 
+def _row_sum(a: FloatArray) -> FloatArray:
+    """``a.sum(axis=1)`` of (G, K) rows, bit for bit: numpy adds fewer than 8 terms in
+    order (pairwise beyond), and a few column adds beat its loop per row."""
+    k = a.shape[1]
+    if not 2 <= k < 8:
+        out: FloatArray = a.sum(axis=1)
+        return out
+    out = a[:, 0] + a[:, 1]
+    for j in range(2, k):
+        out += a[:, j]
+    return out
+
+
 def _signed_area(px: FloatArray) -> FloatArray:
     """Shoelace area of (G, K, 2) polygons, sign by orientation."""
     nxt = _rolled(px, 1)
-    out: FloatArray = 0.5 * (px[:, :, 0] * nxt[:, :, 1] - nxt[:, :, 0] * px[:, :, 1]).sum(axis=1)
+    out: FloatArray = 0.5 * _row_sum(px[:, :, 0] * nxt[:, :, 1] - nxt[:, :, 0] * px[:, :, 1])
     return out
 
 
@@ -1594,20 +1702,50 @@ def _inset(px: FloatArray, delta_px: float) -> FloatArray:
     projected one is. A face too thin to inset shrinks to its centroid (a dot of about
     the coverage it has).
     """
-    area = _signed_area(px)
-    orient = np.where(area >= 0.0, 1.0, -1.0)[:, None, None]
-    edge = _rolled(px, 1) - px
-    length = np.maximum(np.hypot(edge[:, :, 0], edge[:, :, 1]), 1e-9)[:, :, None]
+    # Corner by corner on (K, G) planes of x and y: the faces are a few hundred
+    # quads per eye, and numpy's per-row steps (stacking, rolling, reducing
+    # short rows) cost more than the arithmetic. Sums run in numpy's order.
+    x, y = np.ascontiguousarray(px[:, :, 0].T), np.ascontiguousarray(px[:, :, 1].T)
+    k = len(x)
+    x_next, y_next = _next_corner(x, 1), _next_corner(y, 1)
+    area = 0.5 * _corner_sum(x * y_next - x_next * y)
+    orient = np.where(area >= 0.0, 1.0, -1.0)
+    edge_x, edge_y = x_next - x, y_next - y
+    length = np.maximum(np.hypot(edge_x, edge_y), 1e-9)
     # Inward normal of edge i (from vertex i to i + 1): left of it for a positive area (y down).
-    normal = orient * np.stack([-edge[:, :, 1], edge[:, :, 0]], axis=2) / length
-    before = _rolled(normal, -1)  # edge ending at vertex i
-    cosine = (before * normal).sum(axis=2, keepdims=True)
-    miter = (before + normal) / np.maximum(1.0 + cosine, 0.25)
-    out: FloatArray = px + delta_px * miter
-    flipped = _signed_area(out) * area <= 0.25 * np.abs(area)
-    if np.any(flipped):
-        centre = px[flipped].mean(axis=1, keepdims=True)
-        out[flipped] = centre + 0.01 * (px[flipped] - centre)
+    normal_x, normal_y = orient * -edge_y / length, orient * edge_x / length
+    before_x, before_y = _next_corner(normal_x, -1), _next_corner(normal_y, -1)  # edge ending at vertex i
+    bend = np.maximum(1.0 + (before_x * normal_x + before_y * normal_y), 0.25)
+    out_x = x + delta_px * ((before_x + normal_x) / bend)
+    out_y = y + delta_px * ((before_y + normal_y) / bend)
+    inset_area = 0.5 * _corner_sum(out_x * _next_corner(out_y, 1) - _next_corner(out_x, 1) * out_y)
+    flipped = np.flatnonzero(inset_area * area <= 0.25 * np.abs(area))
+    if len(flipped):
+        fx, fy = x[:, flipped], y[:, flipped]
+        centre_x, centre_y = _corner_sum(fx, ordered=True) / k, _corner_sum(fy, ordered=True) / k
+        out_x[:, flipped] = centre_x + 0.01 * (fx - centre_x)
+        out_y[:, flipped] = centre_y + 0.01 * (fy - centre_y)
+    out: FloatArray = np.empty(px.shape)  # C order (np.stack would keep the planes' order)
+    out[:, :, 0], out[:, :, 1] = out_x.T, out_y.T
+    return out
+
+
+def _next_corner(a: FloatArray, shift: int) -> FloatArray:
+    """``np.roll(a, -shift, axis=0)`` of (K, G) corner planes, shift 1 or -1."""
+    if shift == 1:
+        return np.concatenate([a[1:], a[:1]])
+    return np.concatenate([a[-1:], a[:-1]])
+
+
+def _corner_sum(a: FloatArray, *, ordered: bool = False) -> FloatArray:
+    """Sum over the K corners of (K, G) planes, bit for bit what numpy gives over a (G, K) row
+    (``ordered``: over the corner axis of (G, K, 2), as ``mean`` adds it: always in order)."""
+    if len(a) >= 8 and not ordered:
+        out: FloatArray = np.ascontiguousarray(a.T).sum(axis=1)  # pairwise beyond 8 terms
+        return out
+    out = a[0].copy()
+    for row in a[1:]:
+        out += row
     return out
 
 

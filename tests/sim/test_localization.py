@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import asyncio
 import json
-import math
 from pathlib import Path
-from typing import Any
 
 import pytest
 
 from avapp.pipeline.cone_map import CONE_MAP, compare_maps, last_logged_map, save_map
+from avapp.report import state_position_errors
 from avapp.runlog import read_messages
 from avapp.sim.scenario import load_scenario
 from tests.sim.conftest import RunSim, sim_app
@@ -50,14 +49,7 @@ def test_two_seconds_without_cones_stay_bounded_and_recover(tmp_path: Path) -> N
     assert asyncio.run(app.run()) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["route_completed"] and summary["collisions"] == 0
-    truth: dict[int, Any] = {}
-    errors: list[tuple[float, float]] = []
-    for m in read_messages(tmp_path / "log.mcap", ["sim_truth", "vehicle_state"]):
-        key = round(m.message.stamp_s * 1e6)
-        if m.topic == "sim_truth":
-            truth[key] = m.message
-        elif (t := truth.get(key)) is not None:
-            errors.append((m.message.stamp_s, math.hypot(m.message.x_m - t.x_m, m.message.y_m - t.y_m)))
+    errors = state_position_errors(tmp_path / "log.mcap")
     blind = [e for t, e in errors if 5.0 <= t <= 7.0]
     after = [e for t, e in errors if 8.0 <= t <= 10.0]
     assert len(blind) > 150 and len(after) > 150

@@ -11,7 +11,7 @@ import numpy.typing as npt
 import pytest
 
 from avapp.camera import CameraModel, load_rig, mount_pose, rvec_tvec
-from avapp.pipeline.ground import FloorNoise, cones_from_boxes, floor_points, reference_pixels, to_odom
+from avapp.pipeline.ground import ConeShape, FloorNoise, cones_from_boxes, floor_points, reference_pixels, to_odom
 
 CONE_HEIGHT_M = 0.07
 CONE_BASE_RADIUS_M = 0.025
@@ -136,17 +136,24 @@ def test_cone_centres_rendered_through_the_r2g_eyes_come_back_where_they_were() 
     assert total >= 100
 
 
+def _silhouette_box(
+    camera: CameraModel, p: npt.NDArray[np.float64], ring: npt.NDArray[np.float64]
+) -> list[list[float]]:
+    """The box a detector draws round a rendered cone at ``p``: its silhouette's extremes through ``camera``."""
+    rvec, tvec = rvec_tvec(camera.camera_from_base)
+    pts = _cone_points(p, ring)
+    px, _ = cv2.projectPoints(pts.reshape(-1, 1, 3), rvec, tvec, camera.camera_matrix, camera.dist_coeffs)
+    px = px.reshape(-1, 2)
+    return [[float(px[:, 0].min()), float(px[:, 1].min()), float(px[:, 0].max()), float(px[:, 1].max())]]
+
+
 def test_boxes_of_whole_cones_through_the_r2g_eyes_place_them_within_centimetres() -> None:
     """The box of a rendered cone (its silhouette's extremes), both reference points."""
     ring = np.linspace(0.0, 2.0 * math.pi, 72, endpoint=False)
     errors: dict[str, list[float]] = {"centre": [], "base": []}
     for camera, truth in _r2g_cases():
-        rvec, tvec = rvec_tvec(camera.camera_from_base)
         for p in truth:
-            pts = _cone_points(p, ring)
-            px, _ = cv2.projectPoints(pts.reshape(-1, 1, 3), rvec, tvec, camera.camera_matrix, camera.dist_coeffs)
-            px = px.reshape(-1, 2)
-            box = [[px[:, 0].min(), px[:, 1].min(), px[:, 0].max(), px[:, 1].max()]]
+            box = _silhouette_box(camera, p, ring)
             for reference, found in errors.items():
                 cone = cones_from_boxes(
                     camera, box, cone_height_m=CONE_HEIGHT_M, reference=reference, base_radius_m=CONE_BASE_RADIUS_M
@@ -215,3 +222,21 @@ def test_a_fisheye_eye_places_cones_through_its_own_lens() -> None:
     px, _ = fisheye.projectPoints(centres.reshape(-1, 1, 3), rvec, tvec, camera.camera_matrix, camera.dist_coeffs)
     cones = cones_from_boxes(camera, _boxes_around(px.reshape(-1, 2)), cone_height_m=CONE_HEIGHT_M)
     np.testing.assert_allclose(cones.position_m, truth, atol=1e-6)
+
+
+def test_the_box_corrected_for_the_cones_body_places_it_where_it_stands() -> None:
+    """The same silhouette boxes as above: the correction takes the lens's stretch of the body off the box."""
+    ring = np.linspace(0.0, 2.0 * math.pi, 72, endpoint=False)
+    shape = ConeShape(CONE_BASE_RADIUS_M, CONE_TOP_RADIUS_M, CONE_HEIGHT_M)
+    assert ConeShape.scaled(CONE_HEIGHT_M) == shape
+    plain: list[float] = []
+    corrected: list[float] = []
+    for camera, truth in _r2g_cases():
+        for p in truth:
+            box = _silhouette_box(camera, p, ring)
+            for found, cone_shape in ((plain, None), (corrected, shape)):
+                cone = cones_from_boxes(camera, box, cone_height_m=CONE_HEIGHT_M, shape=cone_shape)
+                found.append(float(np.hypot(*(cone.position_m[0] - p))))
+    # Measured: 1.7 cm median (3.6 cm max) plain; corrected 0.4 mm median, 1.7 mm max (one pass).
+    assert np.median(plain) > 0.01
+    assert np.median(corrected) < 0.001 and np.max(corrected) < 0.005

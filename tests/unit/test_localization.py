@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from avapp.pipeline.localization import VX, YAW, ConeEkf, ConeObservation, LocalizationConfig, X, Y, _kalman
+from avapp.pipeline.localization import VX, YAW, ConeEkf, ConeObservation, LocalizationConfig, R, X, Y, _kalman
 from avapp.profiles import PROFILES
 
 R2G = PROFILES["r2g"]
@@ -163,3 +163,87 @@ def test_non_finite_inputs_are_ignored() -> None:
     ekf.add_wheel_speed(0.01, math.nan)
     ekf.advance(0.01, math.nan)
     assert np.all(np.isfinite(ekf.state)) and np.all(np.isfinite(ekf.cov))
+
+
+def _rolling(
+    ekf: ConeEkf, speed_mps: float, until_s: float, start_s: float = 0.0, current_a: float | None = 0.0
+) -> None:
+    """Straight ahead, wheel speed ``speed_mps`` at 50 Hz from ``start_s`` to ``until_s``, the motor
+    current read with it ``current_a`` (None: not known)."""
+    for k in range(round(start_s / 0.01) + 1, round(until_s / 0.01) + 1):
+        now = round(k * 0.01, 6)
+        if k % 2 == 0:
+            ekf.add_wheel_speed(now, speed_mps, motor_current_a=current_a)
+        ekf.advance(now, 0.0)
+
+
+def test_a_filter_started_on_a_rolling_car_takes_its_first_wheel_reading() -> None:
+    """After a restart at speed the car is not at rest: the start prior leaves the speed open."""
+    ekf = _ekf([])
+    _rolling(ekf, 1.5, 0.1)
+    assert ekf.state[VX] == pytest.approx(1.5, abs=0.05) and ekf.counters.wheel_slips == 0
+
+
+def test_locked_wheels_are_not_the_car_and_a_lasting_difference_is_taken_again() -> None:
+    """Braking hard, the wheel reads 0.7 m/s below the car: left out, counted; the speed carries on."""
+    ekf = _ekf([])
+    _rolling(ekf, 1.5, 1.0)
+    settled_std = math.sqrt(ekf.cov[VX, VX])
+    _rolling(ekf, 0.8, 1.1, start_s=1.0)  # five readings of a locked wheel
+    assert ekf.counters.wheel_slips == 5
+    assert ekf.state[VX] == pytest.approx(1.5, abs=0.01)  # the filter's speed was not dragged down
+    assert math.sqrt(ekf.cov[VX, VX]) > settled_std  # but it is less sure of it
+    # A wheel that keeps reading 0.8 m/s is the car: the growing variance lets it in again.
+    _rolling(ekf, 0.8, 2.5, start_s=1.1)
+    assert ekf.state[VX] == pytest.approx(0.8, abs=0.05)
+    assert ekf.counters.wheel_slips < 40  # under 0.8 s of readings left out
+    # Without the current (localization.motor_current = false) the filter cannot follow a brake:
+    # every reading counts.
+    blind = _ekf([])
+    _rolling(blind, 1.5, 1.0, current_a=None)
+    _rolling(blind, 0.8, 1.1, start_s=1.0, current_a=None)
+    assert blind.counters.wheel_slips == 0 and blind.state[VX] < 1.0
+
+
+def test_the_motor_current_drives_the_speed_as_the_mass_and_the_rear_grip_allow() -> None:
+    """Between wheel readings the speed follows the current read with the last one."""
+    p = R2G
+    push_per_a = p.motor_force_n_per_a / (p.mass_kg + p.drive_inertia_kgm2 / p.wheel_radius_m**2)
+    rolling = p.rolling_resistance_coeff * 9.81
+    ekf = _ekf([])
+    ekf.add_wheel_speed(0.02, 0.0, motor_current_a=3.0)
+    ekf.advance(0.02, 0.0)
+    ekf.advance(0.12, 0.0)  # no reading for 0.1 s: the push alone
+    # Rolling resistance acts once the car moves (after the first 5 cm/s).
+    rolling_s = 0.1 - 0.05 / (push_per_a * 3.0)
+    assert ekf.state[VX] == pytest.approx(push_per_a * 3.0 * 0.1 - rolling * rolling_s, abs=2e-3)
+    # Braking at -20 A asks for more than the rear tyres pass on: the car slows at their grip.
+    braking = _ekf([])
+    _rolling(braking, 1.5, 1.0)
+    braking.add_wheel_speed(1.02, 1.5, motor_current_a=-20.0)
+    braking.advance(1.02, 0.0)
+    before = float(braking.state[VX])
+    braking.advance(1.12, 0.0)
+    grip = p.tire_friction_long_coeff * 9.81 * p.cg_to_front_m / p.wheelbase_m  # the rear axle's static load
+    assert 20.0 * push_per_a > grip
+    assert before - float(braking.state[VX]) == pytest.approx((grip + rolling) * 0.1, rel=1e-3)
+
+
+def test_braked_at_its_grip_the_rear_axle_has_none_left_for_cornering_and_the_car_yaws() -> None:
+    """The rear tyres' friction ellipse: at the full push no lateral force, so the front turns the car faster."""
+
+    def turning(current_a: float) -> float:
+        ekf = _ekf([])
+        for k in range(1, 101):  # a steady left turn at 1.2 m/s
+            now = round(k * 0.01, 6)
+            if k % 2 == 0:
+                ekf.add_wheel_speed(now, 1.2, motor_current_a=0.0)
+            ekf.advance(now, 0.15)
+        ekf.add_wheel_speed(1.02, 1.2, motor_current_a=current_a)
+        ekf.advance(1.02, 0.15)
+        ekf.advance(1.07, 0.15)
+        return float(ekf.state[R])
+
+    rolling, braked = turning(0.0), turning(-20.0)
+    assert rolling > 0.3  # turning left
+    assert braked > rolling + 0.05  # the rear lets go: oversteer

@@ -360,6 +360,26 @@ def test_same_seed_same_bytes_other_seed_differs() -> None:
     assert frame(0, 6) != first
 
 
+def test_the_floor_atlas_holds_what_the_eyes_read_and_out_takes_the_image() -> None:
+    # The atlas is warped only as far as the prepared eyes read it; rendered from a
+    # whole one, and into a given array, every eye's image is the same bytes.
+    rig_renderer, scenario = cone_track_small()
+    renderer = rig_renderer.renderer
+    pose = Pose2D(scenario.start.x_m + 0.4, scenario.start.y_m - 0.1, scenario.start.yaw_rad + 0.3)
+    tile = renderer.atlas.size_px + 2 * renderer.atlas.pad_px
+    rows, cols = renderer._atlas_reach[-1]
+    assert rows < tile and cols < tile  # the coarsest level is read only near its middle
+    whole = renderer.atlas.build(renderer.texture, pose)
+    for name, view in rig_renderer.views.items():
+        image = renderer.render(view, pose, sequence=4)
+        assert np.array_equal(renderer.render(view, pose, sequence=4, atlas=whole), image), name
+        out = np.zeros_like(image)
+        assert renderer.render(view, pose, sequence=4, out=out) is out
+        assert np.array_equal(out, image), name
+    with pytest.raises(ValueError, match="not a contiguous"):
+        renderer.render(view, pose, out=np.zeros((90, 161, 3), dtype=np.uint8))
+
+
 def test_the_sensor_varies_exposure_per_frame_and_an_ideal_one_does_not() -> None:
     scenario = load_scenario("cone-track")
     camera = small_rig().eyes[0]
