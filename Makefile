@@ -22,8 +22,16 @@ $(BIN)/.installed: requirements.txt requirements-dev.txt
 	$(BIN)/python -m pip install --quiet ray==2.61.0
 	touch $@
 
+# In real time the cameras' pipeline (eight eyes rendered, four images detected
+# at 10 Hz) needs about two cores beside the app: with fewer than four, the demo
+# takes the fast path (truth perception) and says so. PERCEPTION=camera|truth
+# chooses; `make sim-fast` always runs the cameras (lock-step: slower, exact).
+CORES := $(shell nproc 2>/dev/null || echo 1)
+PERCEPTION ?= $(if $(filter 0 1 2 3,$(CORES)),truth,camera)
+
 sim: $(BIN)/.installed
-	$(BIN)/python -m avapp --sim --scenario $(SCENARIO) --out runs/$(SCENARIO)
+	@echo "make sim: $(PERCEPTION) perception ($(CORES) cores; PERCEPTION=camera|truth to choose)"
+	$(BIN)/python -m avapp --sim --scenario $(SCENARIO) --set 'sim.perception="$(PERCEPTION)"' --out runs/$(SCENARIO)
 
 sim-fast: $(BIN)/.installed
 	$(BIN)/python -m avapp --sim --fast --scenario $(SCENARIO) --out runs/$(SCENARIO)
@@ -32,8 +40,11 @@ lint: $(BIN)/.installed
 	$(BIN)/ruff check
 	$(BIN)/mypy
 
+# Two workers, a file to each (module fixtures stay shared), then the tests that
+# run against the wall clock alone, so that the other half's load cannot make them late.
 test: lint browser
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not realtime"
+	$(BIN)/python -m pytest -m realtime
 
 # The live-view test drives Debian's Chromium (playwright's own browser download is not reachable).
 # On CI, as root, install it where it is missing; never fail the build over it (the test then skips).

@@ -149,15 +149,17 @@ class SimConfig(Settings):
     )
     seed: int = setting(0, min=0, help="seed of every random source (sensor noise); same seed, same run with --fast")
     perception: str = setting(
-        "truth",
-        choices=("truth", "camera"),
-        help='cone source: "truth" = simulator ground truth seen through camera-like limits;'
-        ' "camera" = the rendered cameras through the detector ([detector]) onto the floor (slow: renders every eye)',
+        "camera",
+        choices=("camera", "truth"),
+        help='cone source: "camera" = the rendered cameras through the detector ([detector]) onto the floor, as on'
+        ' the car (renders every eye: slow); "truth" = simulator ground truth seen through camera-like limits (fast'
+        " runs and tests)",
     )
     estimator: str = setting(
-        "truth",
-        choices=("truth", "odometry", "ekf"),
-        help='state source: "truth" = simulator ground truth with white noise,'
+        "auto",
+        choices=("auto", "truth", "odometry", "ekf"),
+        help='state source: "auto" = "ekf" on camera perception, "truth" on truth perception;'
+        ' "truth" = simulator ground truth with white noise,'
         ' "odometry" = dead reckoning from ERPM and steering (drifts),'
         ' "ekf" = wheel speed, steering and cones against the course\'s cone map (avapp/pipeline/localization.py)',
     )
@@ -201,6 +203,17 @@ class SimConfig(Settings):
         default_factory=SimTimingConfig,
         metadata=section("sensor timing: each source samples the truth at capture, delivers after its latency"),
     )
+
+    @property
+    def state_source(self) -> str:
+        """The estimator that runs: ``estimator``, with "auto" resolved from the cone source.
+
+        On the cameras the car drives on its own estimate, as on the car; on
+        truth perception, on the truth (the fast path of tests and sweeps).
+        """
+        if self.estimator != "auto":
+            return self.estimator
+        return "ekf" if self.perception == "camera" else "truth"
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -366,7 +366,12 @@ def main(argv: Sequence[str]) -> int:
             )
         if args.laps < 1 or (args.duration is not None and not args.duration > 0):
             raise ConfigError("--laps must be >= 1 and --duration > 0")
-        config = load_config(args.config, args.set)
+        # On the stand the VESC's current spins wheels in the air, not the simulated car:
+        # localization takes the wheel speed alone. The course is seen through truth
+        # perception: hil measures the controller at the car's actuator latencies (on the
+        # rendered cameras its estimate jumps 0.2-0.5 m 11 s into cone-track, not yet
+        # understood). A --set may say otherwise.
+        config = load_config(args.config, ["localization.motor_current=false", 'sim.perception="truth"', *args.set])
         log.configure(config.logging.level)
         stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
         out = args.out or FsPath(config.logging.run_dir) / f"hil-{FsPath(args.scenario).stem}-{stamp}"

@@ -438,7 +438,7 @@ class ReplayPlatform(Platform):
             from avapp.topics import CONES
 
             nodes.append(_recorded("truth_perception", Rate(100.0), truth_inputs, (CONES,)))
-        if self.config.sim.estimator == "truth" and run.messages("sim_truth"):
+        if self.config.sim.state_source == "truth" and run.messages("sim_truth"):
             from avapp.sim.platform import TruthEstimatorNode
             from avapp.sim.truth import TruthStateEstimator
 
@@ -448,10 +448,10 @@ class ReplayPlatform(Platform):
                 TruthStateEstimator(self.config.sim.truth_estimator, np.random.default_rng(estimator_seed)),
                 latency_s=self.config.sim.timing.latency_s("state_latency_s"),
             )
-        elif self.config.sim.estimator != "truth":
+        elif self.config.sim.state_source != "truth":
             from avapp.pipeline.nodes import ESTIMATORS
 
-            estimator = ESTIMATORS[self.config.sim.estimator](ctx)
+            estimator = ESTIMATORS[self.config.sim.state_source](ctx)
         nodes.append(ReplayEnd(run.end_s, run.exit_reason, truth_inputs))
         for node in nodes:
             if isinstance(node, ReplayNode):

@@ -866,6 +866,21 @@ class ConeErrors:
         return float(np.percentile(self.errors_m, q)) if self.errors_m else math.nan
 
 
+def state_position_errors(log_path: FsPath) -> list[tuple[float, float]]:
+    """(stamp s, |estimate - truth| m) of every state the controller was given, against the truth at its stamp."""
+    from avapp.runlog import read_messages
+
+    truth: dict[int, Any] = {}
+    errors: list[tuple[float, float]] = []
+    for m in read_messages(log_path, ["sim_truth", "vehicle_state"]):
+        key = round(m.message.stamp_s * 1e6)
+        if m.topic == "sim_truth":
+            truth[key] = m.message
+        elif (t := truth.get(key)) is not None:
+            errors.append((m.message.stamp_s, math.hypot(m.message.x_m - t.x_m, m.message.y_m - t.y_m)))
+    return errors
+
+
 def cone_position_errors(log_path: FsPath, *, max_range_m: float = 2.0) -> ConeErrors:
     """Each cone perception reported within ``max_range_m``: its distance to the nearest true cone.
 

@@ -14,6 +14,9 @@ course's map, with the rendered cameras and the stereo node on (``STEREO_ONLY``,
 before any ``--set``): the watchdog knows the boxes from stereo depth alone. The
 simulator's course map is the one the family gives (``Family.map_outlines``);
 the driver still aims at every box.
+
+The cones come from truth perception (``TRUTH_PERCEPTION``, before any ``--set``):
+hundreds of runs on the rendered cameras' detector would take days here.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from avapp.app import App
 from avapp.config import Config, load_config
 from avapp.platform import RunOptions
 from avapp.sim.families import RunJudgement, StopAt, judge_run, stops_at
-from avapp.sim.platform import SimPlatform
+from avapp.sim.platform import TRUTH_PERCEPTION, SimPlatform
 from avapp.sim.scenario import load_scenario
 
 if TYPE_CHECKING:
@@ -45,6 +48,7 @@ if TYPE_CHECKING:
 # cycle's work on two cores, which the lock-step clock would count as nothing (the node's
 # 10 Hz tick adds its phase on top, as on the car).
 STEREO_ONLY = (
+    TRUTH_PERCEPTION,
     "sim.cameras.enabled=true",
     "sim.cameras.render_workers=0",
     "stereo.enabled=true",
@@ -87,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--each", action="store_true", help="a line for every run, not only the failing ones")
     args = parser.parse_args(argv)
+    args.set = [TRUTH_PERCEPTION, *args.set]
     if args.stereo_only:
         args.scenario = "adversarial-unmapped"
         args.set = [*STEREO_ONLY, *args.set]

@@ -23,6 +23,7 @@ from avapp.app import build_app
 from avapp.clock import PeriodStats
 from avapp.config import load_config
 from avapp.platform import RunOptions
+from avapp.sim.platform import TRUTH_PERCEPTION
 
 PERIOD_S = 0.01
 
@@ -47,7 +48,7 @@ def main() -> None:
     bare = uvloop.run(bare_loop(args.seconds))
     with tempfile.TemporaryDirectory() as out:
         options = RunOptions(scenario=args.scenario, duration_s=args.seconds, out_dir=Path(out))
-        app = build_app(load_config(), options)
+        app = build_app(load_config(None, [TRUTH_PERCEPTION]), options)
         uvloop.run(app.run())
     print(f"{'100 Hz loop':34s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'overruns':>9s}")
     for name, stats in (("bare uvloop task", bare), (f"avapp controller ({args.scenario})", app.control_stats)):

@@ -27,6 +27,7 @@ from avapp import log
 from avapp.app import App, build_app
 from avapp.config import load_config
 from avapp.platform import RunOptions
+from avapp.sim.platform import TRUTH_PERCEPTION
 from avapp.view.nodes import LiveViewNode, TopViewNode
 
 CAMERAS = ("sim.cameras.enabled=true", "drivers.camera_rate_hz=10")
@@ -94,7 +95,7 @@ def viewer(port: int, seconds: float, results: Any) -> None:
 def run(seconds: float, overrides: tuple[str, ...], clients: int) -> tuple[App, list[dict[str, int]]]:
     with tempfile.TemporaryDirectory() as out:
         app = build_app(
-            load_config(None, list(overrides)),
+            load_config(None, [TRUTH_PERCEPTION, *overrides]),
             RunOptions(scenario="cone-track", duration_s=seconds + 3.0, out_dir=Path(out)),
         )
         context = multiprocessing.get_context("spawn")

@@ -23,12 +23,13 @@ from avapp.app import build_app
 from avapp.config import load_config
 from avapp.platform import RunOptions
 from avapp.runlog import topic_counts
+from avapp.sim.platform import TRUTH_PERCEPTION
 
 REFERENCE_DIR = Path(__file__).resolve().parent.parent / "tests" / "data" / "replay" / "cone-track-ekf"
 SCENARIO = "cone-track"
 DURATION_S = 4.0
 SEED = 0
-OVERRIDES = ("sim.estimator=ekf",)
+OVERRIDES = (TRUTH_PERCEPTION, "sim.estimator=ekf")
 
 
 def record(out_dir: Path) -> Path:

@@ -24,6 +24,7 @@ from avapp import log
 from avapp.app import build_app
 from avapp.config import load_config
 from avapp.platform import RunOptions
+from avapp.sim.platform import TRUTH_PERCEPTION
 
 
 @dataclass(frozen=True)
@@ -75,7 +76,7 @@ LOCALIZATION = (
 
 def run(row: Row, out: Path) -> dict[str, Any]:
     options = RunOptions(scenario=row.scenario, fast=True, controller=row.controller, out_dir=out, laps=row.laps)
-    app = build_app(load_config(None, list(row.overrides)), options)
+    app = build_app(load_config(None, [TRUTH_PERCEPTION, *row.overrides]), options)
     if asyncio.run(app.run()) != 0 or app.summary is None:
         raise SystemExit(f"{row.scenario} {row.label}: the run failed")
     return app.summary

@@ -110,8 +110,11 @@ def app_loop_s(directory: Path, *, logged: bool = True) -> float:
     from avapp.app import build_app
     from avapp.config import load_config
     from avapp.platform import RunOptions
+    from avapp.sim.platform import TRUTH_PERCEPTION
 
-    app = build_app(load_config(), RunOptions(scenario=APP_SCENARIO, fast=True, out_dir=directory))
+    app = build_app(
+        load_config(None, [TRUTH_PERCEPTION]), RunOptions(scenario=APP_SCENARIO, fast=True, out_dir=directory)
+    )
     try:
         uvloop.run(app.run())
     except Exception:

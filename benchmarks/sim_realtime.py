@@ -31,7 +31,7 @@ from avapp.config import load_config
 from avapp.messages import VehicleState
 from avapp.pipeline.nodes import ControllerNode
 from avapp.platform import RunOptions
-from avapp.sim.platform import SimPlatform
+from avapp.sim.platform import TRUTH_PERCEPTION, SimPlatform
 
 GOAL_REALTIME_FACTOR = 30.0
 
@@ -48,7 +48,9 @@ def _run_loop(coro: Coroutine[Any, Any, int]) -> int:
 def run_once(scenario: str) -> tuple[float, float, float, float]:
     """Simulated seconds, run-loop wall and CPU seconds, output wall seconds of one run."""
     with tempfile.TemporaryDirectory() as out:
-        app: App = build_app(load_config(), RunOptions(scenario=scenario, fast=True, out_dir=Path(out)))
+        app: App = build_app(
+            load_config(None, [TRUTH_PERCEPTION]), RunOptions(scenario=scenario, fast=True, out_dir=Path(out))
+        )
         code = _run_loop(app.run())
         if code != 0 or app.summary is None or app._supervisor is None:
             raise SystemExit(f"{scenario}: run failed with exit code {code}")
@@ -57,7 +59,9 @@ def run_once(scenario: str) -> tuple[float, float, float, float]:
 
 def step_costs_us(scenario: str) -> tuple[float, float]:
     with tempfile.TemporaryDirectory() as out:
-        app = build_app(load_config(), RunOptions(scenario=scenario, fast=True, out_dir=Path(out)))
+        app = build_app(
+            load_config(None, [TRUTH_PERCEPTION]), RunOptions(scenario=scenario, fast=True, out_dir=Path(out))
+        )
     assert isinstance(app.platform, SimPlatform) and app.platform.world is not None
     world = app.platform.world
     n = 2000

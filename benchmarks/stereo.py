@@ -92,9 +92,10 @@ def windowed_run(seconds: float, window_s: float, overrides: tuple[str, ...]) ->
     from avapp.config import load_config
     from avapp.pipeline.stereo import StereoNode
     from avapp.platform import RunOptions
+    from avapp.sim.platform import TRUTH_PERCEPTION
 
     log.configure("warning")
-    config = load_config(None, ["sim.cameras.enabled=true", "stereo.enabled=true", *overrides])
+    config = load_config(None, [TRUTH_PERCEPTION, "sim.cameras.enabled=true", "stereo.enabled=true", *overrides])
     with tempfile.TemporaryDirectory() as out:
         app = build_app(config, RunOptions(scenario="boxes", duration_s=seconds, seed=0, out_dir=Path(out)))
         node = app.node("stereo")

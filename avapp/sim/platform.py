@@ -6,7 +6,8 @@ Its nodes, in tick order:
   the commands the simulated devices hold, publishes ``sim_truth``;
 - ``truth_perception`` (captures at 15 Hz, ticks at 100 Hz to deliver on time): the cones the cameras see
   (``sim.perception = "truth"``), on ``cones``;
-- ``estimator`` when ``sim.estimator = "truth"``: the true state with noise;
+- ``estimator`` when the state source is the truth (``sim.estimator = "truth"``, or "auto" on truth
+  perception): the true state with noise;
 - ``referee`` (100 Hz, after the gate): ends the run once the route is
   completed and the car has settled, or at the duration.
 """
@@ -42,6 +43,11 @@ from avapp.sim.topics import SIM_SCENE, SIM_TRUTH, Polygon, SimScene, SimTruth
 from avapp.sim.truth import TruthConeSource, TruthStateEstimator
 from avapp.sim.world import CarState, SimWorld
 from avapp.topics import CONES, VEHICLE_STATE, TopicSpec
+
+# The documented key of the fast path: cones from the simulator's truth instead of
+# the rendered cameras (and, with sim.estimator = "auto", the true state), for
+# tests, sweeps and benchmarks that need many runs.
+TRUTH_PERCEPTION = 'sim.perception="truth"'
 
 # After the route end is reached the run waits for the car to stop, at most this long.
 SETTLE_AFTER_DONE_S = 3.0
@@ -309,13 +315,13 @@ class SimPlatform(Platform):
             np.random.default_rng(perception_seed),
             positions=lambda: world.cone_positions_xy,
         )
-        if config.sim.estimator == "truth":
+        if config.sim.state_source == "truth":
             estimator: Node = TruthEstimatorNode(
                 TruthStateEstimator(config.sim.truth_estimator, np.random.default_rng(estimator_seed)),
                 latency_s=timing.latency_s("state_latency_s"),
             )
         else:
-            estimator = ESTIMATORS[config.sim.estimator](ctx)
+            estimator = ESTIMATORS[config.sim.state_source](ctx)
         referee = RefereeNode(
             Completion(Path(ctx.mission.route_xy), s.goal_tolerance_m),
             duration_s=ctx.mission.duration_s,

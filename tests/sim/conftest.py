@@ -13,16 +13,28 @@ import pytest
 from avapp.app import App, build_app
 from avapp.config import load_config
 from avapp.platform import RunOptions
-from avapp.sim.platform import SimPlatform
+from avapp.sim.platform import TRUTH_PERCEPTION, SimPlatform
 from avapp.sim.world import SimWorld
 
 RunSim = Callable[..., tuple[dict[str, Any], Path]]
 
+# The command line's fast path: truth perception (the cameras are the default).
+TRUTH_ARGS = ("--set", TRUTH_PERCEPTION)
+
 
 def sim_app(tmp_path: Path, scenario: str = "cone-track", *, overrides: tuple[str, ...] = (), **options: Any) -> App:
-    """The app on the simulator, lock-step, writing into ``tmp_path``."""
+    """The app on the simulator, lock-step, writing into ``tmp_path``: on truth perception
+    unless ``overrides`` choose the cone source (the cameras are the default, and slow)."""
     options.setdefault("fast", True)
-    return build_app(load_config(None, list(overrides)), RunOptions(scenario=scenario, out_dir=tmp_path, **options))
+    return build_app(
+        load_config(None, truth_unless_set(overrides)), RunOptions(scenario=scenario, out_dir=tmp_path, **options)
+    )
+
+
+def truth_unless_set(overrides: tuple[str, ...] | list[str]) -> list[str]:
+    """``overrides`` after the fast path's key, unless they set ``sim.perception`` themselves."""
+    chosen = any(o.replace(" ", "").startswith("sim.perception=") for o in overrides)
+    return list(overrides) if chosen else [TRUTH_PERCEPTION, *overrides]
 
 
 def world_of(app: App) -> SimWorld:

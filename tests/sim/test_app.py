@@ -24,7 +24,10 @@ from avapp.runlog import read_messages, topic_counts
 from avapp.runtime import Inputs, Node, Outputs, Rate, StopRun
 from avapp.sim.vehicle_model import MotorMode
 from avapp.topics import ALL_TOPICS, CONTROL_COMMAND, TopicSpec
-from tests.sim.conftest import sim_app, world_of
+from tests.sim.conftest import TRUTH_ARGS, sim_app, world_of
+
+# Run alone, after the parallel part of the suite (make test): real-time runs, signals, stalls.
+pytestmark = pytest.mark.realtime
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -36,7 +39,7 @@ def _json_logs(err: str) -> list[dict[str, Any]]:
 def _start(out: Path, *extra: str) -> subprocess.Popen[str]:
     """The app on the simulator in real time, in a child process; returns once it drives."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "avapp", "--sim", "--scenario", "cone-track", "--out", str(out), *extra],
+        [sys.executable, "-m", "avapp", "--sim", "--scenario", "cone-track", *TRUTH_ARGS, "--out", str(out), *extra],
         cwd=REPO,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -70,7 +73,7 @@ def test_run_log_holds_every_message_at_the_declared_rates(tmp_path: Path) -> No
     duration_s = 3.0
     # Ideal sensing: a late sensor's first message comes its latency after the
     # start (tests/sim/test_latency.py checks those times).
-    argv = ["--sim", "--fast", "--duration", str(duration_s), "--set", 'sim.timing.profile="ideal"']
+    argv = ["--sim", "--fast", *TRUTH_ARGS, "--duration", str(duration_s), "--set", 'sim.timing.profile="ideal"']
     assert main([*argv, "--out", str(tmp_path)]) == 0
     counts = topic_counts(tmp_path / "log.mcap")
     periodic = [spec for spec in ALL_TOPICS if spec.rate_hz is not None] + [_sim_truth()]
@@ -93,7 +96,7 @@ def _sim_truth() -> TopicSpec[Any]:
 
 
 def test_report_redoes_the_outputs_from_the_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["--sim", "--fast", "--duration", "2", "--out", str(tmp_path)]) == 0
+    assert main(["--sim", "--fast", *TRUTH_ARGS, "--duration", "2", "--out", str(tmp_path)]) == 0
     before = {name: (tmp_path / name).read_bytes() for name in ("summary.json", "trajectory.csv", "trajectory.png")}
     for name in before:
         (tmp_path / name).unlink()
@@ -373,7 +376,7 @@ def test_scenario_values_from_the_command_line(tmp_path: Path) -> None:
 
     def top_speed(*argv: str) -> float:
         out = tmp_path / str(len(list(tmp_path.iterdir())))
-        assert main(["--sim", "--fast", "--duration", "0.1", "--out", str(out), *argv]) == 0
+        assert main(["--sim", "--fast", *TRUTH_ARGS, "--duration", "0.1", "--out", str(out), *argv]) == 0
         (route,) = [m.message for m in read_messages(out / "log.mcap", topics=["route"])]
         return float(route.top_speed_mps)
 

@@ -22,6 +22,7 @@ from avapp.config import load_config
 from avapp.platform import RunOptions
 from avapp.runlog import read_messages
 from avapp.sim.faults import FAULTS
+from avapp.sim.platform import TRUTH_PERCEPTION
 from avapp.sim.restart import run_restart
 from tests.sim.conftest import sim_app
 
@@ -115,7 +116,7 @@ def _restart_row(tmp_path: Path) -> Row:
     options = RunOptions(
         scenario="cone-track", fast=True, out_dir=tmp_path, faults=(f"process_kill@{START_S}+{DURATION_S}",)
     )
-    run = asyncio.run(run_restart(load_config(None, []), options))
+    run = asyncio.run(run_restart(load_config(None, [TRUTH_PERCEPTION]), options))
     assert run.second.summary is not None
     gap = run.gap
     braked = next((g for g in gap if g.vesc_braking), None)

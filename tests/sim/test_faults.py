@@ -37,7 +37,10 @@ from avapp.sim.vehicle_model import MotorMode
 from avapp.sim.world import SimWorld
 from avapp.topics import EVENTS, TopicSpec
 from avapp.vehicle import VehicleParams
-from tests.sim.conftest import sim_app, world_of
+from tests.sim.conftest import TRUTH_ARGS, sim_app, world_of
+
+# Run alone, after the parallel part of the suite (make test): real-time stall and clock-jump runs.
+pytestmark = pytest.mark.realtime
 
 REPO = Path(__file__).resolve().parents[2]
 START_S, DURATION_S = 3.0, 0.5
@@ -174,7 +177,7 @@ def r2g() -> VehicleParams:
 
 def _stall_in_real_time(out: Path, *extra: str) -> tuple[Any, Any]:
     """A 6 s real-time run with a 2 s loop stall at 3 s: the truth just before and just after it."""
-    argv = ["--sim", "--duration", "6", "--fault", "loop_stall@3+2", "--out", str(out), *extra]
+    argv = ["--sim", *TRUTH_ARGS, "--duration", "6", "--fault", "loop_stall@3+2", "--out", str(out), *extra]
     result = subprocess.run(
         [sys.executable, "-m", "avapp", *argv],
         cwd=REPO,
@@ -275,7 +278,7 @@ def test_a_scenario_file_can_carry_faults(tmp_path: Path) -> None:
     path.write_text(text + '\n[[faults]]\nname = "vesc_garbage"\nat_s = 1.0\nduration_s = 0.2\n', encoding="utf-8")
     assert load_scenario(path).faults == (("vesc_garbage", 1.0, 0.2),)
     out = tmp_path / "run"
-    assert main(["--sim", "--fast", "--scenario", str(path), "--duration", "2", "--out", str(out)]) == 0
+    assert main(["--sim", "--fast", *TRUTH_ARGS, "--scenario", str(path), "--duration", "2", "--out", str(out)]) == 0
     faults = [m.message for m in read_messages(out / "log.mcap", topics=["events"]) if m.message.kind == "fault"]
     assert [e.source for e in faults] == ["vesc_garbage", "vesc_garbage"]
 

@@ -20,12 +20,14 @@ from avapp.runlog import read_messages
 from avapp.sim.scenario import load_scenario
 from avapp.sim.vehicle_model import MotorMode
 from avapp.sim.world import SimWorld
+from tests.sim.conftest import TRUTH_ARGS
 
 
 def test_hil_against_the_emulator_completes_cone_track_and_prints_the_comparison(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    assert main(["hil", "--vesc", "emulator", "--fast", "--scenario", "cone-track", "--out", str(tmp_path)]) == 0
+    argv = ["hil", "--vesc", "emulator", "--fast", "--scenario", "cone-track", *TRUTH_ARGS]
+    assert main([*argv, "--out", str(tmp_path)]) == 0
     printed = capsys.readouterr().out
     assert "| | hil (emulator) | pure sim |" in printed
     for row in ("route completed | yes | yes", "CTE RMS m", "lap time s", "collisions | 0 | 0", "control period p99"):

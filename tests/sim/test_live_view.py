@@ -15,12 +15,17 @@ from avapp.config import load_config
 from avapp.messages import ActuatorCommand
 from avapp.platform import RunOptions
 from avapp.runlog import read_messages
+from avapp.sim.platform import TRUTH_PERCEPTION
 from avapp.view.nodes import LiveViewNode, TopViewNode
 from tests.sim.conftest import sim_app
+
+# Run alone, after the parallel part of the suite (make test): a real-time run served to a browser.
+pytestmark = pytest.mark.realtime
 
 CHROMIUM = next((p for p in (shutil.which(n) for n in ("chromium", "chromium-browser")) if p), None)
 # Small, slow cameras: the point is the browser, and the sim renders in real time on two cores.
 LIVE_RUN = (
+    TRUTH_PERCEPTION,
     "view.enabled=true",
     "view.port=0",
     "view.topview_rate_hz=5",

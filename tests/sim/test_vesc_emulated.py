@@ -19,11 +19,12 @@ from avapp.drivers.vesc.driver import VescMotorController
 from avapp.main import main
 from avapp.platform import RunOptions
 from avapp.runlog import read_messages
-from avapp.sim.platform import SimPlatform
+from avapp.sim.platform import TRUTH_PERCEPTION, SimPlatform
+from tests.sim.conftest import TRUTH_ARGS
 
 
 def _run(out: Path, vesc: str) -> tuple[dict[str, Any], App]:
-    config = load_config(None, [])
+    config = load_config(None, [TRUTH_PERCEPTION])
     options = RunOptions(scenario="cone-track", out_dir=out, fast=True, vesc=vesc)
     app = App(config, options, SimPlatform(config, options))
     assert asyncio.run(app.run()) == 0
@@ -46,7 +47,7 @@ def test_cone_track_through_the_emulated_vesc_completes_as_the_plain_sim(tmp_pat
 
 
 def test_the_command_line_option(tmp_path: Path) -> None:
-    argv = ["--sim", "--fast", "--vesc", "emulator", "--scenario", "cone-track", "--duration", "2"]
+    argv = ["--sim", "--fast", *TRUTH_ARGS, "--vesc", "emulator", "--scenario", "cone-track", "--duration", "2"]
     assert main([*argv, "--out", str(tmp_path)]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["exit_reason"] == "duration" and summary["messages"]["motor_telemetry"] >= 90
@@ -54,7 +55,7 @@ def test_the_command_line_option(tmp_path: Path) -> None:
 
 def _unplugged_run(out: Path, *overrides: str) -> tuple[dict[str, Any], list[tuple[float, str, str]], list[Any]]:
     """cone-track through the emulated VESC, its pty pulled at 3 s and put back at 4 s: summary, events, truth."""
-    config = load_config(None, list(overrides))
+    config = load_config(None, [TRUTH_PERCEPTION, *overrides])
     options = RunOptions(
         scenario="cone-track", out_dir=out, fast=True, vesc="emulator", duration_s=12.0, faults=("vesc_disconnect@3+1",)
     )
@@ -101,7 +102,7 @@ def test_after_a_reconnect_the_car_stays_stopped_until_the_driver_re_arms(tmp_pa
 )
 def test_a_low_battery_or_a_hot_vesc_stops_the_car_for_good(tmp_path: Path, fault: str, reasons: set[str]) -> None:
     """The emulator reports the low pack or the hot controller; the driver flags it after 10 polls (0.2 s)."""
-    config = load_config(None, [])
+    config = load_config(None, [TRUTH_PERCEPTION])
     options = RunOptions(
         scenario="cone-track", out_dir=tmp_path, fast=True, vesc="emulator", duration_s=6.0, faults=(f"{fault}@3",)
     )

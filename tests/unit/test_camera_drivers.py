@@ -27,6 +27,9 @@ from avapp.errors import ConfigError, DriverOperationError
 from avapp.messages import CompressedImage
 from avapp.runlog import RunLogWriter
 
+# Run alone, after the parallel part of the suite (make test): capture threads and their stamps against the wall clock.
+pytestmark = pytest.mark.realtime
+
 T = TypeVar("T")
 EYE_W, EYE_H = 32, 24
 

@@ -8,6 +8,9 @@ import pytest
 
 from avapp.clock import LockstepClock, PeriodStats, run_periodic
 
+# Run alone, after the parallel part of the suite (make test): the real-time clock's periods.
+pytestmark = pytest.mark.realtime
+
 
 async def _run_for(clock: LockstepClock, until_s: float, tasks: list[asyncio.Task[None]]) -> None:
     handle = clock.participant("stopper")

@@ -112,6 +112,19 @@ def test_load_config_without_a_file_reads_nothing(monkeypatch: pytest.MonkeyPatc
     assert load_config(None, ["sim.seed=3"]).sim.seed == 3
 
 
+def test_the_sim_drives_on_its_cameras_by_default_and_truth_is_one_key_away() -> None:
+    """``avapp --sim`` sees through the rendered cameras and drives on the EKF; the fast path is documented."""
+    from avapp.sim.platform import TRUTH_PERCEPTION
+
+    default = load_config().sim
+    assert (default.perception, default.estimator, default.state_source) == ("camera", "auto", "ekf")
+    fast = load_config(None, [TRUTH_PERCEPTION]).sim
+    assert (fast.perception, fast.state_source) == ("truth", "truth")
+    # An estimator named outright is the one that runs, whatever the cone source.
+    assert load_config(None, [TRUTH_PERCEPTION, 'sim.estimator="ekf"']).sim.state_source == "ekf"
+    assert load_config(None, ['sim.estimator="odometry"']).sim.state_source == "odometry"
+
+
 def test_a_file_is_read_on_top_of_the_defaults(tmp_path: Path) -> None:
     config = load_config(_write(tmp_path, "[control.r2g.speed]\nkp_duty_per_mps = 0.2\n"))
     assert config.control["r2g"].speed.kp_duty_per_mps == 0.2

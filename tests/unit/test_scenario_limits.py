@@ -31,6 +31,9 @@ from avapp.sim.scenario import (
     start_conflicts,
 )
 
+# Run alone, after the parallel part of the suite (make test): refusals timed against the wall clock.
+pytestmark = pytest.mark.realtime
+
 T = TypeVar("T")
 
 HEADER = """

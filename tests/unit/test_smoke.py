@@ -12,6 +12,9 @@ from avapp.main import main
 from avapp.profiles import R2G
 from avapp.smoke import check_detector, sweep_positions
 
+# Run alone, after the parallel part of the suite (make test): the control loop's lateness is a check.
+pytestmark = pytest.mark.realtime
+
 SMALL = (
     "--set",
     "sim.cameras.render_width_px=96",

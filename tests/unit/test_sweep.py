@@ -10,6 +10,7 @@ import cv2
 import pytest
 
 from avapp.errors import ConfigError
+from avapp.sim.platform import TRUTH_PERCEPTION
 from avapp.sweep import GridKey, Progress, csv_text, main, parse_grid, plan, sweep
 
 LOOKAHEAD = "control.r2g.sliding.lookahead_m"
@@ -60,7 +61,7 @@ def test_progress_shows_count_share_and_eta() -> None:
 @pytest.fixture(scope="module")
 def pool_sweep(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
     out = tmp_path_factory.mktemp("pool")
-    runs = plan("cone-track", GRID, 1, out, duration_s=1.5)
+    runs = plan("cone-track", GRID, 1, out, duration_s=1.5, overrides=(TRUTH_PERCEPTION,))
     result = sweep(runs, GRID, out, jobs=2, progress=Progress(len(runs), io.StringIO()))
     return out, result.csv_path.read_text()
 
@@ -84,7 +85,7 @@ def test_the_pool_writes_one_row_per_run_and_the_plots(pool_sweep: tuple[Path, s
 
 def test_a_second_pool_sweep_writes_the_same_csv(pool_sweep: tuple[Path, str], tmp_path: Path) -> None:
     _, text = pool_sweep
-    runs = plan("cone-track", GRID, 1, tmp_path, duration_s=1.5)
+    runs = plan("cone-track", GRID, 1, tmp_path, duration_s=1.5, overrides=(TRUTH_PERCEPTION,))
     assert sweep(runs, GRID, tmp_path, jobs=1, plots=False).csv_path.read_text() == text
 
 
@@ -94,7 +95,7 @@ def test_a_second_pool_sweep_writes_the_same_csv(pool_sweep: tuple[Path, str], t
 )
 def test_ray_on_a_local_cluster_writes_the_same_csv(pool_sweep: tuple[Path, str], tmp_path: Path) -> None:
     _, text = pool_sweep
-    runs = plan("cone-track", GRID, 1, tmp_path, duration_s=1.5)
+    runs = plan("cone-track", GRID, 1, tmp_path, duration_s=1.5, overrides=(TRUTH_PERCEPTION,))
     stream = io.StringIO()
     result = sweep(runs, GRID, tmp_path, jobs=2, ray_address="local", progress=Progress(2, stream), plots=False)
     assert result.csv_path.read_text() == text
