@@ -213,7 +213,20 @@ class AppEvent:
     frame_id: str = ""
 
 
-EVENT_KINDS = ("start", "stop", "device_fault", "device_recovered", "crash", "gate", "mode", "fault", "warning")
+EVENT_KINDS = (
+    "start",
+    "stop",
+    "device_fault",
+    "device_recovered",
+    "crash",
+    "gate",
+    "mode",
+    "degraded",
+    "haptic",
+    "plan",
+    "fault",
+    "warning",
+)
 
 
 @dataclass(frozen=True, slots=True)

@@ -469,25 +469,18 @@ class ReplayPlatform(Platform):
     def _camera_perception(self, ctx: BuildContext, devices: Devices, topics: list[TopicSpec[Any]]) -> list[ReplayNode]:
         """The detector and the floor projection, as the simulator builds them, to recompute or replay."""
         from avapp.drivers.nodes import camera_topic
-        from avapp.pipeline.detector import DetectorNode, cone_boxes_topic, make_detector
-        from avapp.pipeline.ground import FloorConesNode
+        from avapp.pipeline.detector import cone_boxes_topic
+        from avapp.pipeline.nodes import camera_perception
 
         config = self.config
         boxes = cone_boxes_topic(config.detector.rate_hz)
         topics.append(boxes)
         try:
-            from avapp.camera import load_rig
             from avapp.sim.render import style_for
             from avapp.sim.scenario import load_scenario
 
-            camera_topics = [camera_topic(name, config.drivers.camera_rate_hz) for name in devices.cameras]
-            detector = DetectorNode(make_detector(config.detector), camera_topics, rate_hz=config.detector.rate_hz)
-            floor = FloorConesNode(
-                load_rig(ctx.vehicle.name),
-                detector.topic,
-                cone_height_m=style_for(load_scenario(self.run.info.scenario)).cone_height_m,
-                min_score=config.detector.confidence,
-            )
+            height_m = style_for(load_scenario(self.run.info.scenario)).cone_height_m
+            detector, floor = camera_perception(ctx, devices.cameras, cone_height_m=height_m)
             return [wrap(detector), wrap(floor)]
         except AvappError:
             from avapp.topics import CONES

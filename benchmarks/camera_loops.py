@@ -12,7 +12,9 @@ reaches the car but the images and the VESC's telemetry. Rows:
 - the cones hidden for 2 s (``--fault cones_hidden``): the largest position
   error while blind and from 1 s after their return;
 - SLAM (``localization.mode = "slam"``) on the path from the cones it has
-  mapped (``cone_path.enabled``): the map's median error against the course.
+  mapped (``cone_path.enabled``), each law: the map's median error against
+  the course (the first lap at the exploring speed,
+  ``cone_path.explore_speed_mps``).
 
 Each run takes about 1.5x its simulated time on a 2-core machine (eight eyes
 rendered at 10 Hz, four images detected per cycle), so this is a command, not
@@ -68,6 +70,7 @@ ROWS = (
         faults=(f"cones_hidden@{HIDE_AT_S}+{HIDE_FOR_S}",),
     ),
     Row("slam", "sliding", "sliding, SLAM, path from the cones", SLAM),
+    Row("slam-pursuit", "pursuit", "pure pursuit, SLAM, path from the cones", SLAM),
 )
 
 

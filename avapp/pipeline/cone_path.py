@@ -41,25 +41,33 @@ from the car's start pose, and again on every new map, from a point
 as it is (the follower's place on it and its look-ahead do not jump), the
 rest is replanned. The path ends at the mission's goal (the route's end
 point, reached after the route's length less half a lap) or where the known
-cones end (SLAM, first lap: about the perception's range ahead).
+cones end (SLAM, first lap: about the perception's range ahead). Until it
+reaches the goal the car *explores*: its top speed is ``explore_speed_mps``,
+so that a curve's cones are mapped before the car is in it (on the cameras
+a curve's inner cones line up behind each other and are told apart only
+about 1 m away: at the course's 1.5 m/s the path into a curve was planned
+on its outer row alone, and the car stopped at the outer cones). Once the
+map closes the course the path reaches the goal and the course's top speed
+applies. Each change is an event (``plan``) in the run log.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
 from avapp.configload import Settings, setting
-from avapp.messages import ControlCommand, VehicleState
+from avapp.messages import AppEvent, ControlCommand, VehicleState
 from avapp.pipeline.cone_map import CONE_MAP
 from avapp.pipeline.follower import PathFollower
+from avapp.pipeline.longitudinal import SpeedParams
 from avapp.pipeline.path import Path
 from avapp.runtime import Inputs, Node, Outputs, Rate
-from avapp.topics import ACTUATOR_COMMAND, CONTROL_COMMAND, VEHICLE_STATE
+from avapp.topics import ACTUATOR_COMMAND, CONTROL_COMMAND, EVENTS, VEHICLE_STATE, TopicSpec
 
 if TYPE_CHECKING:
     from avapp.pipeline.nodes import BuildContext, ControllerNode
@@ -109,6 +117,14 @@ class ConePathConfig(Settings):
         help="a vertex moves at most max_curvature step^2 sideways from the straight step (1 / the tightest radius)",
     )
     smooth_points: int = setting(2, min=0, max=20, help="moving average over 2 n + 1 vertices")
+    explore_speed_mps: float = setting(
+        1.0,
+        unit="m/s",
+        above=0.0,
+        help="top speed while the path ends where the known cones end (SLAM before its map closes the course: the"
+        " cameras tell a curve's inner cones apart only about 1 m away); the course's top speed once it reaches"
+        " the goal",
+    )
     freeze_ahead_m: float = setting(
         0.6, unit="m", min=0.0, help="replanning keeps the path up to this far ahead of the car (beyond the look-ahead)"
     )
@@ -368,7 +384,7 @@ class ConePathController(Node):
     name = "controller"
     inputs = (VEHICLE_STATE, CONE_MAP)
     feedback = (ACTUATOR_COMMAND,)
-    outputs = (CONTROL_COMMAND,)
+    outputs = (CONTROL_COMMAND, EVENTS)
     declares = (CONE_MAP,)
     assert CONTROL_COMMAND.rate_hz is not None
     trigger = Rate(CONTROL_COMMAND.rate_hz)
@@ -391,6 +407,9 @@ class ConePathController(Node):
         self._hint: int | None = None
         self._has_path = False
         self._heard_map = False
+        self._speed_params = base.follower.speed_params  # the course's: exploring caps its top speed
+        self._exploring: bool | None = None
+        self._event: AppEvent | None = None
 
     def step(self, inputs: Inputs, now_s: float) -> Outputs:
         cone_map = inputs.latest(CONE_MAP)
@@ -402,9 +421,16 @@ class ConePathController(Node):
                 self._replan(np.array([(c.x_m, c.y_m) for c in cone_map.cones], dtype=np.float64), state)
             elif not self._heard_map and not self._has_path:
                 self._replan(self.fallback_xy, state)
+        out: dict[TopicSpec[Any], Any] = {}
         if not self._has_path:
-            return {CONTROL_COMMAND: _hold_command(now_s, self.controller)} if state is not None else {}
-        return self.base.step(inputs, now_s)
+            if state is not None:
+                out[CONTROL_COMMAND] = _hold_command(now_s, self.controller)
+        else:
+            out.update(self.base.step(inputs, now_s))
+        if self._event is not None:
+            out[EVENTS] = replace(self._event, stamp_s=now_s)
+            self._event = None
+        return out
 
     def _replan(self, cones_xy: FloatArray, state: VehicleState) -> None:
         if self._has_path:
@@ -414,9 +440,28 @@ class ConePathController(Node):
         # The kept vertices are the same, so the lateral law's place on the path (its hint) holds.
         old = self.base.follower
         self.base.follower = PathFollower(
-            Path(self.planner.points), old.lateral, old.speed, old.speed_params, goal_tolerance_m=self.goal_tolerance_m
+            Path(self.planner.points),
+            old.lateral,
+            old.speed,
+            self._speed_for_path(),
+            goal_tolerance_m=self.goal_tolerance_m,
         )
         self._has_path = True
+
+    def _speed_for_path(self) -> SpeedParams:
+        """The course's speed once the path reaches the goal; before, its top speed capped at exploring speed."""
+        exploring = not self.planner.complete
+        top = self._speed_params.top_speed_mps
+        explore = min(top, self.planner.cfg.explore_speed_mps)
+        if exploring != self._exploring:
+            self._exploring = exploring
+            detail = (
+                f"exploring at up to {explore:g} m/s: the path ends where the known cones end"
+                if exploring
+                else f"the path reaches the goal: top speed {top:g} m/s"
+            )
+            self._event = AppEvent(0.0, "plan", self.name, detail)
+        return replace(self._speed_params, top_speed_mps=explore) if exploring else self._speed_params
 
 
 def _finite(state: VehicleState) -> bool:

@@ -81,6 +81,14 @@ class DetectorConfig(Settings):
     confidence: float = setting(
         0.5, unit="1", above=0.0, below=1.0, help="lowest score kept (chosen from the val PR curve: MODEL_CARD.md)"
     )
+    box_offset_x: float = setting(
+        -1.0 / 640.0,
+        unit="1",
+        min=-0.05,
+        max=0.05,
+        help="added to the model's box x, in image widths, before a box is placed on the floor: the shipped"
+        " model's boxes sit 1 px of a 640-wide image right of the cones' image (MODEL_CARD.md); 0 for another model",
+    )
     nms_iou: float = setting(0.5, unit="1", above=0.0, max=1.0, help="boxes of one class overlapping more are merged")
     max_detections: int = setting(100, unit="1", min=1, max=10000, help="most boxes kept per image")
     rate_hz: float = setting(15.0, unit="Hz", above=0.0, max=100.0, help="detection cycles per second")

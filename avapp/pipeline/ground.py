@@ -289,6 +289,7 @@ class FloorConesNode(Node):
         reference: str = "centre",
         noise: FloorNoise | None = None,
         shape: ConeShape | None = None,
+        box_offset_x: float = 0.0,
     ) -> None:
         self.rig = rig
         self.inputs = (boxes_topic,)
@@ -301,6 +302,8 @@ class FloorConesNode(Node):
         self.noise = noise
         # The box correction for the cones' body, at the cones' scale (None: the study's box centre).
         self.shape = shape if shape is not None else ConeShape.scaled(cone_height_m)
+        # The detector's horizontal bias, in image widths (DetectorConfig.box_offset_x).
+        self.box_offset_x = box_offset_x
         self._cameras: dict[tuple[str, int, int], CameraModel] = {}
 
     def camera(self, frame_id: str, width_px: int, height_px: int) -> CameraModel:
@@ -322,9 +325,11 @@ class FloorConesNode(Node):
             if not keep:
                 continue
             camera = self.camera(image.frame_id, image.width_px, image.height_px)
+            boxes = np.asarray([image.xyxy[i] for i in keep], dtype=np.float64)
+            boxes[:, [0, 2]] += self.box_offset_x * image.width_px
             found = cones_from_boxes(
                 camera,
-                np.asarray([image.xyxy[i] for i in keep], dtype=np.float64),
+                boxes,
                 cone_height_m=self.cone_height_m,
                 reference=self.reference,
                 noise=self.noise,

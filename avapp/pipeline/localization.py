@@ -42,7 +42,8 @@ cone. The counts are published.
   drifts as a whole: 0.6 deg in three laps of cone-track).
   Policy for what does not match:
 
-  * an observation that matches no mapped cone and lies farther than
+  * an observation closer than ``slam.new_cone_range_m`` that matches no
+    mapped cone and lies farther than
     ``slam.min_separation_m`` from every one is a *tentative* cone, kept
     beside the filter (its mean and covariance in ``map``); observations of
     later captures that fall in its gate are counted on it. Seen
@@ -136,6 +137,13 @@ class SlamConfig(Settings):
         above=0.0,
         help="an unmatched observation is a new cone only this far (squared Mahalanobis) from every mapped one:"
         " between the gate and this it is ambiguous, left out",
+    )
+    new_cone_range_m: float = setting(
+        2.0,
+        unit="m",
+        above=0.0,
+        help="a new cone is mapped from observations this close only (a camera's cone 3 m away can be 25 cm off,"
+        " a ghost between the rows that bends the path from the cones); farther ones still match mapped cones",
     )
     expected_range_m: float = setting(2.0, unit="m", above=0.0, help="a mapped cone closer than this should be seen")
     retire_after_misses: int = setting(
@@ -844,7 +852,7 @@ class ConeEkf:
         mapped = state[N_STATE:].reshape(-1, 2)[active] if len(ids) else np.zeros((0, 2))
         seen: set[int] = set()
         for obs_index, obs in enumerate(m.cones):
-            if obs_index in used_obs:
+            if obs_index in used_obs or math.hypot(obs.x_m, obs.y_m) > cfg.new_cone_range_m:
                 continue
             xy = state[:2] + rot @ np.array([obs.x_m, obs.y_m])
             if len(mapped) and float(np.min(np.hypot(*(mapped - xy).T))) < cfg.min_separation_m:

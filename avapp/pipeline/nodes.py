@@ -114,7 +114,11 @@ def camera_perception(ctx: BuildContext, cameras: Iterable[str], *, cone_height_
     topics = [camera_topic(name, config.drivers.camera_rate_hz) for name in cameras]
     detector = DetectorNode(make_detector(config.detector), topics, rate_hz=config.detector.rate_hz)
     floor = FloorConesNode(
-        load_rig(ctx.vehicle.name), detector.topic, cone_height_m=cone_height_m, min_score=config.detector.confidence
+        load_rig(ctx.vehicle.name),
+        detector.topic,
+        cone_height_m=cone_height_m,
+        min_score=config.detector.confidence,
+        box_offset_x=config.detector.box_offset_x if config.detector.kind == "onnx" else 0.0,
     )
     return [detector, floor]
 

@@ -4,11 +4,9 @@ The default perception (``sim.perception = "camera"``, the estimator "auto"
 resolving to the EKF): nothing of the simulator's truth reaches the car but
 the images and the VESC's telemetry. The localization issue's closed loops,
 one lap each (``python -m benchmarks.camera_loops`` runs them for three
-laps): each law, the cameras 100 ms later, the cones hidden for 2 s. (SLAM
-on the cameras does not yet drive the path from its cones through the first
-curve: the benchmark's row reports it; tests/sim/test_localization.py checks
-SLAM on truth perception.) The slowest tests of the suite (every eye
-rendered at 10 Hz, four images detected per cycle).
+laps): each law, the cameras 100 ms later, the cones hidden for 2 s, and
+SLAM driving the path from the cones it maps. The slowest tests of the suite
+(every eye rendered at 10 Hz, four images detected per cycle).
 """
 
 from __future__ import annotations
@@ -17,8 +15,12 @@ import asyncio
 import json
 from pathlib import Path
 
+from avapp.messages import AppEvent
+from avapp.pipeline.cone_map import compare_maps, last_logged_map
 from avapp.report import cone_position_errors, state_position_errors
-from benchmarks.camera_loops import HIDE_AT_S, HIDE_FOR_S, LATE_CAMERAS, blind_and_after_m
+from avapp.runlog import read_messages
+from avapp.sim.scenario import load_scenario
+from benchmarks.camera_loops import HIDE_AT_S, HIDE_FOR_S, LATE_CAMERAS, SLAM, blind_and_after_m
 from tests.sim.conftest import RunSim, sim_app
 
 CAMERAS = ('sim.perception="camera"',)
@@ -60,3 +62,19 @@ def test_two_seconds_without_cones_on_cameras_stay_bounded_and_recover(tmp_path:
     blind_m, after_m = blind_and_after_m(state_position_errors(tmp_path / "log.mcap"))
     assert blind_m <= 0.05
     assert after_m <= 0.03  # recovered within 1 s of the cones' return
+
+
+def test_slam_on_cameras_maps_the_course_while_driving_the_path_from_its_cones(run_sim: RunSim) -> None:
+    """No map given: the car builds it from its images and drives the centre line of what it has mapped,
+    exploring at ``cone_path.explore_speed_mps`` until the map closes the course."""
+    s, run = run_sim("cone-track", overrides=(*CAMERAS, *SLAM))
+    assert s["route_completed"] and s["collisions"] == 0
+    result = compare_maps(last_logged_map(run).xy, load_scenario("cone-track").cones_xy)
+    assert result.missing == 0 and result.extra == 0
+    assert result.median_m <= 0.03
+    plans = [
+        m.message.detail
+        for m in read_messages(run / "log.mcap", ["events"])
+        if isinstance(m.message, AppEvent) and m.message.kind == "plan"
+    ]
+    assert plans and plans[0].startswith("exploring")

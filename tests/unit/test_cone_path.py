@@ -1,18 +1,28 @@
 """The centre line from the cones: straight and curved rows, missing cones, a missing row, replanning, the goal;
-a scenario with ``route = "cones"``."""
+the exploring speed until the path reaches the goal; a scenario with ``route = "cones"``."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path as FsPath
 
 import numpy as np
 import pytest
 
 from avapp.errors import ScenarioError
-from avapp.pipeline.cone_path import ConePathConfig, ConePlanner, centre_line_route, march
+from avapp.messages import AppEvent, ControlCommand, VehicleState
+from avapp.pipeline.cone_map import CONE_MAP, ConeMapMessage, MapCone
+from avapp.pipeline.cone_path import ConePathConfig, ConePathController, ConePlanner, centre_line_route, march
+from avapp.pipeline.follower import PathFollower
+from avapp.pipeline.lateral import make_lateral_controller
+from avapp.pipeline.longitudinal import SpeedPid
+from avapp.pipeline.nodes import ControllerNode
 from avapp.pipeline.path import Path
+from avapp.profiles import R2G_CONTROL
+from avapp.runtime import Inputs, check_wiring
 from avapp.sim.scenario import load_scenario
+from avapp.topics import ALL_TOPICS, CONTROL_COMMAND, EVENTS, VEHICLE_STATE, Bus
 
 CFG = ConePathConfig()
 
@@ -123,6 +133,41 @@ def test_on_a_closed_course_the_goal_counts_on_the_last_lap_only() -> None:
     assert planner.plan(s.cones_xy, None) and planner.complete
     length = Path(planner.points).length_m
     assert length == pytest.approx(Path(route).length_m, abs=0.3)  # two laps, not the goal's first pass
+
+
+def test_the_car_explores_at_its_exploring_speed_until_the_path_reaches_the_goal() -> None:
+    cones = _rows(np.arange(0.4, 12.0, 0.4))
+    speed = replace(R2G_CONTROL.speed, top_speed_mps=1.5)
+    lateral = make_lateral_controller(
+        "pursuit", R2G_CONTROL.sliding, R2G_CONTROL.pursuit, wheelbase_m=0.257, max_steer_rad=0.6
+    )
+    base = ControllerNode(
+        PathFollower(Path(np.array([[0.0, 0.0], [11.0, 0.0]])), lateral, SpeedPid(speed), speed, goal_tolerance_m=0.3),
+        "pursuit",
+    )
+    node = ConePathController(base, _planner(11.0, (11.0, 0.0)), goal_tolerance_m=0.3)
+    bus = Bus((*ALL_TOPICS, CONE_MAP))
+    check_wiring([node], bus)
+    inputs = Inputs(bus, node)
+
+    def tick(now_s: float, known: np.ndarray, x_m: float) -> dict[str, object]:
+        map_cones = tuple(MapCone(i, float(x), float(y)) for i, (x, y) in enumerate(known))
+        bus.publish(CONE_MAP, ConeMapMessage(now_s, map_cones, "slam"), now_s)
+        bus.publish(VEHICLE_STATE, VehicleState(now_s, x_m, 0.0, 0.0, 1.0, 0.0, 0.0), now_s)
+        inputs.now_s = now_s
+        return {spec.name: message for spec, message in node.step(inputs, now_s).items()}
+
+    first = tick(0.0, cones[cones[:, 0] < 3.0], 0.0)  # the map so far: 3 m of it, the path ends there
+    assert base.follower.speed_params.top_speed_mps == CFG.explore_speed_mps
+    event = first[EVENTS.name]
+    assert isinstance(event, AppEvent) and event.kind == "plan" and "exploring at up to 1 m/s" in event.detail
+    assert EVENTS.name not in tick(0.1, cones[cones[:, 0] < 4.0], 0.1)  # still exploring: no news
+    done = tick(0.2, cones, 0.2)  # the map reaches the goal: the course's top speed
+    assert node.planner.complete and base.follower.speed_params.top_speed_mps == 1.5
+    event = done[EVENTS.name]
+    assert isinstance(event, AppEvent) and event.stamp_s == 0.2 and "top speed 1.5 m/s" in event.detail
+    command = done[CONTROL_COMMAND.name]
+    assert isinstance(command, ControlCommand) and command.target_speed_mps > CFG.explore_speed_mps
 
 
 def _cone_scenario(tmp_path: FsPath, cones: np.ndarray, extra: str = "") -> FsPath:

@@ -11,7 +11,18 @@ import numpy.typing as npt
 import pytest
 
 from avapp.camera import CameraModel, load_rig, mount_pose, rvec_tvec
-from avapp.pipeline.ground import ConeShape, FloorNoise, cones_from_boxes, floor_points, reference_pixels, to_odom
+from avapp.pipeline.detector import ConeBoxes, ImageBox, ImageBoxes, cone_boxes_topic
+from avapp.pipeline.ground import (
+    ConeShape,
+    FloorConesNode,
+    FloorNoise,
+    cones_from_boxes,
+    floor_points,
+    reference_pixels,
+    to_odom,
+)
+from avapp.runtime import Inputs
+from avapp.topics import CONES, Bus
 
 CONE_HEIGHT_M = 0.07
 CONE_BASE_RADIUS_M = 0.025
@@ -240,3 +251,36 @@ def test_the_box_corrected_for_the_cones_body_places_it_where_it_stands() -> Non
     # Measured: 1.7 cm median (3.6 cm max) plain; corrected 0.4 mm median, 1.7 mm max (one pass).
     assert np.median(plain) > 0.01
     assert np.median(corrected) < 0.001 and np.max(corrected) < 0.005
+
+
+def test_the_node_takes_the_detectors_horizontal_bias_off_its_boxes() -> None:
+    """Boxes 1 px right of the cones (the shipped model's bias at 640 px) land where unbiased boxes do."""
+    rig = load_rig("r2g")
+    camera = rig.pair("front").left.scaled(640, 360)
+    ring = np.linspace(0.0, 2.0 * math.pi, 48, endpoint=False)
+    spots = [np.array([0.8, 0.2]), np.array([1.5, -0.4])]
+    boxes = [_silhouette_box(camera, p, ring)[0] for p in spots]
+    topic = cone_boxes_topic(15.0)
+
+    def placed(offset_px: float, box_offset_x: float) -> npt.NDArray[np.float64]:
+        node = FloorConesNode(rig, topic, cone_height_m=CONE_HEIGHT_M, box_offset_x=box_offset_x)
+        image = ImageBoxes(
+            "camera_front",
+            0.0,
+            0,
+            640,
+            360,
+            tuple(ImageBox(x0 + offset_px, y0, x1 + offset_px, y1, 0.9, 0) for x0, y0, x1, y1 in boxes),
+        )
+        bus = Bus((topic, CONES))
+        bus.publish(topic, ConeBoxes(0.0, (image,), "test", 0.0), 0.0)
+        out = node.step(Inputs(bus, node), 0.0)[CONES]
+        return np.array([(c.x_m, c.y_m) for c in out.cones])
+
+    truth = placed(0.0, 0.0)
+    biased = placed(1.0, 0.0)
+    corrected = placed(1.0, -1.0 / 640.0)
+    assert np.hypot(*(truth - np.array(spots)).T).max() < 0.01
+    lateral_m = np.hypot(*(biased - truth).T)
+    assert lateral_m.min() > 0.001  # 1 px is millimetres of bearing error at these ranges
+    assert np.hypot(*(corrected - truth).T).max() < 1e-9

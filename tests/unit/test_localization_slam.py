@@ -94,9 +94,20 @@ def test_a_cone_is_tentative_until_its_third_sighting() -> None:
     assert ekf.cone_map().cones[0].observations == 4
 
 
+def test_a_cone_farther_than_the_new_cone_range_is_not_mapped_until_it_comes_closer() -> None:
+    ekf = _slam(confirm_sightings=1)  # new_cone_range_m = 2
+    _see(ekf, 0.05, (2.5, 0.5))
+    assert list(ekf.landmark_ids) == [] and ekf.tentative_count == 0  # not even tentative
+    _see(ekf, 0.10, (1.9, 0.5))
+    assert list(ekf.landmark_ids) == [0]
+    _see(ekf, 0.15, (1.9, 0.5), (2.5, 0.5))  # mapped: seen far it still matches; the far new one is not mapped
+    assert list(ekf.landmark_ids) == [0] and ekf.counters.last is not None
+    assert ekf.counters.last.matched == ((0, 0),)
+
+
 def test_a_false_detection_never_seen_again_is_dropped_and_counted() -> None:
     ekf = _slam()
-    _see(ekf, 0.05, (1.0, 0.5), (2.0, -0.7))  # the second one is a ghost
+    _see(ekf, 0.05, (1.0, 0.5), (1.6, -0.7))  # the second one is a ghost
     _see(ekf, 0.10, (1.0, 0.5))
     _see(ekf, 0.15, (1.0, 0.5))
     assert list(ekf.landmark_ids) == [0] and ekf.tentative_count == 1
@@ -249,7 +260,7 @@ def test_an_observation_between_the_gate_and_the_new_cone_distance_is_left_out()
 
 
 def test_a_far_observation_in_the_wide_gate_but_farther_than_two_cones_stand_is_no_match() -> None:
-    ekf = _slam(confirm_sightings=1)
+    ekf = _slam(confirm_sightings=1, new_cone_range_m=3.0)
     _see(ekf, 0.05, (2.5, 0.0), (1.0, 0.4))
     before = ekf.state.copy()
     far = (0.01, 0.0, 0.01)  # 10 cm: the gate passes 25 cm (d2 = 0.0625 / 0.0101 = 6.2 < 9.21)
