@@ -35,7 +35,7 @@ from avapp.drivers.vesc.driver import VescMotorController, open_vesc
 from avapp.errors import AvappError, ConfigError, DriverInitError
 from avapp.pipeline.nodes import BuildContext
 from avapp.platform import Parts, RunOptions
-from avapp.sim.platform import SimPlatform
+from avapp.sim.platform import TRUTH_PERCEPTION, SimPlatform
 from avapp.sim.vehicle_model import MotorMode, VehicleModel
 from avapp.sim.world import SimWorld
 from avapp.vehicle import VehicleParams
@@ -368,10 +368,9 @@ def main(argv: Sequence[str]) -> int:
             raise ConfigError("--laps must be >= 1 and --duration > 0")
         # On the stand the VESC's current spins wheels in the air, not the simulated car:
         # localization takes the wheel speed alone. The course is seen through truth
-        # perception: hil measures the controller at the car's actuator latencies (on the
-        # rendered cameras its estimate jumps 0.2-0.5 m 11 s into cone-track, not yet
-        # understood). A --set may say otherwise.
-        config = load_config(args.config, ["localization.motor_current=false", 'sim.perception="truth"', *args.set])
+        # perception: hil measures the car's actuators, and in real time the rendered
+        # cameras cost about two cores beside the app. A --set may say otherwise.
+        config = load_config(args.config, ["localization.motor_current=false", TRUTH_PERCEPTION, *args.set])
         log.configure(config.logging.level)
         stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
         out = args.out or FsPath(config.logging.run_dir) / f"hil-{FsPath(args.scenario).stem}-{stamp}"
