@@ -200,6 +200,13 @@ class GamepadSettings(Settings):
         0.5, unit="s", above=0.0, max=10.0, help="how often a lost pad is looked for again"
     )
     rumble: bool = setting(True, help="haptic warnings through the pad's force feedback, where it has it")
+    takeover_after_s: float = setting(
+        2.0,
+        unit="s",
+        above=0.0,
+        help="while the system drives, the watchdog holding the car this long asks the driver to take over"
+        " (a full-strength rumble and an event: the path is blocked)",
+    )
     modes: ModesConfig = field(
         default_factory=ModesConfig,
         metadata=section("driver modes: MANUAL, ASSIST, AUTO, E-STOP and arming (avapp/safety/modes.py)"),

@@ -15,6 +15,14 @@ force feedback just does not rumble (``Gamepad.rumble`` says so, once).
 Each warning's start and end is an ``events`` message (kind ``haptic``) in
 the run log.
 
+**Takeover request.** While the system drives (ASSIST or AUTO with the
+system on the throttle), a car the watchdog has held still for
+``gamepad.takeover_after_s`` (2 s) will not go on by itself: its path is
+blocked (a cone mapped late inside the path it keeps, a box on the route).
+The pad then rumbles at full strength, one long pulse a second, and an event
+asks the driver to take over, until the car moves or the driver takes the
+throttle.
+
 An add-on (``avapp.addons``): on with ``gamepad.rumble``, a pad, the driver
 modes and the watchdog.
 """
@@ -26,7 +34,7 @@ from typing import TYPE_CHECKING
 
 from avapp.messages import AppEvent, CollisionVerdict
 from avapp.runtime import Inputs, Node, Outputs, Rate
-from avapp.safety.modes import Source
+from avapp.safety.modes import ModeOutput, Source
 from avapp.safety.modes_node import DRIVE_MODE
 from avapp.topics import COLLISION_VERDICT, EVENTS
 
@@ -40,6 +48,11 @@ PULSE_S = 0.2
 RENEW_S = 0.15
 # The weakest pulse (at the warning's start); the strongest when the watchdog brakes.
 MIN_STRENGTH = 0.3
+# The takeover request: a long full-strength pulse, once a second.
+TAKEOVER_PULSE_S = 0.6
+TAKEOVER_EVERY_S = 1.0
+# Slower than this the car is held still.
+HELD_BELOW_MPS = 0.05
 
 
 def strength(verdict: CollisionVerdict, warn_time_s: float) -> float:
@@ -62,12 +75,16 @@ class HapticWarningNode(Node):
     assert COLLISION_VERDICT.rate_hz is not None
     trigger = Rate(COLLISION_VERDICT.rate_hz)
 
-    def __init__(self, pad: Gamepad, *, warn_time_s: float) -> None:
+    def __init__(self, pad: Gamepad, *, warn_time_s: float, takeover_after_s: float = 2.0) -> None:
         self.pad = pad
         self.warn_time_s = warn_time_s
+        self.takeover_after_s = takeover_after_s
         self._warning = False
         self._next_pulse_s = -math.inf
         self.pulses = 0
+        self._held_since_s: float | None = None  # the system driving, the watchdog holding the car still
+        self._takeover = False
+        self._next_takeover_s = -math.inf
 
     def step(self, inputs: Inputs, now_s: float) -> Outputs:
         verdict = inputs.fresh(COLLISION_VERDICT)
@@ -88,7 +105,42 @@ class HapticWarningNode(Node):
             if warn and verdict is not None:
                 detail += f" ({verdict.contact_distance_m - verdict.stopping_distance_m:.2f} m of room)"
             out = {EVENTS: AppEvent(now_s, "haptic", self.name, detail)}
-        return out
+        # One event a tick: a takeover request's change waits a tick behind a warning's.
+        takeover = self._takeover_request(verdict, mode, now_s, announce=not out)
+        return out or takeover
+
+    def _takeover_request(
+        self, verdict: CollisionVerdict | None, mode: ModeOutput | None, now_s: float, *, announce: bool
+    ) -> Outputs:
+        """The system held still by the watchdog for ``takeover_after_s``: the driver is asked to take over."""
+        system = mode is not None and mode.armed and mode.throttle_source is Source.SYSTEM
+        held = (
+            system
+            and verdict is not None
+            and abs(verdict.speed_mps) < HELD_BELOW_MPS
+            and (verdict.brake or verdict.allowed_speed_mps < HELD_BELOW_MPS)
+        )
+        if not held:
+            self._held_since_s = None
+        elif self._held_since_s is None:
+            self._held_since_s = now_s
+        asking = self._held_since_s is not None and now_s - self._held_since_s >= self.takeover_after_s
+        if asking and now_s >= self._next_takeover_s:
+            if self.pad.rumble(1.0, 1.0, TAKEOVER_PULSE_S):
+                self.pulses += 1
+            self._next_takeover_s = now_s + TAKEOVER_EVERY_S
+        if asking == self._takeover or not announce:
+            return {}
+        self._takeover = asking
+        if not asking:
+            self._next_takeover_s = -math.inf
+            return {EVENTS: AppEvent(now_s, "haptic", self.name, "takeover request off")}
+        assert self._held_since_s is not None and verdict is not None
+        detail = (
+            f"take over: the watchdog has held the car {now_s - self._held_since_s:.1f} s"
+            f" ({', '.join(verdict.reasons) or 'stopped'}), the path is blocked"
+        )
+        return {EVENTS: AppEvent(now_s, "warning", self.name, detail)}
 
 
 def haptic_nodes(ctx: BuildContext, devices: Devices) -> list[Node]:
@@ -98,4 +150,10 @@ def haptic_nodes(ctx: BuildContext, devices: Devices) -> list[Node]:
         return []
     if not config.safety.require_arming:
         return []  # no driver modes: the pad does not drive
-    return [HapticWarningNode(devices.gamepad, warn_time_s=ctx.config.watchdog.warn_time_s)]
+    return [
+        HapticWarningNode(
+            devices.gamepad,
+            warn_time_s=config.watchdog.warn_time_s,
+            takeover_after_s=config.gamepad.takeover_after_s,
+        )
+    ]

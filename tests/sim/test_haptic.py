@@ -77,3 +77,26 @@ def test_the_rumble_grows_as_the_room_goes() -> None:
     assert strength(_verdict(contact_distance_m=0.2), 0.5) == pytest.approx(1.0)
     assert strength(_verdict(brake=True), 0.5) == 1.0
     assert strength(_verdict(contact_distance_m=math.inf), 0.5) == MIN_STRENGTH
+
+
+def test_the_system_held_at_a_box_on_its_route_asks_the_driver_to_take_over(tmp_path: Path) -> None:
+    """ASSIST on the boxes course: the watchdog holds the car before the box on the route; 2 s later the
+    pad rumbles at full strength, once a second, and an event asks the driver to take over."""
+    app = sim_app(tmp_path, "boxes", duration_s=20.0)
+    assert asyncio.run(app.run()) == 0
+    pad = app.devices.gamepad
+    assert isinstance(pad, SimGamepad)
+    log = tmp_path / "log.mcap"
+    verdicts = [m.message for m in read_messages(log, ["collision_verdict"])]
+    asks = [
+        m.message
+        for m in read_messages(log, ["events"])
+        if m.message.source == "haptic_warning" and m.message.detail.startswith("take over")
+    ]
+    assert len(asks) == 1 and "the path is blocked" in asks[0].detail
+    held = [v.stamp_s for v in verdicts if abs(v.speed_mps) < 0.05 and v.allowed_speed_mps < 0.05]
+    assert held and asks[0].stamp_s >= held[0] + 2.0
+    pulses = [r for r in pad.rumbles if r[0] >= asks[0].stamp_s]
+    assert pulses and all(r[1] == 1.0 and r[3] == 0.6 for r in pulses)
+    assert all(b[0] - a[0] >= 0.99 for a, b in itertools.pairwise(pulses))
+    assert app.summary is not None and app.summary["collisions"] == 0
