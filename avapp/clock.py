@@ -422,21 +422,29 @@ async def run_periodic(
         start_s = clock.now()
         tick = 0
         if inline and isinstance(clock, LockstepClock):
+            lockstep = clock
+            # ``deadline_s`` written out below (its schedule's key made once): this runs every step.
+            slots, key = lockstep._deadlines, (start_s, period_s)
 
             def step_inline() -> float:
                 nonlocal tick
-                now_s = clock.now()
+                now_s = lockstep._now_s
                 if stats is not None:
                     stats.record(now_s)
                 if step(now_s) is not None:
                     raise TypeError(f"{name}: an inline step returned an awaitable")
                 tick += 1
-                missed = math.floor((clock.now() - start_s) / period_s) - tick
+                missed = math.floor((lockstep._now_s - start_s) / period_s) - tick
                 if missed > 0:
                     tick += missed
                     if stats is not None:
                         stats.overruns += missed
-                return clock.deadline_s(start_s, period_s, tick)
+                last = slots.get(key)
+                if last is not None and last[0] == tick:
+                    return last[1]
+                value = round(start_s + tick * period_s, 9)
+                slots[key] = (tick, value)
+                return value
 
             await clock.run_inline(handle, clock.deadline_s(start_s, period_s, tick), step_inline)
             return

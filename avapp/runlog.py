@@ -205,6 +205,8 @@ def _float_slow(x: Any) -> float | str:
 
 
 def _float_text_slow(x: Any) -> str:
+    if x.__class__ is float and x - x != 0.0:  # a non-finite float (the templates' usual way here): no checks
+        return '"nan"' if x != x else ('"inf"' if x > 0 else '"-inf"')
     f = _float_slow(x)
     return repr(f) if isinstance(f, float) else f'"{f}"'
 

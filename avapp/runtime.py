@@ -82,7 +82,7 @@ class StopRun(Exception):
 class Inputs:
     """What a node may read in one step: its declared topics, as of ``now_s``."""
 
-    __slots__ = ("_allowed", "_bus", "_node", "_topics", "now_s")
+    __slots__ = ("_ages", "_allowed", "_bus", "_node", "_topics", "now_s")
 
     def __init__(self, bus: Bus, node: Node) -> None:
         self._bus = bus
@@ -90,6 +90,8 @@ class Inputs:
         self._allowed = frozenset(spec.name for spec in (*node.inputs, *node.feedback))
         # The bus's topic of each name read so far (a bus keeps its topics for good).
         self._topics: dict[str, Any] = {}
+        # Each of those topics with its spec's max age (constant: a spec is frozen), for ``fresh``.
+        self._ages: dict[str, tuple[Any, float]] = {}
         self.now_s = 0.0
 
     def _topic(self, spec: TopicSpec[T]) -> Any:
@@ -102,7 +104,13 @@ class Inputs:
 
     def fresh(self, spec: TopicSpec[T]) -> T | None:
         """The latest message if it is not stale (see ``topics.STALE_AFTER_PERIODS``), else None."""
-        value: T | None = self._topic(spec).fresh(self.now_s)
+        entry = self._ages.get(spec.name)
+        if entry is None:
+            topic = self._topic(spec)
+            entry = self._ages[spec.name] = (topic, topic.spec.max_age_s)
+        topic, max_age_s = entry
+        # ``Topic.fresh`` written out (the same test, ``alive``'s): it runs a score of times a tick.
+        value: T | None = topic.latest if self.now_s - topic.published_s <= max_age_s else None
         return value
 
     def latest(self, spec: TopicSpec[T]) -> T | None:

@@ -122,13 +122,20 @@ class StatePredictor:
         last = len(stamps) - 1
         i = bisect.bisect_right(stamps, t_s + 1e-9) - 1
         command = steers[i] if i >= 0 else steer
+        # The stamp of the next command (inf: none): the walk's test, once per command instead of per step.
+        next_stamp_s = stamps[i + 1] if i < last else math.inf
         # The command whose clip to the steering range ``target`` holds (the same object, the same clip).
         clipped_of: float | None = None
         target = 0.0
+        # The steering angle whose cosine and sine ``cos_d``, ``sin_d`` hold (the servo often rests).
+        trig_of = math.nan
+        cos_d = sin_d = 0.0
         for _ in range(steps):
-            while i < last and stamps[i + 1] <= t_s + 1e-9:
-                i += 1
-                command = steers[i]
+            if next_stamp_s <= t_s + 1e-9:
+                while i < last and stamps[i + 1] <= t_s + 1e-9:
+                    i += 1
+                    command = steers[i]
+                next_stamp_s = stamps[i + 1] if i < last else math.inf
             # The servo first (a lag with a slew limit), then the body over the
             # step with that steering angle, by Heun's method (second order:
             # an explicit first-order step drifts by degrees over 150 ms).
@@ -142,7 +149,9 @@ class StatePredictor:
             steer += change
             steer = steer if steer < max_steer else max_steer
             steer = steer if steer > -max_steer else -max_steer
-            cos_d, sin_d = cos(steer), sin(steer)
+            if steer != trig_of or steer == 0.0:  # (0.0 and -0.0 are equal, their sines are not)
+                trig_of = steer
+                cos_d, sin_d = cos(steer), sin(steer)
             if kinematic:
                 # Kinematic: no slip, the velocity along the heading.
                 r = vx * sin_d / (cos_d * wheelbase)

@@ -179,6 +179,10 @@ class CameraHealth:
         )
 
 
+# Taken off the distance the cones' answer holds for: far beyond the rounding of the distances (m).
+_EXPECTED_SLACK_MARGIN_M = 1e-9
+
+
 class DegradedModesNode(Node):
     """Judges the cameras and the cones every tick; publishes ``degraded`` at 10 Hz and on each change."""
 
@@ -213,6 +217,8 @@ class DegradedModesNode(Node):
         self._last_s: float | None = None
         self._last_published_s = -math.inf
         self._last_key: tuple[str, tuple[str, ...]] | None = None
+        # ``_cones_expected`` as last worked out: the map, where, the answer, how far it holds (m).
+        self._expected_at: tuple[FloatArray, float, float, bool, float] | None = None
 
     def edge(self, lost: frozenset[str]) -> FloatArray:
         if self.rig is None or not lost:
@@ -226,10 +232,37 @@ class DegradedModesNode(Node):
     def _cones_expected(self, state: Any) -> bool:
         if state is None or not len(self.cone_map_xy):
             return False
-        if not (math.isfinite(state.x_m) and math.isfinite(state.y_m)):
+        x_m, y_m = state.x_m, state.y_m
+        if not (math.isfinite(x_m) and math.isfinite(y_m)):
             return False
-        near = np.hypot(self.cone_map_xy[:, 0] - state.x_m, self.cone_map_xy[:, 1] - state.y_m)
-        return int(np.count_nonzero(near <= self.config.expect_cones_within_m)) >= self.config.expect_min_cones
+        # The answer holds while the car stays within the last answer's slack of where it was worked out.
+        last = self._expected_at
+        if last is not None and last[0] is self.cone_map_xy and math.hypot(x_m - last[1], y_m - last[2]) < last[4]:
+            return last[3]
+        return self._cones_expected_at(x_m, y_m)
+
+    def _cones_expected_at(self, x_m: float, y_m: float) -> bool:
+        """Whether at least ``expect_min_cones`` of the map's cones lie within ``expect_cones_within_m``.
+
+        Also keeps how far the car may move before the answer can change: the k-th nearest cone's
+        distance (k the count asked for) moves by at most the car's displacement, so the answer
+        stands while that displacement is under the k-th distance's gap to the radius (less a
+        margin far beyond the rounding of either).
+        """
+        cfg = self.config
+        near = np.hypot(self.cone_map_xy[:, 0] - x_m, self.cone_map_xy[:, 1] - y_m)
+        expected = int(np.count_nonzero(near <= cfg.expect_cones_within_m)) >= cfg.expect_min_cones
+        k = cfg.expect_min_cones
+        if k <= 0:
+            slack_m = math.inf  # always expected
+        elif k > len(near):
+            slack_m = math.inf  # never expected
+        else:
+            kth_m = float(np.partition(np.where(np.isnan(near), math.inf, near), k - 1)[k - 1])
+            gap_m = cfg.expect_cones_within_m - kth_m if expected else kth_m - cfg.expect_cones_within_m
+            slack_m = gap_m - _EXPECTED_SLACK_MARGIN_M if math.isfinite(gap_m) else 0.0
+        self._expected_at = (self.cone_map_xy, x_m, y_m, expected, slack_m)
+        return expected
 
     def step(self, inputs: Inputs, now_s: float) -> Outputs:
         cfg = self.config

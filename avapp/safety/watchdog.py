@@ -204,7 +204,11 @@ def steering_profile(
     per_m = rate_radps / max(abs(speed_mps), 0.1) if math.isfinite(speed_mps) else math.inf
     change = target_rad - start_rad
     reach = np.minimum(per_m * s, abs(change)) if math.isfinite(per_m) else np.full(steps, abs(change))
-    out: FloatArray = start_rad + math.copysign(1.0, change) * reach
+    # ``start + copysign(1, change) * reach``: times +-1 is exact, and adding the negation is subtracting.
+    if math.copysign(1.0, change) > 0.0:
+        out: FloatArray = np.add(reach, start_rad, out=reach)
+    else:
+        out = np.subtract(start_rad, reach, out=reach)
     return out
 
 
@@ -243,12 +247,37 @@ _PAIRS_ONE_BY_ONE = 256
 _WINDOWS_ONE_BY_ONE = 12
 
 
+# ``np.cumsum`` without its wrapper: the running sum, in order.
+_accumulate = np.add.accumulate
+
 # An arc's poses: the rear axle's x, y, the heading's cosine and sine, the heading; a row per pose.
 Poses = tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]
 
 
 def arc_poses(curvatures_1pm: FloatArray, dsigma_m: float) -> Poses:
-    """The poses at the start of each step and at the end of the last (midpoint rule on the heading)."""
+    """The poses at the start of each step and at the end of the last (midpoint rule on the heading).
+
+    The values of ``arc_poses_reference``, in cheaper numpy calls (a sweep's arrays are short, so
+    the calls cost more than the arithmetic): ``np.cumsum`` is ``np.add.accumulate`` behind a
+    Python wrapper, and the leading zero goes into a buffer instead of a ``concatenate``.
+    """
+    n = len(curvatures_1pm)
+    dtheta = curvatures_1pm * dsigma_m
+    theta = np.empty(n + 1)
+    theta[0] = 0.0
+    _accumulate(dtheta, out=theta[1:])
+    mid = theta[:-1] + 0.5 * dtheta
+    tx = np.empty(n + 1)
+    tx[0] = 0.0
+    _accumulate(np.cos(mid) * dsigma_m, out=tx[1:])
+    ty = np.empty(n + 1)
+    ty[0] = 0.0
+    _accumulate(np.sin(mid) * dsigma_m, out=ty[1:])
+    return tx, ty, np.cos(theta), np.sin(theta), theta
+
+
+def arc_poses_reference(curvatures_1pm: FloatArray, dsigma_m: float) -> Poses:
+    """``arc_poses`` written plainly (the tests hold the two to the same bits)."""
     dtheta = curvatures_1pm * dsigma_m
     theta = np.concatenate([[0.0], np.cumsum(dtheta)])
     mid = theta[:-1] + 0.5 * dtheta
@@ -611,7 +640,7 @@ class ConeMemory:
         keep = now_s - self._seen_s <= self.memory_s
         # A sighting not confirmed by the next ones soon is dropped.
         keep &= (self._count >= self.confirm_after) | (now_s - self._seen_s <= 0.5)
-        if not keep.all():
+        if np.count_nonzero(keep) != len(keep):
             self._xy, self._var, self._seen_s, self._count = (
                 self._xy[keep],
                 self._var[keep],
@@ -625,10 +654,12 @@ class ConeMemory:
             rows, cols = np.nonzero(d <= gate)
             if len(rows):
                 self._match(rows, cols, d[rows, cols], xy, var_m2, now_s, new)
-        self._xy = np.vstack([self._xy, xy[new]])
-        self._var = np.concatenate([self._var, var_m2[new]])
-        self._seen_s = np.concatenate([self._seen_s, np.full(int(new.sum()), now_s)])
-        self._count = np.concatenate([self._count, np.ones(int(new.sum()), dtype=np.int64)])
+        added = np.count_nonzero(new)
+        if added:
+            self._xy = np.concatenate((self._xy, xy[new]))
+            self._var = np.concatenate((self._var, var_m2[new]))
+            self._seen_s = np.concatenate((self._seen_s, np.full(added, now_s)))
+            self._count = np.concatenate((self._count, np.ones(added, dtype=np.int64)))
 
     def _match(
         self,
@@ -720,7 +751,10 @@ def _to_frame(xy: FloatArray, pose: tuple[float, float, float]) -> FloatArray:
     """Points given in the body frame of ``pose`` into the frame the pose is in."""
     x, y, yaw = pose
     c, s = math.cos(yaw), math.sin(yaw)
-    out: FloatArray = np.column_stack([x + c * xy[:, 0] - s * xy[:, 1], y + s * xy[:, 0] + c * xy[:, 1]])
+    bx, by = xy[:, 0], xy[:, 1]
+    out: FloatArray = np.empty((len(xy), 2))  # ``np.column_stack`` of the two, without its wrapper
+    out[:, 0] = x + c * bx - s * by
+    out[:, 1] = y + s * bx + c * by
     return out
 
 
@@ -1078,7 +1112,8 @@ class CollisionWatchdog(Node):
                     steps=steps,
                     step_m=self.arc_step_m,
                 )
-                free = targets.contact_distance_m(np.tan(profile) / self.vehicle.wheelbase_m, direction)
+                curvatures = np.divide(np.tan(profile, out=profile), self.vehicle.wheelbase_m, out=profile)
+                free = targets.contact_distance_m(curvatures, direction)
                 # What lies beyond a stop from the fastest speed only warns: no verdict looks at it.
                 return free if beyond or free <= self.stop_range_m else math.inf
 

@@ -28,6 +28,7 @@ deterministic: no randomness and no wall clock inside.
 from __future__ import annotations
 
 import math
+import operator
 from collections import deque
 from dataclasses import dataclass
 from typing import TypeAlias
@@ -432,8 +433,8 @@ class SimWorld:
         # One force at the CG (map frame) and the axles' moment about it.
         force_x = front_x + rear_x
         force_y = front_y + fy_rear
-        body.force = (cos_a * force_x - sin_a * force_y, sin_a * force_x + cos_a * force_y)
-        body.torque = model.lf * front_y - model.lr * fy_rear
+        _set_force(body, (cos_a * force_x - sin_a * force_y, sin_a * force_x + cos_a * force_y))
+        _set_torque(body, model.lf * front_y - model.lr * fy_rear)
         # The suspension follows the acceleration the tyres give the body.
         share = (
             self._lag_share
@@ -627,7 +628,7 @@ class SimWorld:
                 gap_x = max(left - car_right, car_left - right, 0.0)
                 gap_y = max(bottom - car_top, car_bottom - top, 0.0)
                 bounded.append((math.hypot(gap_x, gap_y), geometry))
-            bounded.sort(key=lambda item: item[0])
+            bounded.sort(key=_first)
             best_m = math.inf
             for bound_m, geometry in bounded:
                 if bound_m >= best_m:
@@ -693,6 +694,12 @@ class _SegmentGeometry:
         t = max(0.0, min(1.0, t))
         return math.hypot(x - self.ax - t * ex, y - self.ay - t * ey) - self.radius_m
 
+
+# The body's force and torque setters, called as such: ``body.force = f`` goes through pymunk's
+# ``__setattr__`` (a Python call for its type hints) before the property, twice a substep.
+_set_force = vars(pymunk.Body)["force"].fset
+_set_torque = vars(pymunk.Body)["torque"].fset
+_first = operator.itemgetter(0)
 
 # A shape near the car: its bounding box (left, bottom, right, top) and its geometry.
 _NearShape: TypeAlias = "tuple[float, float, float, float, _BoxGeometry | _SegmentGeometry]"

@@ -269,3 +269,23 @@ def test_a_plain_message_step_that_raises_is_a_crash() -> None:
     assert supervisor.stop_reason == "error"
     (crash,) = supervisor.crashes
     assert crash.task == "fails" and crash.cause == "RuntimeError: boom"
+
+
+def test_fresh_is_the_topics_own_freshness() -> None:
+    """``Inputs.fresh`` writes ``Topic.fresh`` out: the same answer at every age, the edge included."""
+
+    class ReadsC(Stopper):
+        inputs = (C,)
+
+    bus = Bus((A, B, C))
+    inputs = Inputs(bus, Middle())
+    inputs_c = Inputs(bus, ReadsC())
+    assert inputs.fresh(A) is None
+    bus.publish(A, Tick(0.1, 1), 0.1)
+    bus.publish(C, Tick(0.1, 1), 0.1)
+    for now_s in (0.1, 0.12, 0.1 + A.max_age_s, 0.15, 0.1500000001, 0.2, 99.0):
+        inputs.now_s = inputs_c.now_s = now_s
+        assert inputs.fresh(A) is bus[A].fresh(now_s)
+        assert inputs_c.fresh(C) is bus[C].fresh(now_s)  # no rate: never stale
+    with pytest.raises(KeyError, match="without declaring"):
+        inputs.fresh(C)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from avapp.profiles import MODEL3, R2G
-from avapp.safety.watchdog import Footprint, SweepTargets, arc_poses, steering_profile
+from avapp.safety.watchdog import Footprint, SweepTargets, arc_poses, arc_poses_reference, steering_profile
 
 FOOTPRINTS = (Footprint.of(R2G), Footprint.of(MODEL3), Footprint(0.05, 0.3, 0.1))  # the last: axle ahead of the box
 
@@ -75,3 +75,37 @@ def test_a_point_inside_the_body_now_blocks_only_motion_towards_it() -> None:
     straight = np.zeros(50)
     assert targets.contact_distance_m(straight, 1) == 0.0
     assert targets.contact_distance_m(straight, -1) == math.inf
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_arc_poses_are_the_plain_ones_to_the_bit(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    for case in range(3000):
+        n = int(rng.integers(0, 160))
+        kind = case % 4
+        if kind == 0:
+            curvatures = rng.normal(0.0, 4.0, n)
+        elif kind == 1:
+            curvatures = np.full(n, float(rng.normal(0.0, 8.0)))
+        elif kind == 2:
+            curvatures = np.concatenate([rng.normal(0.0, 2.0, n // 3), np.full(n - n // 3, float(rng.normal()))])
+        else:
+            curvatures = np.tan(rng.uniform(-0.62, 0.62, n)) / 0.257
+        dsigma = float(rng.choice([-1.0, 1.0])) * float(rng.choice([0.02, 0.2, rng.uniform(1e-4, 0.5)]))
+        fast, plain = arc_poses(curvatures, dsigma), arc_poses_reference(curvatures, dsigma)
+        for a, b in zip(fast, plain, strict=True):
+            assert a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def test_the_steering_profile_is_its_formula_to_the_bit() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(3000):
+        start, target = (float(v) for v in rng.choice([0.0, -0.0, 0.3, -0.3, rng.uniform(-0.6, 0.6)], 2))
+        speed = float(rng.choice([0.0, 0.05, 1.0, math.inf, math.nan, rng.uniform(0.0, 3.0)]))
+        steps, step_m = int(rng.integers(1, 120)), float(rng.choice([0.02, 0.2]))
+        profile = steering_profile(start, target, speed_mps=speed, rate_radps=6.0, steps=steps, step_m=step_m)
+        s = step_m * (np.arange(steps, dtype=np.float64) + 0.5)
+        per_m = 6.0 / max(abs(speed), 0.1) if math.isfinite(speed) else math.inf
+        change = target - start
+        reach = np.minimum(per_m * s, abs(change)) if math.isfinite(per_m) else np.full(steps, abs(change))
+        assert profile.tobytes() == (start + math.copysign(1.0, change) * reach).tobytes()
