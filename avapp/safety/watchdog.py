@@ -378,12 +378,15 @@ class SweepTargets:
             gap = np.maximum(np.maximum(x_lo - nx, nx - x_hi), np.abs(ny) - hw)  # the inflation test's metric
             close = gap <= nr
             within = gap <= _FLOOR_M
-            nr = np.where(close, np.minimum(nr, _FLOOR_M), nr)
-            r[near] = np.where(within, gap + 1e-4, nr)
-            r_max = float(np.maximum.reduce(r))
-            if within.any():
-                floor = np.zeros(len(px), dtype=bool)
-                floor[near] = within
+            # Near but none within its margin (the usual case beside the cones): the radii, their
+            # largest and the floor stay as they are.
+            if np.count_nonzero(close) or np.count_nonzero(within):
+                nr = np.where(close, np.minimum(nr, _FLOOR_M), nr)
+                r[near] = np.where(within, gap + 1e-4, nr)
+                r_max = float(np.maximum.reduce(r))
+                if np.count_nonzero(within):
+                    floor = np.zeros(len(px), dtype=bool)
+                    floor[near] = within
         return cls(px, py, r, dist_m, floor, r_max, footprint=footprint, steps=steps, step_m=step_m)
 
     @property
@@ -448,10 +451,10 @@ class SweepTargets:
         inside = (qx >= lo_x) & (qx <= hi_x) & (np.abs(qy) <= half_y)
         if k0 == 0 and floor is not None:
             inside[0, floor] = False  # judged by where the motion takes them, not where they are
-        hit = inside.any(axis=1)
-        if not hit.any():
+        hits = np.logical_or.reduce(inside, axis=1).nonzero()[0]  # ``any`` and ``argmax`` without their wrappers
+        if not len(hits):
             return math.inf
-        return float(k0 + int(np.argmax(hit)))
+        return float(k0 + int(hits[0]))
 
     def _first_contact_arc(
         self,

@@ -66,20 +66,19 @@ class TruthConeSource:
         x_body = cos_yaw * dx + sin_yaw * dy
         y_body = -sin_yaw * dx + cos_yaw * dy
         distance = np.hypot(x_body, y_body)
-        bearing = np.arctan2(y_body, x_body)
         # The cameras' fields of view, for the cones in range only (an element's
         # value does not depend on which others are in the array).
-        near = np.flatnonzero(distance <= self.config.max_range_m)
+        near = (distance <= self.config.max_range_m).nonzero()[0]
+        bearing = np.arctan2(y_body[near], x_body[near])
         # All four cameras at once, a row each.
-        turned = np.exp(1j * (bearing[near] - self._camera_yaws_rad))
+        turned = np.exp(1j * (bearing - self._camera_yaws_rad))
         off_axis = np.abs(np.arctan2(turned.imag, turned.real))  # np.angle, without its wrapper
-        seen = np.zeros(len(distance), dtype=bool)
-        seen[near] = (off_axis <= self._half_fov_rad).any(axis=0)
+        seen = np.logical_or.reduce(off_axis <= self._half_fov_rad, axis=0)  # ``any``, without its wrapper
         # Draw the same number of random values every cycle so that the noise
         # sequence does not depend on how many cones happen to be in view.
         misses = self.rng.random(len(distance)) < self.config.miss_probability
         noise = self.rng.standard_normal((len(distance), 2)) * (self.config.noise_per_m * distance)[:, None]
-        keep = seen & ~misses
+        keep = near[seen & ~misses[near]]  # in view and not missed, in the cones' order
         # The sums as whole arrays, then Python floats: the same values as element by element.
         xs = (x_body[keep] + noise[keep, 0]).tolist()
         ys = (y_body[keep] + noise[keep, 1]).tolist()

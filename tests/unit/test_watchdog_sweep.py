@@ -109,3 +109,55 @@ def test_the_steering_profile_is_its_formula_to_the_bit() -> None:
         change = target - start
         reach = np.minimum(per_m * s, abs(change)) if math.isfinite(per_m) else np.full(steps, abs(change))
         assert profile.tobytes() == (start + math.copysign(1.0, change) * reach).tobytes()
+
+
+def _targets_plain(
+    px: np.ndarray, py: np.ndarray, radii_m: np.ndarray, steps: int, fp: Footprint, step_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, float]:
+    """``SweepTargets.of_xy``'s points, radii and floor worked out plainly, every step taken."""
+    reach_m = math.hypot(max(abs(fp.x_min_m), abs(fp.x_max_m)), fp.half_width_m)
+    dist_m = np.hypot(px, py)
+    keep = (dist_m <= steps * step_m + reach_m + radii_m).nonzero()[0]
+    px, py, r, dist_m = px[keep], py[keep], radii_m[keep], dist_m[keep]
+    if len(keep) == 0:
+        return px, py, r, dist_m, None, math.nan
+    r_max = float(np.maximum.reduce(r))
+    near = (dist_m <= reach_m + 1.5 * max(r_max, 0.01) + 1e-4).nonzero()[0]
+    floor = None
+    if len(near):
+        nx, ny, nr = px[near], py[near], r[near]
+        gap = np.maximum(np.maximum(fp.x_min_m - nx, nx - fp.x_max_m), np.abs(ny) - fp.half_width_m)
+        close, within = gap <= nr, gap <= 0.01
+        nr = np.where(close, np.minimum(nr, 0.01), nr)
+        r[near] = np.where(within, gap + 1e-4, nr)
+        r_max = float(np.maximum.reduce(r))
+        if within.any():
+            floor = np.zeros(len(px), dtype=bool)
+            floor[near] = within
+    return px, py, r, dist_m, floor, r_max
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_targets_are_the_plain_ones(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    floors = 0
+    for case in range(2000):
+        fp = FOOTPRINTS[case % 3]
+        steps, step_m = int(rng.integers(1, 60)), 0.02
+        count = int(rng.integers(1, 40))
+        # Mostly beside the body (near, not within), some within the margin or the floor.
+        points = rng.uniform(-1.2, 1.2, (count, 2)) * float(rng.choice([0.3, 1.0, 2.0]))
+        radii = rng.uniform(0.0, 0.08, count)
+        fast = SweepTargets.of_xy(points[:, 0], points[:, 1], radii.copy(), steps=steps, footprint=fp, step_m=step_m)
+        plain = _targets_plain(points[:, 0], points[:, 1], radii.copy(), steps, fp, step_m)
+        if fast is None:
+            assert len(plain[0]) == 0
+            continue
+        for a, b in zip((fast.px, fast.py, fast.r, fast.dist_m), plain[:4], strict=True):
+            assert a.tobytes() == b.tobytes()
+        assert (fast.floor is None) == (plain[4] is None)
+        if fast.floor is not None:
+            floors += 1
+            assert (fast.floor == plain[4]).all()
+        assert fast.box_bounds == (fp.x_min_m - plain[5], fp.x_max_m + plain[5], fp.half_width_m + plain[5])
+    assert floors > 0
