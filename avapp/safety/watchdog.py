@@ -654,7 +654,7 @@ class ConeMemory:
         if len(self._xy) and len(xy):
             d = np.hypot(self._xy[:, None, 0] - xy[None, :, 0], self._xy[:, None, 1] - xy[None, :, 1])
             gate = self.gate_sigmas * np.sqrt(self._var[:, None] + var_m2[None, :])
-            rows, cols = np.nonzero(d <= gate)
+            rows, cols = (d <= gate).nonzero()
             if len(rows):
                 self._match(rows, cols, d[rows, cols], xy, var_m2, now_s, new)
         added = np.count_nonzero(new)
@@ -679,6 +679,15 @@ class ConeMemory:
         for i, j, dij in zip(rows.tolist(), cols.tolist(), d_m.tolist(), strict=True):
             gated.setdefault(j, []).append((i, dij))  # rows ascending within a report
         taken: set[int] = set()
+        # Each remembered cone takes one report at most, so the updates are independent: worked out
+        # in Python floats from the values before any of them, then written back at once.
+        old_xy, old_var = self._xy.tolist(), self._var.tolist()
+        new_xy, new_var = xy.tolist(), var_m2.tolist()
+        matched: list[int] = []
+        reports: list[int] = []
+        xs: list[float] = []
+        ys: list[float] = []
+        variances: list[float] = []
         for j in sorted(gated):
             best, best_d = -1, math.inf
             for i, dij in gated[j]:
@@ -687,17 +696,22 @@ class ConeMemory:
             if best < 0:
                 continue
             i = best
-            w_old, w_new = 1.0 / float(self._var[i]), 1.0 / float(var_m2[j])
-            (x_old, y_old), (x_new, y_new) = self._xy[i].tolist(), xy[j].tolist()
-            self._xy[i] = (
-                (w_old * x_old + w_new * x_new) / (w_old + w_new),
-                (w_old * y_old + w_new * y_new) / (w_old + w_new),
-            )
-            self._var[i] = 1.0 / (w_old + w_new)
-            self._seen_s[i] = now_s
-            self._count[i] += 1
+            w_old, w_new = 1.0 / old_var[i], 1.0 / new_var[j]
+            (x_old, y_old), (x_new, y_new) = old_xy[i], new_xy[j]
+            matched.append(i)
+            reports.append(j)
+            xs.append((w_old * x_old + w_new * x_new) / (w_old + w_new))
+            ys.append((w_old * y_old + w_new * y_new) / (w_old + w_new))
+            variances.append(1.0 / (w_old + w_new))
             taken.add(i)  # one report per remembered cone
-            new[j] = False
+        if matched:
+            index = np.array(matched)
+            self._xy[index, 0] = xs
+            self._xy[index, 1] = ys
+            self._var[index] = variances
+            self._seen_s[index] = now_s
+            self._count[index] += 1
+            new[reports] = False
 
     def points(self, now_s: float) -> tuple[FloatArray, FloatArray]:
         """The confirmed cones and their position standard deviations (m)."""
@@ -910,10 +924,11 @@ class CollisionWatchdog(Node):
             rows = np.array(
                 [(c.x_m, c.y_m, 0.5 * (c.var_x_m2 + c.var_y_m2)) for c in cones.cones], dtype=np.float64
             ).reshape(-1, 3)
-            rows = rows[np.isfinite(rows).all(axis=1)]
+            rows = rows[np.logical_and.reduce(np.isfinite(rows), axis=1)]  # ``all``, without its wrapper
             range_m = np.hypot(rows[:, 0], rows[:, 1])
-            rows = rows[range_m <= self.config.cone_range_m]
-            model = (self.config.cone_noise_per_m * np.maximum(range_m[range_m <= self.config.cone_range_m], 0.1)) ** 2
+            in_range = range_m <= self.config.cone_range_m
+            rows = rows[in_range]
+            model = (self.config.cone_noise_per_m * np.maximum(range_m[in_range], 0.1)) ** 2
             var = np.where(rows[:, 2] > 0.0, rows[:, 2], model)
             if pose is not None:
                 self._cones.add(_to_frame(rows[:, :2], pose), var, now_s)

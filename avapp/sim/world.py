@@ -570,7 +570,7 @@ class SimWorld:
         self._cone_boxes[index] = (key, box)
         return box
 
-    def _shapes_in(self, search_bb: pymunk.BB) -> list[_NearShape]:
+    def _shapes_in(self, search_bb: tuple[float, float, float, float]) -> list[_NearShape]:
         """The shapes whose bounding box meets ``search_bb`` (as ``Space.bb_query`` finds them), with their geometry.
 
         Answered from the shapes near the car found last time, while nothing
@@ -615,10 +615,10 @@ class SimWorld:
         return [c for c in near if c[0] <= right and left <= c[2] and c[1] <= top and bottom <= c[3]]
 
     def _clearance_search(self, car_bb: pymunk.BB, car: _BoxGeometry, reach_m: float, static_bb: pymunk.BB) -> float:
+        static_left, static_bottom, static_right, static_top = static_bb
         while True:
-            search_bb = pymunk.BB(
-                car_bb.left - reach_m, car_bb.bottom - reach_m, car_bb.right + reach_m, car_bb.top + reach_m
-            )
+            # A plain tuple: pymunk's BB and its ``contains`` (a C call on converted structs) cost more here.
+            search_bb = (car_bb.left - reach_m, car_bb.bottom - reach_m, car_bb.right + reach_m, car_bb.top + reach_m)
             # Branch and bound: the gap between bounding boxes is a lower
             # bound of the true distance, so shapes are examined nearest box
             # first and the search stops once no box can beat the best.
@@ -638,7 +638,14 @@ class SimWorld:
                 else:
                     best_m = min(best_m, _box_segment_distance(car, geometry))
             # Anything outside the search box is farther than reach_m.
-            if best_m <= reach_m or search_bb.contains(static_bb):
+            # ``search_bb.contains(static_bb)``, as chipmunk's cpBBContainsBB compares.
+            search_left, search_bottom, search_right, search_top = search_bb
+            if best_m <= reach_m or (
+                search_left <= static_left
+                and search_right >= static_right
+                and search_bottom <= static_bottom
+                and search_top >= static_top
+            ):
                 return best_m
             reach_m = max(2.0 * reach_m, best_m) if math.isfinite(best_m) else 4.0 * reach_m
 

@@ -216,3 +216,70 @@ def test_a_bad_map_file_is_one_line_naming_the_key(tmp_path: Path, text: str, sa
     with pytest.raises(ConfigError, match=says.replace("[", r"\[").replace("]", r"\]")) as info:
         load_obstacle_map(str(path))
     assert "\n" not in str(info.value)
+
+
+class _PlainConeMemory(ConeMemory):
+    """``ConeMemory`` with its update written plainly: each match written back as it is made."""
+
+    def add(self, xy: np.ndarray, var_m2: np.ndarray, now_s: float) -> None:
+        self._points = None
+        self.version += 1
+        keep = now_s - self._seen_s <= self.memory_s
+        keep &= (self._count >= self.confirm_after) | (now_s - self._seen_s <= 0.5)
+        if not keep.all():
+            self._xy, self._var, self._seen_s, self._count = (
+                self._xy[keep],
+                self._var[keep],
+                self._seen_s[keep],
+                self._count[keep],
+            )
+        new = np.ones(len(xy), dtype=bool)
+        if len(self._xy) and len(xy):
+            d = np.hypot(self._xy[:, None, 0] - xy[None, :, 0], self._xy[:, None, 1] - xy[None, :, 1])
+            gate = self.gate_sigmas * np.sqrt(self._var[:, None] + var_m2[None, :])
+            rows, cols = np.nonzero(d <= gate)
+            gated: dict[int, list[tuple[int, float]]] = {}
+            for i, j, dij in zip(rows.tolist(), cols.tolist(), d[rows, cols].tolist(), strict=True):
+                gated.setdefault(j, []).append((i, dij))
+            taken: set[int] = set()
+            for j in sorted(gated):
+                best, best_d = -1, math.inf
+                for i, dij in gated[j]:
+                    if dij < best_d and i not in taken:
+                        best, best_d = i, dij
+                if best < 0:
+                    continue
+                i = best
+                w_old, w_new = 1.0 / float(self._var[i]), 1.0 / float(var_m2[j])
+                (x_old, y_old), (x_new, y_new) = self._xy[i].tolist(), xy[j].tolist()
+                self._xy[i] = (
+                    (w_old * x_old + w_new * x_new) / (w_old + w_new),
+                    (w_old * y_old + w_new * y_new) / (w_old + w_new),
+                )
+                self._var[i] = 1.0 / (w_old + w_new)
+                self._seen_s[i] = now_s
+                self._count[i] += 1
+                taken.add(i)
+                new[j] = False
+        self._xy = np.vstack([self._xy, xy[new]])
+        self._var = np.concatenate([self._var, var_m2[new]])
+        self._seen_s = np.concatenate([self._seen_s, np.full(int(new.sum()), now_s)])
+        self._count = np.concatenate([self._count, np.ones(int(new.sum()), dtype=np.int64)])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_cone_memory_is_its_plain_update_to_the_bit(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    cones = rng.uniform(-3.0, 3.0, (40, 2))
+    fast, plain = ConeMemory(memory_s=1.0), _PlainConeMemory(memory_s=1.0)
+    for tick in range(400):
+        now_s = tick / 15.0
+        seen = cones[rng.random(len(cones)) < 0.3]
+        # Noisy sightings, now and then two of one cone, and now and then nothing.
+        xy = np.concatenate([seen + rng.normal(0.0, 0.02, seen.shape), seen[:2] + 0.01]) if tick % 7 else seen[:0]
+        var = rng.uniform(1e-5, 1e-3, len(xy))
+        fast.add(xy.copy(), var.copy(), now_s)
+        plain.add(xy.copy(), var.copy(), now_s)
+        for name in ("_xy", "_var", "_seen_s", "_count"):
+            a, b = getattr(fast, name), getattr(plain, name)
+            assert a.shape == b.shape and a.tobytes() == b.tobytes()
