@@ -341,7 +341,8 @@ class LockstepClock(Clock):
                 next_s = self._tick(item)
                 if next_s is None:
                     return
-                heapq.heappush(waiting, (max(next_s, self._now_s), order, item))
+                now_s = self._now_s  # max(next_s, now_s), written out: this runs every step
+                heapq.heappush(waiting, (now_s if now_s > next_s else next_s, order, item))
                 continue
             heapq.heappop(waiting)
             if item.done():  # cancelled meanwhile: move on to the next

@@ -86,16 +86,28 @@ class TruthConeSource:
         return ConeDetections(now_s, cones, "truth")
 
 
+# The truth estimator's steps whose noise is drawn at once.
+_DRAW_BLOCK_STEPS = 64
+
+
 class TruthStateEstimator:
     """The simulator's true state, with small white noise, in the map frame."""
 
     def __init__(self, config: TruthEstimatorConfig, rng: np.random.Generator) -> None:
         self.config = config
         self.rng = rng
+        # The normal draws, taken from the generator a block at a time: the same values in the same
+        # order as six per step (a generator fills an array one value after the other), at less cost.
+        self._draws: list[float] = []
+        self._next_draw = 0
 
     def step(self, car: SimTruth, now_s: float) -> VehicleState:
         c = self.config
-        n0, n1, n2, n3, n4, n5 = self.rng.standard_normal(6).tolist()
+        i = self._next_draw
+        if i + 6 > len(self._draws):
+            self._draws, i = self.rng.standard_normal(6 * _DRAW_BLOCK_STEPS).tolist(), 0
+        n0, n1, n2, n3, n4, n5 = self._draws[i : i + 6]
+        self._next_draw = i + 6
         return VehicleState(
             stamp_s=now_s,
             x_m=car.x_m + c.position_noise_m * n0,

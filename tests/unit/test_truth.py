@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from avapp.config import TruthPerceptionConfig
-from avapp.messages import Cone
+from avapp.config import TruthEstimatorConfig, TruthPerceptionConfig
+from avapp.messages import FRAME_MAP, Cone, VehicleState
 from avapp.sim.topics import SimTruth
-from avapp.sim.truth import CAMERA_YAWS_RAD, TruthConeSource
+from avapp.sim.truth import CAMERA_YAWS_RAD, TruthConeSource, TruthStateEstimator
 
 
 def _plain(
@@ -44,3 +44,24 @@ def test_the_cones_reported_are_the_plain_ones(seed: int) -> None:
         x, y = (float(v) for v in rng.uniform(-3.0, 3.0, 2))
         car = SimTruth(tick * 0.01, x, y, float(rng.uniform(-4.0, 4.0)), 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0, 0.0, 1.0, 0)
         assert source.step(car, car.stamp_s).cones == _plain(source.cones_xy, config, twin, car)
+
+
+def test_the_estimates_are_those_of_six_draws_a_step() -> None:
+    config = TruthEstimatorConfig()
+    estimator, twin = TruthStateEstimator(config, np.random.default_rng(4)), np.random.default_rng(4)
+    rng = np.random.default_rng(5)
+    for tick in range(1000):
+        x, y, yaw = (float(v) for v in rng.uniform(-3.0, 3.0, 3))
+        car = SimTruth(tick * 0.01, x, y, yaw, 1.0, 0.1, 0.2, 0.05, 1.0, 0.0, 0, 0.0, 1.0, 0)
+        n = twin.standard_normal(6).tolist()
+        assert estimator.step(car, car.stamp_s) == VehicleState(
+            stamp_s=car.stamp_s,
+            x_m=car.x_m + config.position_noise_m * n[0],
+            y_m=car.y_m + config.position_noise_m * n[1],
+            yaw_rad=car.yaw_rad + config.yaw_noise_rad * n[2],
+            vx_mps=car.vx_mps + config.velocity_noise_mps * n[3],
+            vy_mps=car.vy_mps + config.velocity_noise_mps * n[4],
+            yaw_rate_radps=car.yaw_rate_radps + config.yaw_rate_noise_radps * n[5],
+            steer_angle_rad=car.steer_angle_rad,
+            frame_id=FRAME_MAP,
+        )
