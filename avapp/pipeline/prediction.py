@@ -129,7 +129,7 @@ class StatePredictor:
         target = 0.0
         # The steering angle whose cosine and sine ``cos_d``, ``sin_d`` hold (the servo often rests).
         trig_of = math.nan
-        cos_d = sin_d = 0.0
+        cos_d = sin_d = vx_cos_d = neg_vx_sin_d = 0.0
         for _ in range(steps):
             if next_stamp_s <= t_s + 1e-9:
                 while i < last and stamps[i + 1] <= t_s + 1e-9:
@@ -152,6 +152,9 @@ class StatePredictor:
             if steer != trig_of or steer == 0.0:  # (0.0 and -0.0 are equal, their sines are not)
                 trig_of = steer
                 cos_d, sin_d = cos(steer), sin(steer)
+                # The speed along the body is held over the horizon: its products with these too.
+                vx_cos_d = vx * cos_d
+                neg_vx_sin_d = -(vx * sin_d)
             if kinematic:
                 # Kinematic: no slip, the velocity along the heading.
                 r = vx * sin_d / (cos_d * wheelbase)
@@ -165,10 +168,8 @@ class StatePredictor:
                 # d(vy)/dt, d(r)/dt at the start of the step, then at its Euler end.
                 # Slip angles in each wheel's frame (the front axle's velocity
                 # rotated by the steering angle); linear tyres, clipped at mu Fz.
-                vx_cos_d = vx * cos_d
-                vx_sin_d = vx * sin_d
                 vyf = vy + lf * r
-                fy_f = neg_cf * atan2(-vx_sin_d + vyf * cos_d, abs(vx_cos_d + vyf * sin_d))
+                fy_f = neg_cf * atan2(neg_vx_sin_d + vyf * cos_d, abs(vx_cos_d + vyf * sin_d))
                 fy_r = neg_cr * atan2(vy - lr * r, abs_vx)
                 fy_f = fy_f if fy_f < fy_f_max else fy_f_max
                 fy_f = (fy_f if fy_f > -fy_f_max else -fy_f_max) * cos_d
@@ -180,7 +181,7 @@ class StatePredictor:
                 r2 = r + r_dot1 * h_s
                 yaw2 = yaw + r * h_s
                 vyf = vy2 + lf * r2
-                fy_f = neg_cf * atan2(-vx_sin_d + vyf * cos_d, abs(vx_cos_d + vyf * sin_d))
+                fy_f = neg_cf * atan2(neg_vx_sin_d + vyf * cos_d, abs(vx_cos_d + vyf * sin_d))
                 fy_r = neg_cr * atan2(vy2 - lr * r2, abs_vx)
                 fy_f = fy_f if fy_f < fy_f_max else fy_f_max
                 fy_f = (fy_f if fy_f > -fy_f_max else -fy_f_max) * cos_d
