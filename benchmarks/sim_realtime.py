@@ -6,8 +6,10 @@ each scenario, on the event loop ``avapp --sim --fast`` runs on (uvloop), and
 prints how many simulated seconds one second of the run loop buys; the goal
 is >= 30x. Two measures: wall-clock (what a user waits; it suffers from
 whatever else the machine runs) and the process's CPU time (what the run
-itself costs, the steadier figure on a shared machine). Writing the outputs
-from the log (summary, CSV, plot) is timed separately. Also prints the cost
+itself costs, the steadier figure on a shared machine), each the median of
+the runs; and ``best x``, the CPU figure of the cheapest run, which a busy
+neighbour on a shared machine disturbs the least. Writing the outputs from
+the log (summary, CSV, plot) is timed separately. Also prints the cost
 of the two hottest steps.
 
     python -m benchmarks.sim_realtime [--repeat N] [--scenario NAME ...]
@@ -91,7 +93,7 @@ def main() -> None:
     print(f"load average {load:.2f} on {os.cpu_count()} CPUs; median of {args.repeat} runs each")
     print(
         f"{'scenario':12s} {'sim s':>8s} {'loop s':>8s} {'cpu s':>8s} {'realtime x':>11s} {'cpu x':>8s}"
-        f" {'outputs s':>10s}   (goal >= {GOAL_REALTIME_FACTOR:.0f}x)"
+        f" {'outputs s':>10s} {'best x':>7s}   (goal >= {GOAL_REALTIME_FACTOR:.0f}x)"
     )
     for name in scenarios:
         runs = [run_once(name) for _ in range(args.repeat)]
@@ -99,9 +101,10 @@ def main() -> None:
         loop_s = statistics.median(r[1] for r in runs)
         cpu_s = statistics.median(r[2] for r in runs)
         outputs_s = statistics.median(r[3] for r in runs)
+        best_cpu_s = min(r[2] for r in runs)
         print(
             f"{name:12s} {sim_s:8.2f} {loop_s:8.3f} {cpu_s:8.3f} {sim_s / loop_s:10.1f}x"
-            f" {sim_s / cpu_s:7.1f}x {outputs_s:10.3f}"
+            f" {sim_s / cpu_s:7.1f}x {outputs_s:10.3f} {sim_s / best_cpu_s:6.1f}x"
         )
     world_us, follower_us = step_costs_us("cone-track")
     print(f"SimWorld.step(0.01 s, 4 substeps): {world_us:.1f} us; PathFollower.step: {follower_us:.1f} us")
