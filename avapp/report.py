@@ -861,6 +861,10 @@ class ConeErrors:
     errors_m: list[float]
     ranges_m: list[float]
     reports: int  # cone reports read (within range or not)
+    # Signed, reported minus the nearest true cone, as seen from base_link: a mean bearing error is
+    # a horizontal bias of the detector's boxes (1 px of a 640-wide eye is about 3 mrad).
+    bearing_errors_rad: list[float] = field(default_factory=list)
+    range_errors_m: list[float] = field(default_factory=list)
 
     def percentile_m(self, q: float) -> float:
         return float(np.percentile(self.errors_m, q)) if self.errors_m else math.nan
@@ -908,6 +912,8 @@ def cone_position_errors(log_path: FsPath, *, max_range_m: float = 2.0) -> ConeE
     yaw = np.unwrap(t[:, 3])
     errors: list[float] = []
     ranges: list[float] = []
+    bearings: list[float] = []
+    range_errors: list[float] = []
     count = 0
     for report in reports:
         count += len(report.cones)
@@ -922,6 +928,13 @@ def cone_position_errors(log_path: FsPath, *, max_range_m: float = 2.0) -> ConeE
             if not range_m <= max_range_m:
                 continue
             mx, my = x + c * cone.x_m - s * cone.y_m, y + s * cone.x_m + c * cone.y_m
-            errors.append(float(np.min(np.hypot(cones_xy[:, 0] - mx, cones_xy[:, 1] - my))))
+            distances = np.hypot(cones_xy[:, 0] - mx, cones_xy[:, 1] - my)
+            nearest = int(np.argmin(distances))
+            errors.append(float(distances[nearest]))
             ranges.append(range_m)
-    return ConeErrors(errors, ranges, count)
+            # The true cone in base_link, for the signed errors.
+            dx, dy = cones_xy[nearest, 0] - x, cones_xy[nearest, 1] - y
+            tx, ty = c * dx + s * dy, -s * dx + c * dy
+            bearings.append(math.remainder(math.atan2(cone.y_m, cone.x_m) - math.atan2(ty, tx), math.tau))
+            range_errors.append(range_m - math.hypot(tx, ty))
+    return ConeErrors(errors, ranges, count, bearings, range_errors)

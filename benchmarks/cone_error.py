@@ -51,13 +51,20 @@ def main(argv: list[str] | None = None) -> int:
         errors = cone_position_errors(run / "log.mcap", max_range_m=args.range)
     e = np.array(errors.errors_m)
     r = np.array(errors.ranges_m)
+    bearing = np.array(errors.bearing_errors_rad)
+    radial = np.array(errors.range_errors_m)
     print(f"cone-track on camera perception, seed {args.seed}: {errors.reports} cone reports,", end=" ")
     print(f"{len(e)} within {args.range:g} m")
     for lo, hi in ((0.0, 1.0), (1.0, 1.5), (1.5, 2.0)):
-        band = e[(r >= lo) & (r < hi)]
+        inside = (r >= lo) & (r < hi)
+        band = e[inside]
         if len(band):
             median_cm, p90_cm = np.median(band) * 100, np.percentile(band, 90) * 100
-            print(f"  {lo:.1f}-{hi:.1f} m: n {len(band)}, median {median_cm:.1f} cm, p90 {p90_cm:.1f} cm")
+            print(
+                f"  {lo:.1f}-{hi:.1f} m: n {len(band)}, median {median_cm:.1f} cm, p90 {p90_cm:.1f} cm;"
+                f" bias: bearing {np.median(bearing[inside]) * 1000:+.1f} mrad,"
+                f" range {np.median(radial[inside]) * 1000:+.1f} mm"
+            )
     median = errors.percentile_m(50)
     print(
         f"median {median * 100:.1f} cm, p90 {errors.percentile_m(90) * 100:.1f} cm"

@@ -154,9 +154,31 @@ def letterbox(image: Image, width_px: int, height_px: int, out: Image | None = N
     canvas = np.full((height_px, width_px, 3), PAD_VALUE, dtype=np.uint8) if out is None else out
     if out is not None:
         canvas[:] = PAD_VALUE
-    interp = cv2.INTER_AREA if scale < 1.0 else cv2.INTER_LINEAR
-    canvas[pad_y : pad_y + new_h, pad_x : pad_x + new_w] = cv2.resize(image, (new_w, new_h), interpolation=interp)
+    canvas[pad_y : pad_y + new_h, pad_x : pad_x + new_w] = _shrink(image, new_w, new_h)
     return canvas, Letterbox(scale, float(pad_x), float(pad_y))
+
+
+def _shrink(image: Image, new_w: int, new_h: int) -> Image:
+    """``image`` resized to ``new_w`` x ``new_h``: area averaging where bilinear would alias, fast either way.
+
+    OpenCV's area resize is quick for whole factors only (3.6 ms for a 1280 x 720 image to 0.3,
+    0.6 ms to 0.5): shrink by the largest whole factor that divides the image first, then
+    bilinearly by the rest (at least 0.5, where bilinear differs from area by 1-2.5 grey
+    levels on average and is four times faster).
+    """
+    h, w = image.shape[:2]
+    if new_w >= w or 2 * new_w >= w:
+        return np.asarray(cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_LINEAR), dtype=np.uint8)
+    k = w // new_w
+    while k > 1 and (w % k or h % k):
+        k -= 1
+    if k > 1:
+        image = np.asarray(cv2.resize(image, (w // k, h // k), interpolation=cv2.INTER_AREA), dtype=np.uint8)
+        h, w = image.shape[:2]
+    if (w, h) == (new_w, new_h):
+        return image
+    interp = cv2.INTER_LINEAR if 2 * new_w >= w else cv2.INTER_AREA
+    return np.asarray(cv2.resize(image, (new_w, new_h), interpolation=interp), dtype=np.uint8)
 
 
 def to_blob(images: Sequence[Image]) -> npt.NDArray[np.float32]:

@@ -325,7 +325,9 @@ class FloorConesNode(Node):
             if not keep:
                 continue
             camera = self.camera(image.frame_id, image.width_px, image.height_px)
-            boxes = np.asarray([image.xyxy[i] for i in keep], dtype=np.float64)
+            # Detector boxes are in YOLO's pixel-edge convention (pixel i spans i..i + 1); the camera
+            # model puts pixel i's centre at i.
+            boxes = np.asarray([image.xyxy[i] for i in keep], dtype=np.float64) - 0.5
             boxes[:, [0, 2]] += self.box_offset_x * image.width_px
             found = cones_from_boxes(
                 camera,
@@ -347,21 +349,27 @@ class FloorConesNode(Node):
 def merge_cones(
     positions: list[FloatArray], covariances: list[FloatArray], scores: list[float], merge_distance_m: float
 ) -> tuple[Cone, ...]:
-    """One cone per cluster of positions closer than ``merge_distance_m``: the information-weighted mean."""
-    used = [False] * len(positions)
+    """One cone per cluster of positions closer than ``merge_distance_m``: the information-weighted mean.
+
+    A cluster is a position and every later one within the distance of it that no earlier cluster took.
+    """
+    n = len(positions)
+    if n == 0:
+        return ()
+    xy = np.asarray(positions, dtype=np.float64).reshape(n, 2)
+    info = np.linalg.inv(np.asarray(covariances, dtype=np.float64).reshape(n, 2, 2))  # all at once
+    weighted = np.einsum("nij,nj->ni", info, xy)
+    near = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1]) < merge_distance_m
+    used = np.zeros(n, dtype=bool)
     out: list[Cone] = []
-    for i in range(len(positions)):
+    for i in range(n):
         if used[i]:
             continue
-        group = [i]
-        used[i] = True
-        for j in range(i + 1, len(positions)):
-            if not used[j] and float(np.hypot(*(positions[j] - positions[i]))) < merge_distance_m:
-                group.append(j)
-                used[j] = True
-        info = sum(np.linalg.inv(covariances[k]) for k in group)
-        cov = np.linalg.inv(info)
-        mean = cov @ sum(np.linalg.inv(covariances[k]) @ positions[k] for k in group)
+        group = np.flatnonzero(near[i] & ~used)
+        group = group[group >= i]
+        used[group] = True
+        cov = np.linalg.inv(info[group].sum(axis=0))
+        mean = cov @ weighted[group].sum(axis=0)
         out.append(
             Cone(
                 float(mean[0]),

@@ -63,7 +63,14 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         " size with --finetune; the network is fully convolutional)",
     )
     p.add_argument("--width", type=float, default=1.0, help="channel multiplier of the network (default 1.0)")
-    p.add_argument("--epochs", type=int, default=None, help="default 50; 30 with --finetune")
+    p.add_argument(
+        "--arch",
+        choices=("dense", "lite"),
+        default="lite",
+        help="network: lite (depthwise separable strided and head convolutions, hard-swish; the shipped one) or"
+        " dense (full convolutions, SiLU: about twice the inference time)",
+    )
+    p.add_argument("--epochs", type=int, default=None, help="default 120; 30 with --finetune")
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--lr", type=float, default=None, help="peak learning rate (default 2e-3; 5e-4 with --finetune)")
     p.add_argument("--seed", type=int, default=0)
@@ -144,8 +151,8 @@ def _run(args: argparse.Namespace) -> int:
             args.export_input = (int(exported[0]), int(exported[1]))
     else:
         input_wh = args.input or (320, 256)
-        net = ConeNet(1, args.width)
-    epochs = args.epochs if args.epochs is not None else (30 if finetune else 50)
+        net = ConeNet(1, args.width, args.arch)
+    epochs = args.epochs if args.epochs is not None else (30 if finetune else 120)
     lr = args.lr if args.lr is not None else (5e-4 if finetune else 2e-3)
     n_synth = args.synthetic if args.synthetic is not None else (0 if finetune else 120)
 
@@ -170,7 +177,7 @@ def _run(args: argparse.Namespace) -> int:
             train_samples.append(fit_sample(frame.image, frame.xyxy, classes, frame.name, input_wh))
         log(f"{n_synth} synthetic frames rendered in {time.perf_counter() - t0:.0f} s")
     params = sum(p.numel() for p in net.parameters())
-    log(f"network: {params / 1e6:.2f} M parameters, width {net.width}, seed {args.seed}, {epochs} epochs")
+    log(f"network: {net.arch}, {params / 1e6:.2f} M parameters, width {net.width}, seed {args.seed}, {epochs} epochs")
     opts = TrainOptions(
         input_wh=input_wh,
         width=net.width,
@@ -180,7 +187,7 @@ def _run(args: argparse.Namespace) -> int:
         seed=args.seed,
         num_classes=num_classes,
         warmup_epochs=1 if finetune else 3,
-        no_mosaic_last=min(10, epochs // 5),
+        no_mosaic_last=min(15, epochs // 5),
         ema_ramp_updates=max(1, args.ema_ramp),
         log=log,
     )

@@ -18,20 +18,47 @@ from torch import nn
 STRIDES = (8, 16, 32)
 
 
+ARCHS = ("dense", "lite")
+
+
+def _act(arch: str) -> nn.Module:
+    # Hard-swish on "lite": ONNX Runtime's CPU convolution fuses it (SiLU runs as two more passes
+    # over every feature map), about a fifth faster with the same shape of curve.
+    return nn.Hardswish(inplace=True) if arch == "lite" else nn.SiLU(inplace=True)
+
+
 class ConvBN(nn.Sequential):
-    def __init__(self, c_in: int, c_out: int, k: int = 3, s: int = 1) -> None:
+    def __init__(self, c_in: int, c_out: int, k: int = 3, s: int = 1, arch: str = "dense") -> None:
         super().__init__(
             nn.Conv2d(c_in, c_out, k, s, k // 2, bias=False),
             nn.BatchNorm2d(c_out, momentum=0.03, eps=1e-3),
-            nn.SiLU(inplace=True),
+            _act(arch),
         )
 
 
+class SeparableBN(nn.Sequential):
+    """Depthwise k x k then pointwise 1 x 1, each with batch norm and activation (MobileNet's block)."""
+
+    def __init__(self, c_in: int, c_out: int, k: int = 3, s: int = 1, arch: str = "lite") -> None:
+        super().__init__(
+            nn.Conv2d(c_in, c_in, k, s, k // 2, groups=c_in, bias=False),
+            nn.BatchNorm2d(c_in, momentum=0.03, eps=1e-3),
+            _act(arch),
+            nn.Conv2d(c_in, c_out, 1, bias=False),
+            nn.BatchNorm2d(c_out, momentum=0.03, eps=1e-3),
+            _act(arch),
+        )
+
+
+def _conv(c_in: int, c_out: int, k: int, s: int, arch: str, separable: bool) -> nn.Module:
+    return SeparableBN(c_in, c_out, k, s, arch) if separable and arch == "lite" else ConvBN(c_in, c_out, k, s, arch)
+
+
 class Bottleneck(nn.Module):
-    def __init__(self, c: int) -> None:
+    def __init__(self, c: int, arch: str = "dense") -> None:
         super().__init__()
-        self.a = ConvBN(c, c, 1)
-        self.b = ConvBN(c, c, 3)
+        self.a = ConvBN(c, c, 1, arch=arch)
+        self.b = ConvBN(c, c, 3, arch=arch)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         out: torch.Tensor = x + self.b(self.a(x))
@@ -41,13 +68,13 @@ class Bottleneck(nn.Module):
 class CSP(nn.Module):
     """Cross-stage partial block: half the channels through ``n`` bottlenecks, then merged."""
 
-    def __init__(self, c_in: int, c_out: int, n: int = 1) -> None:
+    def __init__(self, c_in: int, c_out: int, n: int = 1, arch: str = "dense") -> None:
         super().__init__()
         half = c_out // 2
-        self.left = ConvBN(c_in, half, 1)
-        self.right = ConvBN(c_in, half, 1)
-        self.blocks = nn.Sequential(*(Bottleneck(half) for _ in range(n)))
-        self.merge = ConvBN(2 * half, c_out, 1)
+        self.left = ConvBN(c_in, half, 1, arch=arch)
+        self.right = ConvBN(c_in, half, 1, arch=arch)
+        self.blocks = nn.Sequential(*(Bottleneck(half, arch) for _ in range(n)))
+        self.merge = ConvBN(2 * half, c_out, 1, arch=arch)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         out: torch.Tensor = self.merge(torch.cat([self.blocks(self.left(x)), self.right(x)], dim=1))
@@ -55,11 +82,11 @@ class CSP(nn.Module):
 
 
 class SPPF(nn.Module):
-    def __init__(self, c: int) -> None:
+    def __init__(self, c: int, arch: str = "dense") -> None:
         super().__init__()
-        self.reduce = ConvBN(c, c // 2, 1)
+        self.reduce = ConvBN(c, c // 2, 1, arch=arch)
         self.pool = nn.MaxPool2d(5, 1, 2)
-        self.merge = ConvBN(c * 2, c, 1)
+        self.merge = ConvBN(c * 2, c, 1, arch=arch)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.reduce(x)
@@ -70,32 +97,43 @@ class SPPF(nn.Module):
 
 
 class ConeNet(nn.Module):
-    """``width`` scales every channel count (1.0: about 1.2 M parameters)."""
+    """``width`` scales every channel count (1.0: about 1.2 M parameters).
 
-    def __init__(self, num_classes: int = 1, width: float = 1.0) -> None:
+    ``arch`` "dense": full 3 x 3 convolutions throughout, SiLU. "lite": the same
+    layout with the strided convolutions and the heads' convolutions depthwise
+    separable and hard-swish activations: about half the inference time on a CPU.
+    """
+
+    def __init__(self, num_classes: int = 1, width: float = 1.0, arch: str = "dense") -> None:
         super().__init__()
+        if arch not in ARCHS:
+            raise ValueError(f"network arch {arch!r}: expected one of {', '.join(ARCHS)}")
 
         def c(n: int) -> int:
             return max(8, round(n * width / 8) * 8)
 
+        a = arch
         self.num_classes = num_classes
         self.width = width
-        self.stem = nn.Sequential(ConvBN(3, c(16), 3, 2), ConvBN(c(16), c(32), 3, 2), CSP(c(32), c(32), 1))
-        self.down3 = nn.Sequential(ConvBN(c(32), c(64), 3, 2), CSP(c(64), c(64), 2))
-        self.down4 = nn.Sequential(ConvBN(c(64), c(128), 3, 2), CSP(c(128), c(128), 2))
-        self.down5 = nn.Sequential(ConvBN(c(128), c(192), 3, 2), CSP(c(192), c(192), 1), SPPF(c(192)))
+        self.arch = arch
+        self.stem = nn.Sequential(
+            ConvBN(3, c(16), 3, 2, a), _conv(c(16), c(32), 3, 2, a, True), CSP(c(32), c(32), 1, a)
+        )
+        self.down3 = nn.Sequential(_conv(c(32), c(64), 3, 2, a, True), CSP(c(64), c(64), 2, a))
+        self.down4 = nn.Sequential(_conv(c(64), c(128), 3, 2, a, True), CSP(c(128), c(128), 2, a))
+        self.down5 = nn.Sequential(_conv(c(128), c(192), 3, 2, a, True), CSP(c(192), c(192), 1, a), SPPF(c(192), a))
         n = c(64)
-        self.lat5 = ConvBN(c(192), n, 1)
-        self.lat4 = ConvBN(c(128), n, 1)
-        self.lat3 = ConvBN(c(64), n, 1)
-        self.td4 = CSP(2 * n, n, 1)
-        self.td3 = CSP(2 * n, n, 1)
-        self.bu3 = ConvBN(n, n, 3, 2)
-        self.bu4 = CSP(2 * n, n, 1)
-        self.bu4d = ConvBN(n, n, 3, 2)
-        self.bu5 = CSP(2 * n, n, 1)
+        self.lat5 = ConvBN(c(192), n, 1, arch=a)
+        self.lat4 = ConvBN(c(128), n, 1, arch=a)
+        self.lat3 = ConvBN(c(64), n, 1, arch=a)
+        self.td4 = CSP(2 * n, n, 1, a)
+        self.td3 = CSP(2 * n, n, 1, a)
+        self.bu3 = _conv(n, n, 3, 2, a, True)
+        self.bu4 = CSP(2 * n, n, 1, a)
+        self.bu4d = _conv(n, n, 3, 2, a, True)
+        self.bu5 = CSP(2 * n, n, 1, a)
         self.up = nn.Upsample(scale_factor=2.0, mode="nearest")
-        self.heads = nn.ModuleList(Head(n, num_classes) for _ in STRIDES)
+        self.heads = nn.ModuleList(Head(n, num_classes, a) for _ in STRIDES)
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         """Per level: (B, 5 + C, H/s, W/s) of box (l, t, r, b logits), objectness and class logits."""
@@ -112,10 +150,10 @@ class ConeNet(nn.Module):
 
 
 class Head(nn.Module):
-    def __init__(self, c: int, num_classes: int) -> None:
+    def __init__(self, c: int, num_classes: int, arch: str = "dense") -> None:
         super().__init__()
-        self.box_branch = nn.Sequential(ConvBN(c, c, 3), ConvBN(c, c, 3))
-        self.cls_branch = nn.Sequential(ConvBN(c, c, 3))
+        self.box_branch = nn.Sequential(_conv(c, c, 3, 1, arch, True), _conv(c, c, 3, 1, arch, True))
+        self.cls_branch = nn.Sequential(_conv(c, c, 3, 1, arch, True))
         self.box = nn.Conv2d(c, 4, 1)
         self.obj = nn.Conv2d(c, 1, 1)
         self.cls = nn.Conv2d(c, num_classes, 1)

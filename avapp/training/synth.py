@@ -89,8 +89,10 @@ def cone_boxes(model: CameraModel, corners_map: FloatArray, pose: Pose2D, *, min
         if not (in_front[i] and in_field[i]):
             continue
         px = pixels[i]
-        x1, y1 = px.min(axis=0)
-        x2, y2 = px.max(axis=0)
+        # The camera model's pixel i is centred at i; YOLO labels (and the flip augmentation) put
+        # its centre at i + 0.5: the box in that convention, or mirrored frames learn a bias.
+        x1, y1 = px.min(axis=0) + 0.5
+        x2, y2 = px.max(axis=0) + 0.5
         if x2 < 0 or y2 < 0 or x1 >= w or y1 >= h:
             continue
         hull = cv2.convexHull(np.round(px * 4).astype(np.int32))

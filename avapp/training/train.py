@@ -235,6 +235,8 @@ def train(
         lr=opts.lr,
         betas=(0.9, 0.999),
     )
+    # Channels-last: torch's CPU kernels (depthwise ones above all) run about a fifth faster on it.
+    net.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     ema = Ema(net, opts.ema_decay, opts.ema_ramp_updates)
     steps_per_epoch = len(_batches(len(train_samples), opts.batch, rng))
     total_steps = steps_per_epoch * opts.epochs
@@ -254,7 +256,7 @@ def train(
                 img, boxes, cls = augment(train_samples, int(i), rng, opts.input_wh, mosaic=mosaic)
                 images.append(img)
                 targets.append((torch.from_numpy(boxes).float(), torch.from_numpy(cls).long()))
-            blob = torch.from_numpy(to_blob(images))
+            blob = torch.from_numpy(to_blob(images)).contiguous(memory_format=torch.channels_last)
             lr = opts.lr * (
                 step / warmup if step < warmup else 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * step / total_steps))
             )
@@ -290,7 +292,8 @@ def train(
         if checkpoint is not None:
             checkpoint(ema.model, epoch + 1)
     opts.log(f"trained {opts.epochs} epochs in {time.perf_counter() - start_all:.0f} s")
-    return ema.model
+    net.to(memory_format=torch.contiguous_format)  # type: ignore[call-overload]
+    return ema.model.to(memory_format=torch.contiguous_format)  # type: ignore[call-overload]
 
 
 def export_onnx(net: ConeNet, path: Path, input_wh: tuple[int, int]) -> None:
@@ -319,12 +322,14 @@ def export_onnx(net: ConeNet, path: Path, input_wh: tuple[int, int]) -> None:
 def save_checkpoint(net: ConeNet, path: Path, meta: dict[str, Any]) -> None:
     """Weights in float16 (half the size; training resumes them in float32) and how they were made."""
     state = {k: (v.half() if v.dtype == torch.float32 else v) for k, v in net.state_dict().items()}
-    torch.save({"state_dict": state, "num_classes": net.num_classes, "width": net.width, "meta": meta}, path)
+    torch.save(
+        {"state_dict": state, "num_classes": net.num_classes, "width": net.width, "arch": net.arch, "meta": meta}, path
+    )
 
 
 def load_checkpoint(path: Path) -> tuple[ConeNet, dict[str, Any]]:
     data = torch.load(path, map_location="cpu", weights_only=True)
-    net = ConeNet(int(data["num_classes"]), float(data["width"]))
+    net = ConeNet(int(data["num_classes"]), float(data["width"]), str(data.get("arch", "dense")))
     net.load_state_dict({k: (v.float() if v.dtype == torch.float16 else v) for k, v in data["state_dict"].items()})
     return net, dict(data.get("meta", {}))
 

@@ -264,13 +264,16 @@ def test_the_node_takes_the_detectors_horizontal_bias_off_its_boxes() -> None:
 
     def placed(offset_px: float, box_offset_x: float) -> npt.NDArray[np.float64]:
         node = FloorConesNode(rig, topic, cone_height_m=CONE_HEIGHT_M, box_offset_x=box_offset_x)
+        # The silhouettes' boxes are in the camera model's pixel-centre convention; a detector's
+        # are in YOLO's pixel-edge one, half a pixel more on both axes.
+        h = 0.5
         image = ImageBoxes(
             "camera_front",
             0.0,
             0,
             640,
             360,
-            tuple(ImageBox(x0 + offset_px, y0, x1 + offset_px, y1, 0.9, 0) for x0, y0, x1, y1 in boxes),
+            tuple(ImageBox(x0 + offset_px + h, y0 + h, x1 + offset_px + h, y1 + h, 0.9, 0) for x0, y0, x1, y1 in boxes),
         )
         bus = Bus((topic, CONES))
         bus.publish(topic, ConeBoxes(0.0, (image,), "test", 0.0), 0.0)
@@ -278,6 +281,9 @@ def test_the_node_takes_the_detectors_horizontal_bias_off_its_boxes() -> None:
         return np.array([(c.x_m, c.y_m) for c in out.cones])
 
     truth = placed(0.0, 0.0)
+    shape = ConeShape.scaled(CONE_HEIGHT_M)
+    direct = cones_from_boxes(camera, np.array(boxes), cone_height_m=CONE_HEIGHT_M, shape=shape).position_m
+    np.testing.assert_allclose(truth, direct, atol=1e-9)  # edge-convention boxes land as the model's own do
     biased = placed(1.0, 0.0)
     corrected = placed(1.0, -1.0 / 640.0)
     assert np.hypot(*(truth - np.array(spots)).T).max() < 0.01

@@ -24,12 +24,17 @@ needs_torch = pytest.mark.skipif(
 def test_a_cone_straight_ahead_has_its_box_where_the_camera_model_puts_it() -> None:
     eye = load_rig("r2g").scaled(640, 360).pair("front").left
     corners = cone_corners(np.array([[1.0, 0.0]]), 0.05, 0.012, 0.07)
-    (box,) = cone_boxes(eye, corners + np.array([0.3, 0.0, 0.0]), Pose2D(0.3, 0.0, 0.0), min_height_px=1.0)
+    (label,) = cone_boxes(eye, corners + np.array([0.3, 0.0, 0.0]), Pose2D(0.3, 0.0, 0.0), min_height_px=1.0)
+    box = label - 0.5  # the label's pixel-edge convention to the camera model's (pixel centres at i)
     base_centre = eye.project(np.array([[1.0, 0.0, 0.0]])).pixels[0]
     top = eye.project(np.array([[1.0, 0.0, 0.07]])).pixels[0]
     assert box[0] < base_centre[0] < box[2] and box[0] < top[0] < box[2]
     assert box[1] <= top[1] + 1e-6 and box[3] >= base_centre[1]
     assert box[3] - box[1] < 1.3 * (base_centre[1] - top[1])
+    # In YOLO's pixel-edge convention: the corners' extent (pixel centres at i) plus half a pixel,
+    # so that a mirrored frame's label (x -> width - x) lies on its mirrored cone.
+    corner_px = eye.project((corners + np.array([0.3, 0.0, 0.0]))[0] - np.array([0.3, 0.0, 0.0])).pixels
+    assert label == pytest.approx(np.concatenate([corner_px.min(axis=0), corner_px.max(axis=0)]) + 0.5, abs=1e-9)
     # Behind the camera or too small: no box.
     assert len(cone_boxes(eye, corners, Pose2D(2.0, 0.0, 0.0), min_height_px=1.0)) == 0
     assert len(cone_boxes(eye, corners, Pose2D(-40.0, 0.0, 0.0), min_height_px=4.0)) == 0
@@ -86,6 +91,25 @@ def test_one_epoch_trains_exports_and_fine_tunes(tmp_path: Path) -> None:
     tuned = tmp_path / "tuned"
     assert main(["--finetune", str(out / "cones.onnx"), "--data", str(data), "--out", str(tuned), "--epochs", "1"]) == 0
     assert Detector(tuned / "cones.onnx").input_size == (96, 64)
+    from avapp.training.train import load_checkpoint
+
+    assert load_checkpoint(tuned / "cones.pt")[0].arch == "lite"  # the default network, kept by fine-tuning
+
+
+@needs_torch
+def test_both_networks_give_the_same_maps_and_a_bad_arch_is_refused() -> None:
+    import torch
+
+    from avapp.training.model import ConeNet
+
+    x = torch.zeros(1, 3, 64, 96)
+    dense, lite = ConeNet(1, 0.5, "dense").eval(), ConeNet(1, 0.5, "lite").eval()
+    with torch.no_grad():
+        shapes = [[tuple(m.shape) for m in net(x)] for net in (dense, lite)]
+    assert shapes[0] == shapes[1] == [(1, 6, 8, 12), (1, 6, 4, 6), (1, 6, 2, 3)]
+    assert sum(p.numel() for p in lite.parameters()) < 0.6 * sum(p.numel() for p in dense.parameters())
+    with pytest.raises(ValueError, match="arch"):
+        ConeNet(1, 1.0, "huge")
 
 
 @needs_torch
