@@ -6,8 +6,8 @@ four 640 x 360 images as ONE batch, and the same four images as four
 single-image runs. The shipped model is always measured; with torch
 installed (the ``train`` extra), untrained networks of other widths and
 input sizes are exported and measured too (speed does not depend on the
-weights), among them a network of YOLOv7-tiny's size (about 6 M
-parameters) at 640 x 480, the study's configuration.
+weights), both networks (``lite``, ``dense``), among them a dense network of
+YOLOv7-tiny's size (about 6 M parameters) at 640 x 480, the study's configuration.
 
     python -m benchmarks.detector_speed [--repeats 30] [--threads 2] [--variants]
 """
@@ -61,12 +61,20 @@ def _variants(folder: Path) -> list[tuple[str, Path]]:
     from avapp.training.train import export_onnx
 
     out = []
-    for width, size in ((0.5, (320, 256)), (1.0, (256, 192)), (1.0, (320, 256)), (1.0, (416, 320)), (1.0, (640, 480))):
-        path = folder / f"w{width}_{size[0]}x{size[1]}.onnx"
-        export_onnx(ConeNet(1, width).eval(), path, size)
-        out.append((f"width {width}", path))
+    variants = (
+        ("lite", 1.0, (320, 256)),
+        ("lite", 1.0, (352, 256)),
+        ("lite", 1.0, (416, 320)),
+        ("lite", 1.25, (384, 288)),
+        ("dense", 1.0, (320, 256)),
+        ("dense", 1.0, (416, 320)),
+    )
+    for arch, width, size in variants:
+        path = folder / f"{arch}_w{width}_{size[0]}x{size[1]}.onnx"
+        export_onnx(ConeNet(1, width, arch).eval(), path, size)
+        out.append((f"{arch} width {width}", path))
     path = folder / "study_640x480.onnx"
-    net = ConeNet(1, 2.25).eval()
+    net = ConeNet(1, 2.25, "dense").eval()
     export_onnx(net, path, (640, 480))
     out.append((f"YOLOv7-tiny-sized ({sum(p.numel() for p in net.parameters()) / 1e6:.1f} M)", path))
     return out

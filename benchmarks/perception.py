@@ -13,9 +13,10 @@ at a time, for the ratio.
 
 Then a 100 Hz task on the event loop, as the control loop runs, for
 ``--seconds`` without perception and for as long with perception running at
-full rate in an executor (each cycle starts when the last one ends, as the
-detector node would if it were never rate-limited): the p99 of how late its
-ticks came, both in the same run. Goals (the perception issue): >= 40 Hz,
+full rate as the app runs it (the detection in an executor, the floor on the
+loop; each cycle starts when the last one ends, as the detector node would if
+it were never rate-limited): the p99 of how late its ticks came, both in the
+same run. Goals (the perception issue): >= 40 Hz,
 >= 8x the study's configuration, p99 with perception <= 1.5x without.
 
     python -m benchmarks.perception [--repeats 40] [--seconds 10] [--threads 2] [--model PATH]
@@ -104,7 +105,8 @@ class Pipeline:
         self.inputs = Inputs(self.bus, self.floor)
         self.pose = (0.3, -0.2, 0.4)  # odom <- base_link, any pose: the transform's cost is what counts
 
-    def run(self, images: Sequence[Image]) -> tuple[dict[str, float], int]:
+    def detect(self, images: Sequence[Image]) -> tuple[list[Any], dict[str, float]]:
+        """The detector node's work, which it runs in an executor: pre, inference, post."""
         t0 = time.perf_counter()
         blob, fits = self.detector.preprocess(images)
         t1 = time.perf_counter()
@@ -112,15 +114,25 @@ class Pipeline:
         t2 = time.perf_counter()
         found = self.detector.postprocess(outputs, fits, [(int(i.shape[0]), int(i.shape[1])) for i in images])
         t3 = time.perf_counter()
+        return found, {"pre": (t1 - t0) * 1e3, "infer": (t2 - t1) * 1e3, "post": (t3 - t2) * 1e3}
+
+    def place(self, images: Sequence[Image], found: Sequence[Any]) -> int:
+        """The floor node's step, on the event loop: boxes -> cones in base_link -> odom."""
         self.bus.publish(self.topic, to_cone_boxes(self.frame_ids, images, found), 0.0)
         cones = self.floor.step(self.inputs, 0.0)[CONES].cones
         x, y, yaw = self.pose
         c, s = math.cos(yaw), math.sin(yaw)
         xy = np.array([(cone.x_m, cone.y_m) for cone in cones]).reshape(-1, 2)
         _odom = np.column_stack([x + c * xy[:, 0] - s * xy[:, 1], y + s * xy[:, 0] + c * xy[:, 1]])
-        t4 = time.perf_counter()
-        ms = {"pre": t1 - t0, "infer": t2 - t1, "post": t3 - t2, "floor": t4 - t3, "total": t4 - t0}
-        return {k: v * 1e3 for k, v in ms.items()}, len(cones)
+        return len(cones)
+
+    def run(self, images: Sequence[Image]) -> tuple[dict[str, float], int]:
+        t0 = time.perf_counter()
+        found, ms = self.detect(images)
+        t1 = time.perf_counter()
+        n = self.place(images, found)
+        t2 = time.perf_counter()
+        return {**ms, "floor": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3}, n
 
 
 def medians(run: Callable[[], dict[str, float]], repeats: int) -> dict[str, float]:
@@ -141,10 +153,15 @@ def study_model(folder: Path) -> Path | None:
     return path
 
 
-async def lateness(seconds: float, work: Callable[[], object] | None, rate_hz: float = 100.0) -> tuple[float, int]:
-    """p99 lateness (ms) of a 100 Hz task on this loop, with ``work`` looping in an executor meanwhile."""
+async def lateness(seconds: float, pipeline: Pipeline | None, images: Sequence[Image]) -> tuple[float, int]:
+    """p99 lateness (ms) of a 100 Hz task on this loop, with perception cycling meanwhile (``pipeline``).
+
+    As in the app: the detection in an executor, the floor on the loop; each cycle starts when the
+    last one ended.
+    """
     from avapp.clock import RealClock, run_periodic
 
+    rate_hz = 100.0
     clock = RealClock()
     late_s: list[float] = []
     start_s = clock.now()
@@ -158,9 +175,11 @@ async def lateness(seconds: float, work: Callable[[], object] | None, rate_hz: f
     async def perceive() -> None:
         nonlocal cycles
         loop = asyncio.get_running_loop()
-        while work is not None and not stop:
-            await loop.run_in_executor(None, work)
+        while pipeline is not None and not stop:
+            found, _ = await loop.run_in_executor(None, pipeline.detect, images)
+            pipeline.place(images, found)
             cycles += 1
+            await asyncio.sleep(0)
 
     task = asyncio.ensure_future(run_periodic(clock, "bench_loop", rate_hz, step))
     worker = asyncio.ensure_future(perceive())
@@ -225,8 +244,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"{'study: YOLOv7-tiny-sized, 4 x 1':34s} {640:4d}x{480:<4d} {'':6s} {'':7s} {'':6s} {'':6s}"
                 f" {theirs['total']:7.1f} {1e3 / theirs['total']:6.1f}   ({ratio:.1f}x slower)"
             )
-    alone_ms, _ = _run_loop(lateness(args.seconds, None))
-    beside_ms, cycles = _run_loop(lateness(args.seconds, lambda: pipeline.run(images)))
+    alone_ms, _ = _run_loop(lateness(args.seconds, None, images))
+    beside_ms, cycles = _run_loop(lateness(args.seconds, pipeline, images))
     print(
         f"100 Hz loop lateness p99: {alone_ms:.2f} ms alone, {beside_ms:.2f} ms with perception at full rate"
         f" ({cycles / args.seconds:.1f} cycles/s beside it; ratio {beside_ms / max(alone_ms, 1e-9):.2f})"

@@ -79,15 +79,19 @@ class DetectorConfig(Settings):
         " (tensorrt, cuda, cpu); those this build lacks are skipped",
     )
     confidence: float = setting(
-        0.5, unit="1", above=0.0, below=1.0, help="lowest score kept (chosen from the val PR curve: MODEL_CARD.md)"
+        0.6,
+        unit="1",
+        above=0.0,
+        below=1.0,
+        help="lowest score kept (from the val PR curve and the camera laps' phantom brakes: MODEL_CARD.md)",
     )
     box_offset_x: float = setting(
-        -1.0 / 640.0,
+        0.0,
         unit="1",
         min=-0.05,
         max=0.05,
-        help="added to the model's box x, in image widths, before a box is placed on the floor: the shipped"
-        " model's boxes sit 1 px of a 640-wide image right of the cones' image (MODEL_CARD.md); 0 for another model",
+        help="added to a model's box x, in image widths, before a box is placed on the floor: for a model whose"
+        " boxes sit beside the cones' image (measure it with benchmarks/cone_error.py's bearing bias)",
     )
     nms_iou: float = setting(0.5, unit="1", above=0.0, max=1.0, help="boxes of one class overlapping more are merged")
     max_detections: int = setting(100, unit="1", min=1, max=10000, help="most boxes kept per image")

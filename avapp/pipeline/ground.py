@@ -321,13 +321,14 @@ class FloorConesNode(Node):
         covariances: list[FloatArray] = []
         scores: list[float] = []
         for image in cycle.images:
-            keep = [i for i, score in enumerate(image.scores) if score >= self.min_score]
+            image_scores, image_xyxy = image.scores, image.xyxy
+            keep = [i for i, score in enumerate(image_scores) if score >= self.min_score]
             if not keep:
                 continue
             camera = self.camera(image.frame_id, image.width_px, image.height_px)
             # Detector boxes are in YOLO's pixel-edge convention (pixel i spans i..i + 1); the camera
             # model puts pixel i's centre at i.
-            boxes = np.asarray([image.xyxy[i] for i in keep], dtype=np.float64) - 0.5
+            boxes = np.asarray([image_xyxy[i] for i in keep], dtype=np.float64) - 0.5
             boxes[:, [0, 2]] += self.box_offset_x * image.width_px
             found = cones_from_boxes(
                 camera,
@@ -340,7 +341,7 @@ class FloorConesNode(Node):
             for k in np.flatnonzero(found.valid):
                 positions.append(found.position_m[k])
                 covariances.append(found.covariance_m2[k])
-                scores.append(image.scores[keep[int(k)]])
+                scores.append(image_scores[keep[int(k)]])
         stamp_s = min(image.stamp_s for image in cycle.images)
         cones = merge_cones(positions, covariances, scores, self.merge_distance_m)
         return {CONES: ConeDetections(stamp_s, cones, "camera")}
@@ -357,13 +358,30 @@ def merge_cones(
     if n == 0:
         return ()
     xy = np.asarray(positions, dtype=np.float64).reshape(n, 2)
-    info = np.linalg.inv(np.asarray(covariances, dtype=np.float64).reshape(n, 2, 2))  # all at once
-    weighted = np.einsum("nij,nj->ni", info, xy)
+    covs = np.asarray(covariances, dtype=np.float64).reshape(n, 2, 2)
     near = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1]) < merge_distance_m
+    shared = near.sum(axis=1) > 1
+    if shared.any():
+        info = np.linalg.inv(covs)  # all at once
+        weighted = np.einsum("nij,nj->ni", info, xy)
     used = np.zeros(n, dtype=bool)
     out: list[Cone] = []
     for i in range(n):
         if used[i]:
+            continue
+        if not shared[i]:  # alone (most cones): itself
+            used[i] = True
+            mean, cov = xy[i], covs[i]
+            out.append(
+                Cone(
+                    float(mean[0]),
+                    float(mean[1]),
+                    scores[i],
+                    var_x_m2=float(cov[0, 0]),
+                    cov_xy_m2=float(cov[0, 1]),
+                    var_y_m2=float(cov[1, 1]),
+                )
+            )
             continue
         group = np.flatnonzero(near[i] & ~used)
         group = group[group >= i]

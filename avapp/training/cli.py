@@ -1,6 +1,6 @@
 """``avapp train``: train the cone detector (or fine-tune it) and export it to ONNX.
 
-    avapp train --data DATASET [--epochs 50] [--synthetic 120] [--out DIR]
+    avapp train --data DATASET [--epochs 130] [--synthetic 240] [--out DIR]
     avapp train --finetune avapp/models/cones.pt --data MY_FOLDER [--epochs 30]
 
 ``DATASET`` is a YOLO folder: ``images/train`` + ``labels/train`` (and
@@ -54,7 +54,7 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--data", type=Path, required=True, help="YOLO data set (images/train, labels/train, ...)")
     p.add_argument("--finetune", type=Path, default=None, help="start from this checkpoint (cones.pt; or its .onnx)")
     p.add_argument("--out", type=Path, default=Path("runs/train"), help="output folder (default runs/train)")
-    p.add_argument("--input", type=_size, default=None, help="model input WIDTHxHEIGHT (default 320x256)")
+    p.add_argument("--input", type=_size, default=None, help="model input WIDTHxHEIGHT (default 384x288)")
     p.add_argument(
         "--export-input",
         type=_size,
@@ -70,12 +70,12 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         help="network: lite (depthwise separable strided and head convolutions, hard-swish; the shipped one) or"
         " dense (full convolutions, SiLU: about twice the inference time)",
     )
-    p.add_argument("--epochs", type=int, default=None, help="default 120; 30 with --finetune")
+    p.add_argument("--epochs", type=int, default=None, help="default 130; 30 with --finetune")
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--lr", type=float, default=None, help="peak learning rate (default 2e-3; 5e-4 with --finetune)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
-        "--synthetic", type=int, default=None, help="rendered sim frames added (default 120; 0 with --finetune)"
+        "--synthetic", type=int, default=None, help="rendered sim frames added (default 240; 0 with --finetune)"
     )
     p.add_argument("--synthetic-val", type=int, default=0, help="held-out rendered frames evaluated at the end")
     p.add_argument(
@@ -143,18 +143,18 @@ def _run(args: argparse.Namespace) -> int:
             )
             return 2
         net, meta = load_checkpoint(ckpt)
-        stored = meta.get("input_wh", [320, 256])
+        stored = meta.get("input_wh", [384, 288])
         assert isinstance(stored, list)
         input_wh: tuple[int, int] = args.input or (int(stored[0]), int(stored[1]))
         exported = meta.get("export_wh")
         if args.export_input is None and isinstance(exported, list):
             args.export_input = (int(exported[0]), int(exported[1]))
     else:
-        input_wh = args.input or (320, 256)
+        input_wh = args.input or (384, 288)
         net = ConeNet(1, args.width, args.arch)
-    epochs = args.epochs if args.epochs is not None else (30 if finetune else 120)
+    epochs = args.epochs if args.epochs is not None else (30 if finetune else 130)
     lr = args.lr if args.lr is not None else (5e-4 if finetune else 2e-3)
-    n_synth = args.synthetic if args.synthetic is not None else (0 if finetune else 120)
+    n_synth = args.synthetic if args.synthetic is not None else (0 if finetune else 240)
 
     log = _logger(args.out)
     started = time.perf_counter()

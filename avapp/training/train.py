@@ -37,9 +37,9 @@ from avapp.training.model import ConeNet, ExportWrapper, flatten, ltrb_to_xyxy
 
 @dataclass
 class TrainOptions:
-    input_wh: tuple[int, int] = (320, 256)
+    input_wh: tuple[int, int] = (384, 288)
     width: float = 1.0
-    epochs: int = 50
+    epochs: int = 130
     batch: int = 16
     lr: float = 2e-3
     weight_decay: float = 5e-4
