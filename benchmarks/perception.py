@@ -40,14 +40,7 @@ import numpy as np
 import numpy.typing as npt
 
 from avapp.camera import load_rig
-from avapp.pipeline.detector import (
-    ConeBoxes,
-    Detector,
-    ImageBox,
-    ImageBoxes,
-    cone_boxes_topic,
-    shipped_model_path,
-)
+from avapp.pipeline.detector import ConeBoxes, Detector, cone_boxes_topic, image_boxes, shipped_model_path
 from avapp.pipeline.ground import FloorConesNode
 from avapp.runtime import Inputs
 from avapp.topics import CONES, Bus
@@ -72,25 +65,6 @@ def render_images(size_wh: tuple[int, int]) -> tuple[list[Image], list[str]]:
     pose = scenario.start
     names = [pair.left.name for pair in rig.pairs]
     return [renderer.render_eye(name, pose, sequence=1) for name in names], [f"camera_{p.name}" for p in rig.pairs]
-
-
-def to_cone_boxes(frame_ids: Sequence[str], images: Sequence[Image], found: Sequence[Any]) -> ConeBoxes:
-    out = []
-    for frame_id, image, boxes in zip(frame_ids, images, found, strict=True):
-        out.append(
-            ImageBoxes(
-                frame_id,
-                0.0,
-                1,
-                int(image.shape[1]),
-                int(image.shape[0]),
-                tuple(
-                    ImageBox(float(x0), float(y0), float(x1), float(y1), float(s), int(c))
-                    for (x0, y0, x1, y1), s, c in zip(boxes.xyxy, boxes.scores, boxes.classes, strict=True)
-                ),
-            )
-        )
-    return ConeBoxes(0.0, tuple(out), "bench", 0.0)
 
 
 class Pipeline:
@@ -118,7 +92,8 @@ class Pipeline:
 
     def place(self, images: Sequence[Image], found: Sequence[Any]) -> int:
         """The floor node's step, on the event loop: boxes -> cones in base_link -> odom."""
-        self.bus.publish(self.topic, to_cone_boxes(self.frame_ids, images, found), 0.0)
+        cycle = [image_boxes(f, 0.0, 1, i, b) for f, i, b in zip(self.frame_ids, images, found, strict=True)]
+        self.bus.publish(self.topic, ConeBoxes(0.0, tuple(cycle), "bench", 0.0), 0.0)
         cones = self.floor.step(self.inputs, 0.0)[CONES].cones
         x, y, yaw = self.pose
         c, s = math.cos(yaw), math.sin(yaw)

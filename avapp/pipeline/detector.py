@@ -171,7 +171,7 @@ def _shrink(image: Image, new_w: int, new_h: int) -> Image:
     levels on average and is four times faster).
     """
     h, w = image.shape[:2]
-    if new_w >= w or 2 * new_w >= w:
+    if 2 * new_w >= w:
         return np.asarray(cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_LINEAR), dtype=np.uint8)
     k = w // new_w
     while k > 1 and (w % k or h % k):
@@ -507,6 +507,21 @@ class ConeBoxes:
     frame_id: str = ""
 
 
+def image_boxes(frame_id: str, stamp_s: float, sequence: int, image: Image, boxes: Boxes) -> ImageBoxes:
+    """One image's detections as the ``cone_boxes`` message carries them."""
+    return ImageBoxes(
+        frame_id=frame_id,
+        stamp_s=stamp_s,
+        sequence=sequence,
+        width_px=int(image.shape[1]),
+        height_px=int(image.shape[0]),
+        boxes=tuple(
+            ImageBox(float(x0), float(y0), float(x1), float(y1), float(score), int(cls))
+            for (x0, y0, x1, y1), score, cls in zip(boxes.xyxy, boxes.scores, boxes.classes, strict=True)
+        ),
+    )
+
+
 def cone_boxes_topic(rate_hz: float) -> TopicSpec[ConeBoxes]:
     return TopicSpec("cone_boxes", ConeBoxes, rate_hz, "detector", "cone boxes in each camera's image (left eye)")
 
@@ -558,21 +573,10 @@ class DetectorNode(Node):
         start = time.perf_counter()
         found = self.detector.detect(images)
         elapsed = time.perf_counter() - start
-        out = []
-        for frame, image, boxes in zip(frames, images, found, strict=True):
-            out.append(
-                ImageBoxes(
-                    frame_id=frame.frame_id,
-                    stamp_s=frame.stamp_s,
-                    sequence=frame.sequence,
-                    width_px=int(image.shape[1]),
-                    height_px=int(image.shape[0]),
-                    boxes=tuple(
-                        ImageBox(float(x0), float(y0), float(x1), float(y1), float(score), int(cls))
-                        for (x0, y0, x1, y1), score, cls in zip(boxes.xyxy, boxes.scores, boxes.classes, strict=True)
-                    ),
-                )
-            )
+        out = [
+            image_boxes(frame.frame_id, frame.stamp_s, frame.sequence, image, boxes)
+            for frame, image, boxes in zip(frames, images, found, strict=True)
+        ]
         return out, elapsed
 
     async def step(self, inputs: Inputs, now_s: float) -> Outputs:

@@ -370,24 +370,14 @@ def merge_cones(
         if used[i]:
             continue
         if not shared[i]:  # alone (most cones): itself
-            used[i] = True
+            group = np.array([i])
             mean, cov = xy[i], covs[i]
-            out.append(
-                Cone(
-                    float(mean[0]),
-                    float(mean[1]),
-                    scores[i],
-                    var_x_m2=float(cov[0, 0]),
-                    cov_xy_m2=float(cov[0, 1]),
-                    var_y_m2=float(cov[1, 1]),
-                )
-            )
-            continue
-        group = np.flatnonzero(near[i] & ~used)
-        group = group[group >= i]
+        else:
+            group = np.flatnonzero(near[i] & ~used)
+            group = group[group >= i]
+            cov = np.linalg.inv(info[group].sum(axis=0))
+            mean = cov @ weighted[group].sum(axis=0)
         used[group] = True
-        cov = np.linalg.inv(info[group].sum(axis=0))
-        mean = cov @ weighted[group].sum(axis=0)
         out.append(
             Cone(
                 float(mean[0]),

@@ -50,8 +50,9 @@ class SeparableBN(nn.Sequential):
         )
 
 
-def _conv(c_in: int, c_out: int, k: int, s: int, arch: str, separable: bool) -> nn.Module:
-    return SeparableBN(c_in, c_out, k, s, arch) if separable and arch == "lite" else ConvBN(c_in, c_out, k, s, arch)
+def _conv(c_in: int, c_out: int, k: int, s: int, arch: str) -> nn.Module:
+    """The strided and the heads' convolutions: depthwise separable on "lite", full on "dense"."""
+    return SeparableBN(c_in, c_out, k, s, arch) if arch == "lite" else ConvBN(c_in, c_out, k, s, arch)
 
 
 class Bottleneck(nn.Module):
@@ -116,21 +117,19 @@ class ConeNet(nn.Module):
         self.num_classes = num_classes
         self.width = width
         self.arch = arch
-        self.stem = nn.Sequential(
-            ConvBN(3, c(16), 3, 2, a), _conv(c(16), c(32), 3, 2, a, True), CSP(c(32), c(32), 1, a)
-        )
-        self.down3 = nn.Sequential(_conv(c(32), c(64), 3, 2, a, True), CSP(c(64), c(64), 2, a))
-        self.down4 = nn.Sequential(_conv(c(64), c(128), 3, 2, a, True), CSP(c(128), c(128), 2, a))
-        self.down5 = nn.Sequential(_conv(c(128), c(192), 3, 2, a, True), CSP(c(192), c(192), 1, a), SPPF(c(192), a))
+        self.stem = nn.Sequential(ConvBN(3, c(16), 3, 2, a), _conv(c(16), c(32), 3, 2, a), CSP(c(32), c(32), 1, a))
+        self.down3 = nn.Sequential(_conv(c(32), c(64), 3, 2, a), CSP(c(64), c(64), 2, a))
+        self.down4 = nn.Sequential(_conv(c(64), c(128), 3, 2, a), CSP(c(128), c(128), 2, a))
+        self.down5 = nn.Sequential(_conv(c(128), c(192), 3, 2, a), CSP(c(192), c(192), 1, a), SPPF(c(192), a))
         n = c(64)
         self.lat5 = ConvBN(c(192), n, 1, arch=a)
         self.lat4 = ConvBN(c(128), n, 1, arch=a)
         self.lat3 = ConvBN(c(64), n, 1, arch=a)
         self.td4 = CSP(2 * n, n, 1, a)
         self.td3 = CSP(2 * n, n, 1, a)
-        self.bu3 = _conv(n, n, 3, 2, a, True)
+        self.bu3 = _conv(n, n, 3, 2, a)
         self.bu4 = CSP(2 * n, n, 1, a)
-        self.bu4d = _conv(n, n, 3, 2, a, True)
+        self.bu4d = _conv(n, n, 3, 2, a)
         self.bu5 = CSP(2 * n, n, 1, a)
         self.up = nn.Upsample(scale_factor=2.0, mode="nearest")
         self.heads = nn.ModuleList(Head(n, num_classes, a) for _ in STRIDES)
@@ -152,8 +151,8 @@ class ConeNet(nn.Module):
 class Head(nn.Module):
     def __init__(self, c: int, num_classes: int, arch: str = "dense") -> None:
         super().__init__()
-        self.box_branch = nn.Sequential(_conv(c, c, 3, 1, arch, True), _conv(c, c, 3, 1, arch, True))
-        self.cls_branch = nn.Sequential(_conv(c, c, 3, 1, arch, True))
+        self.box_branch = nn.Sequential(_conv(c, c, 3, 1, arch), _conv(c, c, 3, 1, arch))
+        self.cls_branch = nn.Sequential(_conv(c, c, 3, 1, arch))
         self.box = nn.Conv2d(c, 4, 1)
         self.obj = nn.Conv2d(c, 1, 1)
         self.cls = nn.Conv2d(c, num_classes, 1)
